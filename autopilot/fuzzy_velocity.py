@@ -1,0 +1,83 @@
+"""Fuzzy shaping of the tracking error into a bounded velocity (eq. 11-13).
+
+FBSTT replaces the raw pose error e of backstepping by the fuzzy output
+
+    eq. (11)  mu_i = e_i / (|e_i| + 1)
+    eq. (12)  M_f,i = 0          if |mu_i| <= 0.01
+                      mu_i       if 0.01 < |mu_i| < 0.99
+                      sign(e_i)  if |mu_i| >= 0.99
+    eq. (13)  v_e = M_f * v_m    (element-wise)
+
+so |v_e,i| <= v_m,i whatever the error, and e_i v_e,i >= 0 (eq. 16's
+argument).  BSTT is the same cascade with :class:`RawError`, v_e = e.
+
+Both classes also give d v_e / d e (element-wise) so that the kinematic law
+can be differentiated analytically (DESIGN.md section 2: no finite
+differences of noisy signals).  The derivative of the dead-zone and
+saturation steps is taken as zero (their Dirac parts are not representable
+in a sampled controller).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from uuv_core.config import Section
+
+
+class FuzzyVelocity:
+    """Eq. (11)-(13): v_e = M_f(mu(e)) * v_m."""
+
+    name = "fuzzy"
+
+    def __init__(self, v_m: np.ndarray, dead_zone: float = 0.01, saturation: float = 0.99):
+        if not 0.0 <= dead_zone < saturation <= 1.0:
+            raise ValueError(f"fuzzy thresholds need 0 <= dead_zone < saturation <= 1, got {dead_zone}, {saturation}")
+        self.v_m = np.asarray(v_m, dtype=float)
+        if self.v_m.shape != (4,) or np.any(self.v_m <= 0) or not np.all(np.isfinite(self.v_m)):
+            raise ValueError(f"v_m must be 4 positive finite numbers, got {v_m!r}")
+        self.dead_zone = dead_zone
+        self.saturation = saturation
+
+    @classmethod
+    def from_config(cls, section: Section) -> "FuzzyVelocity":
+        dead = section.number("dead_zone", ge=0.0, lt=1.0)
+        sat = section.number("saturation", gt=dead, le=1.0)
+        return cls(section.vector("v_m", 4, gt=0.0), dead, sat)
+
+    @staticmethod
+    def membership(e: np.ndarray) -> np.ndarray:
+        """Eq. (11)."""
+        return e / (np.abs(e) + 1.0)
+
+    def inference(self, e: np.ndarray) -> np.ndarray:
+        """Eq. (12): the inference output M_f."""
+        mu = e / (np.abs(e) + 1.0)
+        magnitude = np.abs(mu)
+        return np.where(magnitude <= self.dead_zone, 0.0,
+                        np.where(magnitude >= self.saturation, np.sign(e), mu))
+
+    def shape(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(v_e, d v_e / d e) for the error vector e, eq. (13)."""
+        a = np.abs(e) + 1.0
+        mu = e / a
+        magnitude = np.abs(mu)
+        inside = (magnitude > self.dead_zone) & (magnitude < self.saturation)
+        M_f = np.where(inside, mu, np.where(magnitude >= self.saturation, np.sign(e), 0.0))
+        dM_f = np.where(inside, 1.0 / (a * a), 0.0)
+        return M_f * self.v_m, dM_f * self.v_m
+
+    def __call__(self, e: np.ndarray) -> np.ndarray:
+        return self.shape(e)[0]
+
+
+class RawError:
+    """Backstepping's error shaping (BSTT): v_e = e."""
+
+    name = "raw"
+    _ones = np.ones(4)
+
+    def shape(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return e, self._ones
+
+    def __call__(self, e: np.ndarray) -> np.ndarray:
+        return e

@@ -1,0 +1,91 @@
+"""Kinematic (outer-loop) control of the cascade, eq. (14).
+
+Given the pose error e = p_d - p (eq. 9-10, heading error wrapped) shaped
+into v_e (fuzzy for FBSTT, raw for BSTT), the commanded body velocity is
+
+    u_c = k (v_ex cos psi + v_ey sin psi) + u_d cos e_psi - v_d sin e_psi
+    v_c = k (-v_ex sin psi + v_ey cos psi) + u_d sin e_psi + v_d cos e_psi
+    w_c = w_d + k_z v_ez
+    r_c = r_d + k_psi v_epsi
+
+Two departures from the printed eq. (14), both required by its own proof
+(eq. 16):
+- the feed-forward term is the desired body velocity rotated by the heading
+  error, R(e_psi) [u_d, v_d]; row 2 therefore reads "+ v_d cos", not
+  "- v_d cos" as printed;
+- the rotation angle is the true heading error e_psi, not the shaped v_epsi:
+  eq. 16 cancels (cos psi_d u_d - sin psi_d v_d) against
+  u_d cos(psi + angle) - ..., which holds only for angle = psi_d - psi.
+  For BSTT the two readings coincide; on the paper's helix v_d = 0.
+With these, Gamma_0_dot = -k e_x v_ex - k e_y v_ey - k_z e_z v_ez -
+k_psi e_psi v_epsi <= 0 exactly (tests/test_control_laws.py checks it).
+
+The time derivative v_c_dot that the sliding-mode law needs is computed
+analytically from the error dynamics e_dot = p_d_dot - J(psi) v.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from uuv_core.config import Section
+from uuv_core.falcon import wrap_angle
+
+from .reference import Reference
+
+
+class KinematicController:
+    """Eq. (14) with gains k, k_z, k_psi and an error shaping (fuzzy or raw)."""
+
+    def __init__(self, k: float, k_z: float, k_psi: float, shaping):
+        for name, value in (("k", k), ("k_z", k_z), ("k_psi", k_psi)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"kinematic gain {name} must be positive and finite, got {value}")
+        self.k, self.k_z, self.k_psi = k, k_z, k_psi
+        self.shaping = shaping
+
+    @classmethod
+    def from_config(cls, section: Section, shaping) -> "KinematicController":
+        return cls(section.number("k", gt=0.0), section.number("k_z", gt=0.0),
+                   section.number("k_psi", gt=0.0), shaping)
+
+    @staticmethod
+    def pose_error(p: np.ndarray, p_d: np.ndarray) -> np.ndarray:
+        """Eq. (10): e = p_d - p with the heading error wrapped to [-pi, pi)."""
+        e = p_d - p
+        e[3] = wrap_angle(e[3])
+        return e
+
+    def command(self, p: np.ndarray, v: np.ndarray, ref: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(v_c, v_c_dot, e): commanded body velocity, its time derivative and the pose error."""
+        k = self.k
+        e = self.pose_error(p, ref.p)
+        v_e, dv_e = self.shaping.shape(e)
+        psi = p[3]
+        c, s = math.cos(psi), math.sin(psi)
+        ce, se = math.cos(e[3]), math.sin(e[3])
+        u_d, v_d = ref.v[0], ref.v[1]
+        ex, ey = k * v_e[0], k * v_e[1]
+        v_c = np.array([
+            c * ex + s * ey + u_d * ce - v_d * se,
+            -s * ex + c * ey + u_d * se + v_d * ce,
+            ref.v[2] + self.k_z * v_e[2],
+            ref.v[3] + self.k_psi * v_e[3],
+        ])
+        # e_dot = p_d_dot - J(psi) v (eq. 1); psi_dot = r.
+        e_dot = ref.p_dot - np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2], v[3]])
+        ve_dot = dv_e * e_dot
+        dex, dey = k * ve_dot[0], k * ve_dot[1]
+        r = v[3]
+        du_d, dv_d = ref.v_dot[0], ref.v_dot[1]
+        de_psi = e_dot[3]
+        v_c_dot = np.array([
+            c * dex + s * dey + r * (-s * ex + c * ey)
+            + du_d * ce - dv_d * se + de_psi * (-u_d * se - v_d * ce),
+            -s * dex + c * dey + r * (-c * ex - s * ey)
+            + du_d * se + dv_d * ce + de_psi * (u_d * ce - v_d * se),
+            ref.v_dot[2] + self.k_z * ve_dot[2],
+            ref.v_dot[3] + self.k_psi * ve_dot[3],
+        ])
+        return v_c, v_c_dot, e

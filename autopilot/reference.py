@@ -1,0 +1,69 @@
+"""The desired trajectory as plain data, and the paper's analytic helix.
+
+A :class:`Reference` is what guidance hands to a trajectory controller at one
+instant: the desired pose p_d = [x_d, y_d, z_d, psi_d] (NED, psi unwrapped),
+its time derivative, the desired *body* velocity v_d = [u_d, v_d, w_d, r_d]
+and its time derivative.  Any trajectory source (the analytic helix of the
+paper, a waypoint mission) is a :class:`Trajectory`: ``sample(t)`` for
+``0 <= t <= duration`` (clamped outside).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Desired motion at time ``t`` (seconds since mission start)."""
+
+    t: float
+    p: np.ndarray  #: desired pose [x, y, z, psi] (m, m, m, rad), NED
+    p_dot: np.ndarray  #: d/dt of ``p`` (world frame)
+    v: np.ndarray  #: desired body velocity [u, v, w, r]
+    v_dot: np.ndarray  #: d/dt of ``v``
+
+
+class Trajectory(Protocol):
+    duration: float
+
+    def sample(self, t: float) -> Reference: ...
+
+
+def body_velocity(psi: float, p_dot: np.ndarray) -> np.ndarray:
+    """Invert eq. (1): v = J(psi)^T p_dot (J is orthogonal)."""
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([c * p_dot[0] + s * p_dot[1], -s * p_dot[0] + c * p_dot[1], p_dot[2], p_dot[3]])
+
+
+@dataclass(frozen=True)
+class Helix:
+    """The paper's 3-D helix (section IV-A), generalised.
+
+    x_d = R sin(omega t) + x0, y_d = R - R cos(omega t) + y0, z_d = c t + z0,
+    psi_d = omega t + psi0 (rotated by psi0 about the start point).  The paper:
+    R = 10 m, omega = 0.1 rad/s, c = 0.5 m/s, start at the origin, giving
+    u_d = R omega = 1 m/s, v_d = 0, w_d = 0.5 m/s, r_d = 0.1 rad/s.
+    """
+
+    radius: float = 10.0
+    omega: float = 0.1
+    climb_rate: float = 0.5
+    duration: float = 100.0
+    start: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+    def sample(self, t: float) -> Reference:
+        t = min(max(t, 0.0), self.duration)
+        R, w, c = self.radius, self.omega, self.climb_rate
+        x0, y0, z0, psi0 = self.start
+        cs, sn = math.cos(psi0), math.sin(psi0)
+        # local helix before rotation by psi0
+        lx, ly = R * math.sin(w * t), R - R * math.cos(w * t)
+        ldx, ldy = R * w * math.cos(w * t), R * w * math.sin(w * t)
+        p = np.array([x0 + cs * lx - sn * ly, y0 + sn * lx + cs * ly, z0 + c * t, psi0 + w * t])
+        p_dot = np.array([cs * ldx - sn * ldy, sn * ldx + cs * ldy, c, w])
+        v = np.array([R * w, 0.0, c, w])
+        return Reference(t, p, p_dot, v, np.zeros(4))

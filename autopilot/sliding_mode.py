@@ -1,0 +1,160 @@
+"""Sliding-mode dynamic (inner-loop) control of the cascade, eq. (17)-(24).
+
+With the velocity error e_v = v_c - v (eq. 17) the sliding variable is
+
+    eq. (17)  s = e_v_dot + 2 lambda e_v + lambda^2 int(e_v) dt
+
+and the control law
+
+    eq. (21)  tau_hat = M_hat (v_c_dot - k_e e_v_dot / (2 lambda) + lambda/2 e_v)
+                        + C_hat(v) v + D_hat(v) v + g_hat
+    eq. (24)  tau = tau_hat + tau_est + K1 s + K2 |s|^r sign(s),
+              tau_est_dot = Gamma s
+
+**Sign of the switching term.**  Eq. (22) and (24) print
+tau_c = -K1 s - K2 |s|^r sign(s).  The paper's own proof needs the opposite:
+eq. (29) gives V_dot = s^T (M v_r_dot + C v_r + D v + g - tau) + ..., and
+eq. (30)-(33) conclude V_dot = -s^T (K1 s + K2 |s|^r sign(s)) + ..., which
+holds only for tau_c = +K1 s + K2 |s|^r sign(s) with e_v = v_c - v.  With the
+printed sign the switching term pushes v away from v_c
+(tests/test_control_laws.py shows the printed sign diverging).  This module
+implements the sign the proof needs.
+
+**The k of e_v_ddot ~ -k e_v_dot** (eq. 21) is not given.  On the sliding
+surface s = 0 the error obeys (d/dt + lambda)^2 int(e_v) = 0, a double pole
+at -lambda, whose slowest mode makes e_v_ddot / e_v_dot -> -lambda; hence
+k_e = lambda.  (k_e = 2 lambda would cancel M_hat v_c_dot entirely and feed
+the measured acceleration back with gain M_hat, which a model error on M can
+destabilise.)
+
+**e_v_dot and the implicit law.**  s contains e_v_dot = v_c_dot - v_dot, and
+v_dot is itself the response to tau: eq. (24) defines tau *implicitly*.
+Evaluating it with a measured or previous-step acceleration closes a loop of
+gain ~ (K1 + dK2|s|^r/ds) / M per step -- for yaw K1 / (I_z + N_rdot) ~ 6 --
+which limit-cycles at the sample rate (and a finite difference of noisy v
+explodes, DESIGN.md section 2).  Instead the law is solved exactly, per axis,
+with v_dot = a = M_hat^-1 (tau - C_hat v - D_hat v - g_hat), the acceleration
+that tau produces on the autopilot's model (the implicit discretisation of
+sliding-mode control, Acary & Brogliato 2010).  With c = k_e / (2 lambda) = 1/2
+and sigma = 2 lambda e_v + lambda^2 int(e_v), eq. (17), (21) and (24) reduce to
+
+    ((1 - c) m_j + K1) s_j + K2 |s_j|^r sign(s_j)
+        = (1 - c) m_j sigma_j - m_j lambda/2 e_v,j - tau_est,j
+
+a strictly increasing scalar equation with one root, then
+a = v_c_dot + sigma - s and tau = M_hat a + C_hat v + D_hat v + g_hat -- the
+paper's tau, with no derivative of a measured signal anywhere.
+
+**Anti-windup** (DESIGN.md section 2): conditional integration.  On a step
+whose demanded thrust saturates any thruster, an axis' integrators (int e_v
+and tau_est) are frozen when integrating would grow them further; they may
+always unwind.  FBSTT and BSTT share this class, so the comparison is fair.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from uuv_core.config import Section
+from uuv_core.falcon import Falcon
+
+
+@dataclass(frozen=True)
+class SlidingModeSettings:
+    lam: float  #: lambda of eq. (17), 1/s
+    K1: float  #: eq. (22), linear switching gain
+    K2: float  #: eq. (22), power-rate switching gain
+    r: float  #: exponent 0 < r < 1 of eq. (22)
+    Gamma: float  #: adaptation gain of tau_est_dot = Gamma s
+    tau_est_limit: float  #: |tau_est| bound as a fraction of tau_m (projection)
+
+    @classmethod
+    def from_config(cls, section: Section) -> "SlidingModeSettings":
+        return cls(
+            lam=section.number("lambda", gt=0.0),
+            K1=section.number("K1", ge=0.0),
+            K2=section.number("K2", ge=0.0),
+            r=section.number("r", gt=0.0, lt=1.0),
+            Gamma=section.number("Gamma", ge=0.0),
+            tau_est_limit=section.number("tau_est_limit", gt=0.0),
+        )
+
+
+@dataclass(frozen=True)
+class SlidingModeTerms:
+    """One step's intermediate values, kept for logging and for ``advance``."""
+
+    e_v: np.ndarray
+    e_v_dot: np.ndarray
+    s: np.ndarray
+    tau: np.ndarray
+
+
+class SlidingModeController:
+    """Eq. (17)-(24) on the autopilot's (estimated) model."""
+
+    #: Newton iterations for the scalar switching equation (converges to
+    #: machine precision in 5-7 from the starting point used)
+    newton_iterations = 8
+
+    def __init__(self, model: Falcon, settings: SlidingModeSettings, dt: float):
+        self.model = model
+        self.settings = settings
+        self.dt = dt
+        self._tau_est_max = settings.tau_est_limit * model.tau_m
+        # c = k_e / (2 lambda) with k_e = lambda (module docstring)
+        self._c = 0.5
+        self._alpha = (1.0 - self._c) * model.m + settings.K1
+        self.reset()
+
+    def reset(self) -> None:
+        self.int_e_v = np.zeros(4)
+        self.tau_est = np.zeros(4)
+
+    def _solve_switching(self, b: np.ndarray) -> np.ndarray:
+        """Root s of alpha s + K2 |s|^r sign(s) = b, element-wise.
+
+        With y = |s|^r the equation reads alpha y^(1/r) + K2 y = |b|: convex and
+        increasing in y with slope >= K2, so Newton from y = 0 converges
+        monotonically after its first step.
+        """
+        st = self.settings
+        alpha = self._alpha
+        magnitude = np.abs(b)
+        if st.K2 == 0.0:
+            return b / alpha
+        q = 1.0 / st.r
+        y = np.zeros(4)
+        for _ in range(self.newton_iterations):
+            y_q1 = y ** (q - 1.0)
+            y = y - (alpha * y_q1 * y + st.K2 * y - magnitude) / (alpha * q * y_q1 + st.K2)
+        return np.sign(b) * y ** q
+
+    def force(self, v: np.ndarray, v_c: np.ndarray, v_c_dot: np.ndarray) -> SlidingModeTerms:
+        """Eq. (17), (21), (24) solved for this step's demanded generalised force."""
+        lam = self.settings.lam
+        m = self.model
+        e_v = v_c - v
+        sigma = 2.0 * lam * e_v + lam * lam * self.int_e_v
+        b = (1.0 - self._c) * m.m * sigma - 0.5 * lam * m.m * e_v - self.tau_est
+        s = self._solve_switching(b)
+        a = v_c_dot + sigma - s  # the acceleration tau produces on the model
+        tau = m.m * a + m.coriolis_force(v) + m.damping_force(v) + m.g
+        return SlidingModeTerms(e_v, s - sigma, s, tau)
+
+    def advance(self, terms: SlidingModeTerms, saturated: bool) -> None:
+        """Integrate int(e_v) and tau_est over one period, with anti-windup."""
+        dt = self.dt
+        grow_int = terms.e_v * self.int_e_v > 0.0
+        grow_est = terms.s * self.tau_est > 0.0
+        if saturated:
+            self.int_e_v = np.where(grow_int, self.int_e_v, self.int_e_v + terms.e_v * dt)
+            tau_est = np.where(grow_est, self.tau_est, self.tau_est + self.settings.Gamma * terms.s * dt)
+        else:
+            self.int_e_v = self.int_e_v + terms.e_v * dt
+            tau_est = self.tau_est + self.settings.Gamma * terms.s * dt
+        # projection: the adaptive estimate of a model error never exceeds what
+        # the thrusters could deliver anyway
+        self.tau_est = np.clip(tau_est, -self._tau_est_max, self._tau_est_max)

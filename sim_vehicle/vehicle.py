@@ -1,0 +1,63 @@
+"""The simulated Falcon: true parameters, actuator saturation, RK4 physics.
+
+This is the only place where the thrusters' physical limit |T_bar_i| <= 1 is
+applied to the physics: whatever the controller demands, the vehicle gets the
+clipped thrust.  Non-finite demands are treated as zero thrust, so a faulty
+autopilot can never put NaN into the state.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uuv_core.config import Section
+from uuv_core.falcon import Falcon, FalconParameters
+
+
+@dataclass(frozen=True)
+class PhysicsSettings:
+    """Integration step of the physics.  RK4 at 10 ms resolves the fastest
+    open-loop time constant of the Falcon (yaw: (I_z + N_rdot) / N_r ~ 1.9 s;
+    surge ~ 3.7 s at rest) with a large margin, and divides the 20 ms control
+    period of the study exactly."""
+
+    dt: float
+
+    @classmethod
+    def from_config(cls, section: Section) -> "PhysicsSettings":
+        return cls(dt=section.number("dt", gt=0.0, le=0.1))
+
+
+class SimulatedFalcon:
+    """True state of the vehicle and its time stepping."""
+
+    def __init__(self, params: FalconParameters, p0: np.ndarray, v0: np.ndarray | None = None,
+                 physics_dt: float = 0.01):
+        self.model = Falcon(params)
+        self.p = np.asarray(p0, dtype=float).copy()
+        self.v = np.zeros(4) if v0 is None else np.asarray(v0, dtype=float).copy()
+        self.physics_dt = physics_dt
+        self.t = 0.0
+        self.T_bar_applied = np.zeros(5)
+        self.tau_applied = np.zeros(4)
+        self.v_dot = np.zeros(4)
+
+    @staticmethod
+    def saturate(T_bar_demand: np.ndarray) -> np.ndarray:
+        """The thrusters' physical limit: clip to [-1, 1]; non-finite -> 0."""
+        demand = np.asarray(T_bar_demand, dtype=float)
+        demand = np.where(np.isfinite(demand), demand, 0.0)
+        return np.clip(demand, -1.0, 1.0)
+
+    def step(self, T_bar_demand: np.ndarray, duration: float) -> None:
+        """Advance the physics by ``duration`` seconds with the demand held."""
+        self.T_bar_applied = self.saturate(T_bar_demand)
+        self.tau_applied = self.model.thrusters.forces(self.T_bar_applied)
+        n = max(1, int(round(duration / self.physics_dt)))
+        h = duration / n
+        v_before = self.v
+        for _ in range(n):
+            self.p, self.v = self.model.rk4_step(self.p, self.v, self.tau_applied, h)
+        self.v_dot = (self.v - v_before) / duration
+        self.t += duration

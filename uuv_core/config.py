@@ -1,0 +1,161 @@
+"""TOML configuration with validation.
+
+Every value the programs use comes from a TOML file under ``configs/``; this
+module loads such a file and gives typed, checked access to it.  A missing
+key, a value of the wrong type, a non-finite number or a value outside its
+allowed range is a :class:`ConfigError` whose message names the file and the
+dotted key, e.g. ``falcon.toml: vehicle.mass: must be > 0, got -60.0``.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+#: The repository's ``configs/`` folder (the package is installed editable).
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing or invalid; the message names it."""
+
+
+def resolve_config_path(name: str | Path, relative_to: Path | None = None) -> Path:
+    """Find a config file: as given, relative to ``relative_to``, or in ``configs/``."""
+    path = Path(name)
+    candidates = [path]
+    if not path.is_absolute():
+        if relative_to is not None:
+            candidates.append(relative_to / path)
+        candidates.append(CONFIG_DIR / path)
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(f"{name}: config file not found (looked in {', '.join(str(c) for c in candidates)})")
+
+
+class Section:
+    """A checked view of one TOML table.
+
+    ``source`` is the file name used in messages and ``prefix`` the dotted path
+    of this table inside it.
+    """
+
+    def __init__(self, data: dict[str, Any], source: str, prefix: str = "", path: Path | None = None):
+        self._data = data
+        self.source = source
+        self.prefix = prefix
+        self.path = path
+
+    # -- construction -----------------------------------------------------
+    @classmethod
+    def load(cls, name: str | Path, relative_to: Path | None = None) -> "Section":
+        path = resolve_config_path(name, relative_to)
+        try:
+            with open(path, "rb") as handle:
+                data = tomllib.load(handle)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{path.name}: not valid TOML: {exc}") from exc
+        return cls(data, path.name, "", path)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> "Section":
+        return cls(data, source, "")
+
+    # -- helpers ----------------------------------------------------------
+    def _key(self, key: str) -> str:
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def error(self, key: str, message: str) -> ConfigError:
+        return ConfigError(f"{self.source}: {self._key(key)}: {message}")
+
+    def _raw(self, key: str) -> Any:
+        if key not in self._data:
+            raise self.error(key, "missing")
+        return self._data[key]
+
+    def has(self, key: str) -> bool:
+        return key in self._data
+
+    def keys(self) -> Iterable[str]:
+        return self._data.keys()
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self._data)
+
+    # -- typed getters ----------------------------------------------------
+    def section(self, key: str) -> "Section":
+        value = self._raw(key)
+        if not isinstance(value, dict):
+            raise self.error(key, f"must be a table, got {type(value).__name__}")
+        return Section(value, self.source, self._key(key), self.path)
+
+    def number(self, key: str, *, gt: float | None = None, ge: float | None = None,
+               lt: float | None = None, le: float | None = None,
+               default: float | None = None) -> float:
+        if default is not None and key not in self._data:
+            return float(default)
+        value = self._raw(key)
+        return self._check_number(key, value, gt, ge, lt, le)
+
+    def _check_number(self, key: str, value: Any, gt, ge, lt, le) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(key, f"must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.error(key, f"must be finite, got {value}")
+        if gt is not None and not value > gt:
+            raise self.error(key, f"must be > {gt}, got {value}")
+        if ge is not None and not value >= ge:
+            raise self.error(key, f"must be >= {ge}, got {value}")
+        if lt is not None and not value < lt:
+            raise self.error(key, f"must be < {lt}, got {value}")
+        if le is not None and not value <= le:
+            raise self.error(key, f"must be <= {le}, got {value}")
+        return value
+
+    def vector(self, key: str, length: int, *, gt: float | None = None, ge: float | None = None,
+               lt: float | None = None, le: float | None = None) -> np.ndarray:
+        value = self._raw(key)
+        if not isinstance(value, list) or len(value) != length:
+            raise self.error(key, f"must be a list of {length} numbers, got {value!r}")
+        return np.array([self._check_number(f"{key}[{i}]", item, gt, ge, lt, le)
+                         for i, item in enumerate(value)])
+
+    def integer(self, key: str, *, ge: int | None = None, le: int | None = None,
+                default: int | None = None) -> int:
+        if default is not None and key not in self._data:
+            return int(default)
+        value = self._raw(key)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(key, f"must be an integer, got {value!r}")
+        if ge is not None and value < ge:
+            raise self.error(key, f"must be >= {ge}, got {value}")
+        if le is not None and value > le:
+            raise self.error(key, f"must be <= {le}, got {value}")
+        return value
+
+    def string(self, key: str, *, choices: Iterable[str] | None = None,
+               default: str | None = None) -> str:
+        if default is not None and key not in self._data:
+            value: Any = default
+        else:
+            value = self._raw(key)
+        if not isinstance(value, str):
+            raise self.error(key, f"must be a string, got {value!r}")
+        if choices is not None:
+            choices = tuple(choices)
+            if value not in choices:
+                raise self.error(key, f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def boolean(self, key: str, *, default: bool | None = None) -> bool:
+        if default is not None and key not in self._data:
+            return default
+        value = self._raw(key)
+        if not isinstance(value, bool):
+            raise self.error(key, f"must be true or false, got {value!r}")
+        return value

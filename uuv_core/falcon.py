@@ -1,0 +1,170 @@
+"""The Falcon UUV in four degrees of freedom (paper section II, eq. 1-8).
+
+State: pose p = [x, y, z, psi] in NED (z is depth, positive down; psi is yaw
+from north) and body velocity v = [u, v, w, r] (surge, sway, heave, yaw rate).
+Roll and pitch are fixed at zero by the vehicle's design (paper section II-A).
+
+    eq. (1)  p_dot = J(psi) v
+    eq. (2)  M v_dot + C(v) v + D(v) v + g = tau
+    eq. (5)  tau = B T,  eq. (8) T_bar = B_bar^+ tau_bar  (see thrusters.py)
+
+Matrices are named as in Fossen, *Handbook of Marine Craft Hydrodynamics and
+Motion Control* (2011): M = M_RB + M_A (eq. 6.3), C = C_RB + C_A (eq. 6.43,
+6.44), D = D_l + D_q(|v|) (eq. 6.61), g from eq. 4.6 with zero roll and pitch.
+The simulator builds a :class:`Falcon` from the true parameters; the
+autopilot builds one from its estimated parameters (optionally scaled by a
+model error) and uses the same equations for its controller and estimator.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .config import Section
+from .thrusters import ThrusterLayout
+
+
+@dataclass(frozen=True)
+class FalconParameters:
+    """Physical parameters; see configs/falcon.toml for every derivation."""
+
+    mass: float  # m, kg
+    I_z: float  # rigid-body yaw inertia, kg m^2
+    added_mass: np.ndarray  # [X_udot, Y_vdot, Z_wdot, N_rdot] as positive magnitudes
+    linear_damping: np.ndarray  # [X_u, Y_v, Z_w, N_r]
+    quadratic_damping: np.ndarray  # [X_uu, Y_vv, Z_ww, N_rr]
+    net_buoyancy: float  # B - W, N (positive: floats up)
+    thrusters: ThrusterLayout
+
+    @classmethod
+    def from_config(cls, config: Section) -> "FalconParameters":
+        vehicle = config.section("vehicle")
+        added = config.section("added_mass")
+        damping = config.section("damping")
+        return cls(
+            mass=vehicle.number("mass", gt=0.0),
+            I_z=vehicle.number("I_z", gt=0.0),
+            added_mass=np.array([added.number(k, ge=0.0) for k in ("X_udot", "Y_vdot", "Z_wdot", "N_rdot")]),
+            linear_damping=damping.vector("linear", 4, ge=0.0),
+            quadratic_damping=damping.vector("quadratic", 4, ge=0.0),
+            net_buoyancy=vehicle.number("net_buoyancy"),
+            thrusters=ThrusterLayout.from_config(config.section("thrusters")),
+        )
+
+    @classmethod
+    def load(cls, name: str = "falcon.toml") -> "FalconParameters":
+        return cls.from_config(Section.load(name))
+
+    def scaled(self, inertia: float = 1.0, damping: float = 1.0, buoyancy: float = 1.0) -> "FalconParameters":
+        """A copy with multiplicative model errors (for the autopilot's estimate)."""
+        return replace(
+            self,
+            mass=self.mass * inertia,
+            I_z=self.I_z * inertia,
+            added_mass=self.added_mass * inertia,
+            linear_damping=self.linear_damping * damping,
+            quadratic_damping=self.quadratic_damping * damping,
+            net_buoyancy=self.net_buoyancy * buoyancy,
+        )
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def J(psi: float) -> np.ndarray:
+    """Eq. (1): rotation of body velocity into NED, 4x4."""
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s, 0.0, 0.0],
+                     [s, c, 0.0, 0.0],
+                     [0.0, 0.0, 1.0, 0.0],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
+class Falcon:
+    """Equations of motion of the Falcon with a given parameter set."""
+
+    def __init__(self, params: FalconParameters):
+        self.params = params
+        p = params
+        #: diagonal of M = M_RB + M_A: [m + X_udot, m + Y_vdot, m + Z_wdot, I_z + N_rdot]
+        self.m = np.array([p.mass, p.mass, p.mass, p.I_z]) + p.added_mass
+        self.M = np.diag(self.m)
+        self.M_inv_diag = 1.0 / self.m
+        self.d_l = p.linear_damping.copy()
+        self.d_q = p.quadratic_damping.copy()
+        #: g of eq. (2): heave restoring force -(W - B) = B - W (Fossen eq. 4.6, phi = theta = 0)
+        self.g = np.array([0.0, 0.0, -p.net_buoyancy, 0.0])
+        self.thrusters = p.thrusters
+        self.B = p.thrusters.B
+        self.tau_m = p.thrusters.tau_m
+        self.B_bar = p.thrusters.B_bar
+        self.B_bar_pinv = p.thrusters.B_bar_pinv
+
+    # -- eq. (2) terms ----------------------------------------------------
+    def C(self, v: np.ndarray) -> np.ndarray:
+        """Coriolis and centripetal matrix C = C_RB + C_A (skew-symmetric), 4x4.
+
+        With M diagonal and the origin at the centre of gravity, the 4-DOF
+        restriction of Fossen's eq. 6.43/6.44 couples surge and sway through yaw:
+        row 1 gets -m22 v r, row 2 +m11 u r, and the yaw row the Munk moment
+        (m22 - m11) u v.
+        """
+        m11, m22 = self.m[0], self.m[1]
+        u, vv = v[0], v[1]
+        return np.array([[0.0, 0.0, 0.0, -m22 * vv],
+                         [0.0, 0.0, 0.0, m11 * u],
+                         [0.0, 0.0, 0.0, 0.0],
+                         [m22 * vv, -m11 * u, 0.0, 0.0]])
+
+    def D(self, v: np.ndarray) -> np.ndarray:
+        """Damping matrix D(v) = D_l + D_q |v| (diagonal), 4x4."""
+        return np.diag(self.d_l + self.d_q * np.abs(v))
+
+    def coriolis_force(self, v: np.ndarray) -> np.ndarray:
+        """C(v) v, evaluated without building the matrix (hot path)."""
+        m11, m22 = self.m[0], self.m[1]
+        u, vv, r = v[0], v[1], v[3]
+        return np.array([-m22 * vv * r, m11 * u * r, 0.0, (m22 - m11) * u * vv])
+
+    def damping_force(self, v: np.ndarray) -> np.ndarray:
+        """D(v) v (hot path)."""
+        return (self.d_l + self.d_q * np.abs(v)) * v
+
+    def acceleration(self, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """Eq. (2) solved for v_dot = M^-1 (tau - C(v) v - D(v) v - g)."""
+        return self.M_inv_diag * (tau - self.coriolis_force(v) - self.damping_force(v) - self.g)
+
+    def inverse_dynamics(self, v: np.ndarray, v_dot: np.ndarray) -> np.ndarray:
+        """Eq. (2) solved for tau."""
+        return self.m * v_dot + self.coriolis_force(v) + self.damping_force(v) + self.g
+
+    def derivatives(self, p: np.ndarray, v: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(p_dot, v_dot) from eq. (1) and (2)."""
+        c, s = math.cos(p[3]), math.sin(p[3])
+        p_dot = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2], v[3]])
+        return p_dot, self.acceleration(v, tau)
+
+    def rk4_step(self, p: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """One classical Runge-Kutta step of eq. (1)-(2) with tau held constant."""
+        k1p, k1v = self.derivatives(p, v, tau)
+        k2p, k2v = self.derivatives(p + 0.5 * dt * k1p, v + 0.5 * dt * k1v, tau)
+        k3p, k3v = self.derivatives(p + 0.5 * dt * k2p, v + 0.5 * dt * k2v, tau)
+        k4p, k4v = self.derivatives(p + dt * k3p, v + dt * k3v, tau)
+        p_next = p + dt / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p)
+        v_next = v + dt / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        return p_next, v_next
+
+    def kinetic_energy(self, v: np.ndarray) -> float:
+        """T = 1/2 v^T M v."""
+        return 0.5 * float(v @ (self.m * v))
+
+    def top_speed(self, axis: int) -> float:
+        """Steady speed on one axis with full thrust on it alone: d_l U + d_q U^2 = tau_m."""
+        a, b, c = self.d_q[axis], self.d_l[axis], -self.tau_m[axis]
+        if a == 0.0:
+            return -c / b
+        return (-b + math.sqrt(b * b - 4 * a * c)) / (2 * a)
