@@ -95,9 +95,9 @@ class SlidingModeTerms:
 class SlidingModeController:
     """Eq. (17)-(24) on the autopilot's (estimated) model."""
 
-    #: Newton iterations for the scalar switching equation (converges to
-    #: machine precision in 5-7 from the starting point used)
-    newton_iterations = 8
+    #: Newton iterations at most for the scalar switching equation; from the
+    #: starting point used it converges to machine precision in a handful
+    newton_iterations = 30
 
     def __init__(self, model: Falcon, settings: SlidingModeSettings, dt: float):
         self.model = model
@@ -117,8 +117,9 @@ class SlidingModeController:
         """Root s of alpha s + K2 |s|^r sign(s) = b, element-wise.
 
         With y = |s|^r the equation reads alpha y^(1/r) + K2 y = |b|: convex and
-        increasing in y with slope >= K2, so Newton from y = 0 converges
-        monotonically after its first step.
+        increasing in y with slope >= K2.  Each term alone bounds the root from
+        above, so Newton starts at the smaller bound, right of the root, and
+        converges monotonically from there.
         """
         st = self.settings
         alpha = self._alpha
@@ -126,10 +127,13 @@ class SlidingModeController:
         if st.K2 == 0.0:
             return b / alpha
         q = 1.0 / st.r
-        y = np.zeros(4)
+        y = np.minimum(magnitude / st.K2, (magnitude / alpha) ** st.r)
         for _ in range(self.newton_iterations):
             y_q1 = y ** (q - 1.0)
-            y = y - (alpha * y_q1 * y + st.K2 * y - magnitude) / (alpha * q * y_q1 + st.K2)
+            step = (alpha * y_q1 * y + st.K2 * y - magnitude) / (alpha * q * y_q1 + st.K2)
+            y = y - step
+            if np.all(np.abs(step) <= 1e-13 * (1.0 + y)):
+                break
         return np.sign(b) * y ** q
 
     def force(self, v: np.ndarray, v_c: np.ndarray, v_c_dot: np.ndarray) -> SlidingModeTerms:

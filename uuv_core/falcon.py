@@ -97,7 +97,7 @@ class Falcon:
         self.d_l = p.linear_damping.copy()
         self.d_q = p.quadratic_damping.copy()
         #: g of eq. (2): heave restoring force -(W - B) = B - W (Fossen eq. 4.6, phi = theta = 0)
-        self.g = np.array([0.0, 0.0, -p.net_buoyancy, 0.0])
+        self.g = np.array([0.0, 0.0, p.net_buoyancy, 0.0])
         self.thrusters = p.thrusters
         self.B = p.thrusters.B
         self.tau_m = p.thrusters.tau_m
