@@ -45,6 +45,19 @@ a strictly increasing scalar equation with one root, then
 a = v_c_dot + sigma - s and tau = M_hat a + C_hat v + D_hat v + g_hat -- the
 paper's tau, with no derivative of a measured signal anywhere.
 
+**The integral's initial value** (not given): at engagement (the first
+step after ``reset``, i.e. mission start) int(e_v) = -e_v / lambda, which
+makes b = 0 and so s(0) = 0: the system starts *on* the sliding surface, as
+in integral sliding-mode control (Utkin & Shi, 1996), with no reaching phase.
+On the surface the response to the start-up speed jump (the reference moves
+at full speed while the vehicle is at rest) is then e_v(t) = e_v(0)
+exp(-lambda t).  A zero initial integral gives instead the critically damped
+int(e_v) ~ t exp(-lambda t), whose e_v overshoots by e^-2 = 13.5 % of the
+jump after t = 2/lambda: the vehicle runs 13.5 % faster than commanded to win
+back the start-up lag, which on the Falcon's heave axis (0.5 m/s of a 0.61
+m/s top speed) takes the thruster to its limit.  The lag left over is the
+kinematic law's to remove.
+
 **Anti-windup** (DESIGN.md section 2): conditional integration.  On a step
 whose demanded thrust saturates any thruster, an axis' integrators (int e_v
 and tau_est) are frozen when integrating would grow them further; they may
@@ -112,6 +125,7 @@ class SlidingModeController:
     def reset(self) -> None:
         self.int_e_v = np.zeros(4)
         self.tau_est = np.zeros(4)
+        self._engaged = False
 
     def _solve_switching(self, b: np.ndarray) -> np.ndarray:
         """Root s of alpha s + K2 |s|^r sign(s) = b, element-wise.
@@ -141,6 +155,10 @@ class SlidingModeController:
         lam = self.settings.lam
         m = self.model
         e_v = v_c - v
+        if not self._engaged:
+            # integral sliding mode: start on the surface (module docstring)
+            self._engaged = True
+            self.int_e_v = -e_v / lam
         sigma = 2.0 * lam * e_v + lam * lam * self.int_e_v
         b = (1.0 - self._c) * m.m * sigma - 0.5 * lam * m.m * e_v - self.tau_est
         s = self._solve_switching(b)

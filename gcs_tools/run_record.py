@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uuv_core.falcon import wrap_angle
 
 AXES_POSE = ("x", "y", "z", "psi")
 AXES_VEL = ("u", "v", "w", "r")
@@ -25,7 +24,7 @@ class RunRecord:
     p_true: np.ndarray  #: (N, 4) true pose at t
     p_desired: np.ndarray  #: (N, 4) desired pose at the same instant
     p_estimate: np.ndarray  #: (N, 4) the estimator's pose the controller used
-    p_measured: np.ndarray | None  #: (N, 4) latest raw position/heading measurements (NaN where none yet)
+    p_measured: np.ndarray | None  #: (N, 4) raw pose measurements taken at t (NaN where none arrived)
     v_c: np.ndarray  #: (N, 4) commanded body velocity (Table I)
     v_true: np.ndarray  #: (N, 4) true body velocity
     T_demand: np.ndarray  #: (N, 5) demanded normalised thrust (Tables II/III)
@@ -76,15 +75,20 @@ def summarize(record: RunRecord, last_window_s: float = 50.0) -> dict:
 
 
 def estimation_errors(record: RunRecord, warmup_s: float = 5.0) -> dict:
-    """RMS of the estimate's and of the raw measurements' errors against truth."""
+    """RMS errors against truth of the estimate and of the raw measurements,
+    each over the instants at which a fresh measurement arrived (so neither
+    is charged for the staleness of a 10 Hz fix)."""
     keep = record.t >= warmup_s
     truth = record.p_true[keep]
+    measured = record.p_measured[keep]
+    estimate = record.p_estimate[keep]
     result = {}
-    for label, data in (("estimate", record.p_estimate[keep]), ("measurement", record.p_measured[keep])):
+    fresh_position = np.all(np.isfinite(measured[:, :3]), axis=1)
+    fresh_heading = np.isfinite(measured[:, 3])
+    for label, data in (("estimate", estimate), ("measurement", measured)):
         err = data - truth
-        err[:, 3] = np.array([wrap_angle(a) if np.isfinite(a) else np.nan for a in err[:, 3]])
-        ok = np.all(np.isfinite(err), axis=1)
-        err = err[ok]
-        result[f"{label}_rms_position_m"] = float(np.sqrt(np.mean(np.sum(err[:, :3] ** 2, axis=1))))
-        result[f"{label}_rms_heading_rad"] = float(np.sqrt(np.mean(err[:, 3] ** 2)))
+        position = err[fresh_position, :3]
+        heading = (err[fresh_heading, 3] + math.pi) % (2 * math.pi) - math.pi
+        result[f"{label}_rms_position_m"] = float(np.sqrt(np.mean(np.sum(position ** 2, axis=1))))
+        result[f"{label}_rms_heading_rad"] = float(np.sqrt(np.mean(heading ** 2)))
     return result

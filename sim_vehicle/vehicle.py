@@ -13,6 +13,7 @@ import numpy as np
 
 from uuv_core.config import Section
 from uuv_core.falcon import Falcon, FalconParameters
+from uuv_core.thrusters import saturate
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,9 @@ class SimulatedFalcon:
 
     def __init__(self, params: FalconParameters, p0: np.ndarray, v0: np.ndarray | None = None,
                  physics_dt: float = 0.01):
+        p0 = np.asarray(p0, dtype=float)
+        if p0.shape != (4,) or not np.all(np.isfinite(p0)):
+            raise ValueError(f"initial pose must be 4 finite numbers, got {p0!r}")
         self.model = Falcon(params)
         self.p = np.asarray(p0, dtype=float).copy()
         self.v = np.zeros(4) if v0 is None else np.asarray(v0, dtype=float).copy()
@@ -43,16 +47,9 @@ class SimulatedFalcon:
         self.tau_applied = np.zeros(4)
         self.v_dot = np.zeros(4)
 
-    @staticmethod
-    def saturate(T_bar_demand: np.ndarray) -> np.ndarray:
-        """The thrusters' physical limit: clip to [-1, 1]; non-finite -> 0."""
-        demand = np.asarray(T_bar_demand, dtype=float)
-        demand = np.where(np.isfinite(demand), demand, 0.0)
-        return np.clip(demand, -1.0, 1.0)
-
     def step(self, T_bar_demand: np.ndarray, duration: float) -> None:
         """Advance the physics by ``duration`` seconds with the demand held."""
-        self.T_bar_applied = self.saturate(T_bar_demand)
+        self.T_bar_applied = saturate(T_bar_demand)
         self.tau_applied = self.model.thrusters.forces(self.T_bar_applied)
         n = max(1, int(round(duration / self.physics_dt)))
         h = duration / n

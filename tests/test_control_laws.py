@@ -114,7 +114,7 @@ def _shift(ref, t):
 
 
 # -- eq. (17)-(24) --------------------------------------------------------
-SMC = SlidingModeSettings(lam=0.3, K1=50.0, K2=50.0, r=0.5, Gamma=1.0, tau_est_limit=0.2)
+SMC = SlidingModeSettings(lam=0.8, K1=50.0, K2=50.0, r=0.5, Gamma=1.0, tau_est_limit=0.2)
 
 
 @given(st.floats(-1e5, 1e5, allow_nan=False), st.floats(0.1, 0.95))
@@ -180,13 +180,30 @@ def test_velocity_tracking_under_model_error(falcon, params):
 
 def test_anti_windup_freezes_growth_only(falcon):
     smc = SlidingModeController(falcon, SMC, 0.02)
+    smc.force(np.zeros(4), np.zeros(4), np.zeros(4))  # engage
     smc.int_e_v = np.array([1.0, -1.0, 0.0, 0.0])
     smc.tau_est = np.array([1.0, 0.0, 0.0, 0.0])
     terms = smc.force(np.zeros(4), np.array([1.0, 1.0, 1.0, 0.0]), np.zeros(4))
     smc.advance(terms, saturated=True)
     assert smc.int_e_v[0] == 1.0  # would grow: frozen
     assert smc.int_e_v[1] > -1.0  # unwinds
-    assert smc.int_e_v[2] == 0.0 + terms.e_v[2] * 0.02 or smc.int_e_v[2] == 0.0
+    assert smc.int_e_v[2] == pytest.approx(terms.e_v[2] * 0.02)  # zero integral may grow
+
+
+def test_engagement_starts_on_the_sliding_surface(falcon):
+    """Integral sliding mode: the first step after reset has s = 0, and the
+    velocity error then decays as exp(-lambda t) without overshoot."""
+    smc = SlidingModeController(falcon, SMC, 0.02)
+    v_c = np.array([1.0, 0.3, 0.5, 0.1])
+    terms = smc.force(np.zeros(4), v_c, np.zeros(4))
+    np.testing.assert_allclose(terms.s, 0.0, atol=1e-12)
+    np.testing.assert_allclose(smc.int_e_v, -v_c / SMC.lam)
+    err = _velocity_loop(falcon, falcon, v_c, seconds=10.0)
+    t = 0.02 * np.arange(1, len(err) + 1)
+    expected = np.abs(v_c)[None, :] * np.exp(-SMC.lam * t)[:, None]
+    np.testing.assert_allclose(err, expected, rtol=0.05, atol=2e-3)
+    smc.reset()
+    assert smc.force(np.zeros(4), v_c, np.zeros(4)).s == pytest.approx(np.zeros(4))
 
 
 def test_allocation_inverts_the_thruster_map(params):

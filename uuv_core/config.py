@@ -159,3 +159,14 @@ class Section:
         if not isinstance(value, bool):
             raise self.error(key, f"must be true or false, got {value!r}")
         return value
+
+    def strings(self, key: str, *, choices: Iterable[str] | None = None) -> list[str]:
+        value = self._raw(key)
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+            raise self.error(key, f"must be a non-empty list of strings, got {value!r}")
+        if choices is not None:
+            choices = tuple(choices)
+            for item in value:
+                if item not in choices:
+                    raise self.error(key, f"items must be among {', '.join(choices)}, got {item!r}")
+        return list(value)

@@ -120,3 +120,14 @@ class ThrusterLayout:
     def forces(self, T_bar: np.ndarray) -> np.ndarray:
         """Generalised force tau (N, N m) produced by normalised thrusts T_bar."""
         return self.tau_m * (self.B_bar @ T_bar)
+
+
+def saturate(T_bar: np.ndarray) -> np.ndarray:
+    """The thrusters' physical limit |T_bar_i| <= 1, with non-finite -> 0.
+
+    Applied by the simulator to whatever it is sent (it trusts no autopilot)
+    and by the autopilot as the last line before its actuator output, so no
+    non-finite or out-of-range value ever reaches a thruster.
+    """
+    demand = np.asarray(T_bar, dtype=float)
+    return np.clip(np.where(np.isfinite(demand), demand, 0.0), -1.0, 1.0)

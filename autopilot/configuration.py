@@ -1,0 +1,92 @@
+"""Build the autopilot's pipeline from configs/autopilot.toml.
+
+One place turns the validated configuration into the estimated model, the
+estimator and whichever trajectory controller is selected, so the in-process
+study and the MAVLink program run the very same objects.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from uuv_core.config import Section
+from uuv_core.falcon import Falcon, FalconParameters
+
+from .cascade import CascadeController
+from .estimator import EstimatorSettings, FalconEKF
+from .fuzzy_velocity import FuzzyVelocity, RawError
+from .kinematic_control import KinematicController
+from .mpc import ModelPredictiveController, MPCSettings
+from .sliding_mode import SlidingModeController, SlidingModeSettings
+from .thrust_allocation import ThrustAllocator
+from .trajectory_controller import TrajectoryController
+
+CONTROLLERS = ("fbstt", "bstt", "mpc")
+
+
+@dataclass
+class AutopilotConfig:
+    section: Section
+    true_params: FalconParameters  #: the parameter file as read
+    params: FalconParameters  #: the autopilot's estimate (with model errors applied)
+    controller: str
+    dt: float
+    estimator: EstimatorSettings
+    mpc: MPCSettings
+    sliding_mode: SlidingModeSettings
+
+    @classmethod
+    def load(cls, name: str | Path = "autopilot.toml") -> "AutopilotConfig":
+        return cls.from_section(Section.load(name))
+
+    @classmethod
+    def from_section(cls, section: Section) -> "AutopilotConfig":
+        base = section.path.parent if section.path else None
+        model = section.section("model")
+        true_params = FalconParameters.from_config(Section.load(model.string("file"), base))
+        params = true_params.scaled(
+            inertia=model.number("inertia_scale", gt=0.0),
+            damping=model.number("damping_scale", ge=0.0),
+            buoyancy=model.number("buoyancy_scale"),
+        )
+        control = section.section("control")
+        # validate every controller's section now, whichever is selected
+        cfg = cls(
+            section=section,
+            true_params=true_params,
+            params=params,
+            controller=control.string("controller", choices=CONTROLLERS),
+            dt=control.number("dt", gt=0.0, le=0.5),
+            estimator=EstimatorSettings.from_config(section.section("estimator")),
+            mpc=MPCSettings.from_config(section.section("mpc")),
+            sliding_mode=SlidingModeSettings.from_config(section.section("sliding_mode")),
+        )
+        cfg._kinematic(RawError())
+        FuzzyVelocity.from_config(section.section("fuzzy"))
+        return cfg
+
+    def model(self) -> Falcon:
+        """The autopilot's (estimated) model of the vehicle."""
+        return Falcon(self.params)
+
+    def _kinematic(self, shaping) -> KinematicController:
+        return KinematicController.from_config(self.section.section("kinematic"), shaping)
+
+    def build_controller(self, name: str | None = None, model: Falcon | None = None) -> TrajectoryController:
+        """The selected (or named) controller, fresh, on the estimated model."""
+        name = self.controller if name is None else name
+        if name not in CONTROLLERS:
+            raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
+        model = self.model() if model is None else model
+        if name == "mpc":
+            return ModelPredictiveController(model, self.mpc, self.dt)
+        shaping = FuzzyVelocity.from_config(self.section.section("fuzzy")) if name == "fbstt" else RawError()
+        return CascadeController(
+            name,
+            self._kinematic(shaping),
+            SlidingModeController(model, self.sliding_mode, self.dt),
+            ThrustAllocator(model.thrusters),
+        )
+
+    def build_estimator(self, model: Falcon | None = None) -> FalconEKF:
+        return FalconEKF(self.estimator, self.model() if model is None else model)

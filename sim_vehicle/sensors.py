@@ -1,0 +1,412 @@
+"""The simulator's noisy underwater sensors (they see the truth).
+
+Each sensor samples the true state at its own rate and adds noise from its own
+model, both configured in ``configs/sensors.toml`` (every value justified
+there).  The sensors and what they measure (NED world frame, FRD body frame,
+4 DOF: roll = pitch = 0):
+
+============  ===========================  =====================================
+kind          value                        real instrument
+============  ===========================  =====================================
+position      [x, y] (m, NED)              acoustic fix (USBL / LBL)
+depth         [z] (m, positive down)       pressure sensor; see :meth:`DepthSensor.pressure_pa`
+heading       [psi] (rad, in [-pi, pi))    compass / AHRS heading
+velocity      [u, v, w] (m/s, body)        DVL bottom-track velocity
+yaw_rate      [r] (rad/s, body)            gyro z axis
+accel         [f_x, f_y, f_z] (m/s^2)      accelerometer, body specific force
+============  ===========================  =====================================
+
+Accelerometer.  An accelerometer measures the specific force f = a - g
+(inertial acceleration of the sensor minus gravity) in body axes.  With the
+sensor at the body origin and roll = pitch = 0, the body angular velocity is
+omega = [0, 0, r], the inertial acceleration in body axes is
+a = v_dot + omega x v = [u_dot - v r, v_dot + u r, w_dot] and gravity in body
+axes is [0, 0, +g] (NED: down), so::
+
+    f = [u_dot - v r,  v_dot + u r,  w_dot - g]
+
+At rest this reads [0, 0, -g], the convention of PX4's HIL_SENSOR
+(zacc = -9.81 m/s^2 for a level vehicle at rest).
+
+Pressure.  The depth sensor's noise is applied in depth; the matching
+absolute pressure for MAVLink's HIL_SENSOR.abs_pressure (hPa) is the
+hydrostatic p = p_atm + rho g z of the *measured* depth, so depth and pressure
+always agree (:func:`depth_to_pressure`, :func:`pressure_to_depth`).  Readings
+above the surface (z < 0, only ever from noise) are not clamped.
+
+Timing.  Sensor ``i`` with rate f fires at the nominal times k / f,
+k = 0, 1, 2, ...: :meth:`SensorSuite.sample` called at time t returns every
+sensor whose next nominal time is <= t (within a tolerance of 1 us, or 0.1 %
+of the period if that is smaller, so that float time accumulated as
+``t += 0.02`` never loses or doubles a sample).  The nominal times are
+computed from the integer k, so no error accumulates.  A sensor fires at most
+once per call: if calls are sparser than its rate it fires once and skips the
+missed times (a sensor can never report more often than it is asked).  The
+measurement is stamped with the call time t, at which the truth is given.
+
+Determinism: all noise is drawn from the one ``numpy.random.Generator`` given
+to :meth:`SensorSuite.from_config`, in a fixed order (the order of the table
+above), and only for the sensors that fire, so a seeded generator reproduces
+a run exactly.  ``noise=False`` gives the exact truth (the paper's noise-free
+scenario); the measurements' ``variance`` is then zero.
+"""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from uuv_core.config import Section
+from uuv_core.falcon import wrap_angle
+
+#: The measurement kinds, in the order in which a suite samples them.
+KINDS: tuple[str, ...] = ("position", "depth", "heading", "velocity", "yaw_rate", "accel")
+
+
+# -- measurements -----------------------------------------------------------
+@dataclass(frozen=True)
+class Measurement:
+    """One sensor reading.
+
+    ``variance`` is the sensor's nominal noise variance per component (the
+    variance of the noise actually added; zeros with ``noise=False``).  It is
+    informative only: the autopilot's estimator uses its own R.
+    """
+
+    kind: str
+    t: float
+    value: np.ndarray
+    variance: np.ndarray
+
+
+# -- noise models -------------------------------------------------------------
+class NoiseModel(ABC):
+    """Additive, zero-mean, independent noise per component."""
+
+    name: ClassVar[str]
+
+    @abstractmethod
+    def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
+        """Draw noise of the given shape."""
+
+    @property
+    @abstractmethod
+    def variance(self) -> float:
+        """Variance of one component."""
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self.variance)
+
+
+@dataclass(frozen=True)
+class NoNoise(NoiseModel):
+    name: ClassVar[str] = "none"
+
+    def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
+        return np.zeros(shape)
+
+    @property
+    def variance(self) -> float:
+        return 0.0
+
+
+@dataclass(frozen=True)
+class UniformNoise(NoiseModel):
+    """U[-half_width, +half_width] (the paper's rand[-0.1, 0.1]); variance h^2 / 3."""
+
+    half_width: float
+    name: ClassVar[str] = "uniform"
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.half_width) and self.half_width >= 0.0):
+            raise ValueError(f"half_width must be finite and >= 0, got {self.half_width}")
+
+    def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
+        return rng.uniform(-self.half_width, self.half_width, shape)
+
+    @property
+    def variance(self) -> float:
+        return self.half_width ** 2 / 3.0
+
+
+@dataclass(frozen=True)
+class GaussianNoise(NoiseModel):
+    """N(0, sigma^2)."""
+
+    sigma: float
+    name: ClassVar[str] = "gaussian"
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.sigma) and self.sigma >= 0.0):
+            raise ValueError(f"sigma must be finite and >= 0, got {self.sigma}")
+
+    def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
+        return rng.normal(0.0, self.sigma, shape)
+
+    @property
+    def variance(self) -> float:
+        return self.sigma ** 2
+
+
+def noise_from_config(section: Section) -> NoiseModel:
+    """``noise = "uniform"`` + ``half_width``, ``"gaussian"`` + ``sigma``, or ``"none"``."""
+    kind = section.string("noise", choices=("uniform", "gaussian", "none"))
+    if kind == "uniform":
+        return UniformNoise(section.number("half_width", ge=0.0))
+    if kind == "gaussian":
+        return GaussianNoise(section.number("sigma", ge=0.0))
+    return NoNoise()
+
+
+# -- depth <-> pressure -------------------------------------------------------
+def depth_to_pressure(depth: float, water_density: float, gravity: float,
+                      atmospheric_pressure: float) -> float:
+    """Hydrostatic absolute pressure (Pa) at ``depth`` (m, positive down)."""
+    return atmospheric_pressure + water_density * gravity * depth
+
+
+def pressure_to_depth(pressure: float, water_density: float, gravity: float,
+                      atmospheric_pressure: float) -> float:
+    """Inverse of :func:`depth_to_pressure`."""
+    return (pressure - atmospheric_pressure) / (water_density * gravity)
+
+
+# -- sensors ------------------------------------------------------------------
+class Sensor(ABC):
+    """A sensor with a rate and a noise model; subclasses say what it measures."""
+
+    kind: ClassVar[str]
+    size: ClassVar[int]
+
+    def __init__(self, rate_hz: float, noise: NoiseModel):
+        if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+            raise ValueError(f"{self.kind}: rate_hz must be > 0, got {rate_hz}")
+        self.rate_hz = float(rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.noise = noise
+        self._tolerance = min(1e-6, 1e-3 * self.period)
+        variance = np.full(self.size, noise.variance)
+        variance.setflags(write=False)
+        self._variance = variance
+        self._next_index = 0
+
+    @property
+    def variance(self) -> np.ndarray:
+        return self._variance
+
+    def reset(self) -> None:
+        """Start again at t = 0 (the next sample is due at t = 0)."""
+        self._next_index = 0
+
+    @property
+    def next_time(self) -> float:
+        return self._next_index * self.period
+
+    def due(self, t: float) -> bool:
+        return t + self._tolerance >= self._next_index * self.period
+
+    def _advance(self, t: float) -> None:
+        self._next_index = max(self._next_index + 1, math.floor((t + self._tolerance) * self.rate_hz) + 1)
+
+    @abstractmethod
+    def truth(self, p: np.ndarray, v: np.ndarray, v_dot: np.ndarray) -> np.ndarray:
+        """The exact quantity this sensor measures."""
+
+    def finish(self, value: np.ndarray) -> np.ndarray:
+        """Post-processing of the noisy value (e.g. angle wrapping)."""
+        return value
+
+    def measure(self, t: float, p: np.ndarray, v: np.ndarray, v_dot: np.ndarray,
+                rng: np.random.Generator, noise: bool) -> Measurement:
+        value = np.array(self.truth(p, v, v_dot), dtype=float)
+        if noise:
+            value = value + self.noise.sample(rng, self.size)
+            variance = self._variance
+        else:
+            variance = np.zeros(self.size)
+            variance.setflags(write=False)
+        value = self.finish(value)
+        value.setflags(write=False)
+        return Measurement(self.kind, float(t), value, variance)
+
+
+class PositionSensor(Sensor):
+    """Acoustic position fix (USBL / LBL): [x, y] NED."""
+
+    kind = "position"
+    size = 2
+
+    def truth(self, p, v, v_dot):
+        return p[0:2]
+
+
+class DepthSensor(Sensor):
+    """Pressure-derived depth [z]; also gives the matching absolute pressure."""
+
+    kind = "depth"
+    size = 1
+
+    def __init__(self, rate_hz: float, noise: NoiseModel, water_density: float = 1025.0,
+                 gravity: float = 9.81, atmospheric_pressure: float = 101325.0):
+        super().__init__(rate_hz, noise)
+        self.water_density = float(water_density)
+        self.gravity = float(gravity)
+        self.atmospheric_pressure = float(atmospheric_pressure)
+
+    def truth(self, p, v, v_dot):
+        return p[2:3]
+
+    def pressure_pa(self, depth: float) -> float:
+        """Absolute pressure (Pa) at ``depth`` (m): p_atm + rho g z."""
+        return depth_to_pressure(depth, self.water_density, self.gravity, self.atmospheric_pressure)
+
+    def pressure_hpa(self, depth: float) -> float:
+        """Absolute pressure (hPa, MAVLink HIL_SENSOR.abs_pressure) at ``depth`` (m)."""
+        return self.pressure_pa(depth) / 100.0
+
+    def depth_from_pressure_pa(self, pressure: float) -> float:
+        return pressure_to_depth(pressure, self.water_density, self.gravity, self.atmospheric_pressure)
+
+
+class HeadingSensor(Sensor):
+    """Compass heading [psi], wrapped to [-pi, pi) after the noise is added."""
+
+    kind = "heading"
+    size = 1
+
+    def truth(self, p, v, v_dot):
+        return p[3:4]
+
+    def finish(self, value):
+        return np.array([wrap_angle(float(value[0]))])
+
+
+class VelocitySensor(Sensor):
+    """DVL bottom-track body velocity [u, v, w]."""
+
+    kind = "velocity"
+    size = 3
+
+    def truth(self, p, v, v_dot):
+        return v[0:3]
+
+
+class YawRateSensor(Sensor):
+    """Gyro z axis [r]."""
+
+    kind = "yaw_rate"
+    size = 1
+
+    def truth(self, p, v, v_dot):
+        return v[3:4]
+
+
+class Accelerometer(Sensor):
+    """Body specific force [u_dot - v r, v_dot + u r, w_dot - g] (module docstring)."""
+
+    kind = "accel"
+    size = 3
+
+    def __init__(self, rate_hz: float, noise: NoiseModel, gravity: float = 9.81):
+        super().__init__(rate_hz, noise)
+        self.gravity = float(gravity)
+
+    def truth(self, p, v, v_dot):
+        u, vv, r = v[0], v[1], v[3]
+        return np.array([v_dot[0] - vv * r, v_dot[1] + u * r, v_dot[2] - self.gravity])
+
+
+_SENSOR_CLASSES: dict[str, type[Sensor]] = {
+    "position": PositionSensor,
+    "depth": DepthSensor,
+    "heading": HeadingSensor,
+    "velocity": VelocitySensor,
+    "yaw_rate": YawRateSensor,
+    "accel": Accelerometer,
+}
+
+
+def sensor_from_config(kind: str, section: Section) -> Sensor:
+    rate = section.number("rate_hz", gt=0.0, le=10000.0)
+    noise = noise_from_config(section)
+    if kind == "depth":
+        return DepthSensor(rate, noise,
+                           water_density=section.number("water_density", gt=0.0),
+                           gravity=section.number("gravity", gt=0.0),
+                           atmospheric_pressure=section.number("atmospheric_pressure", ge=0.0))
+    if kind == "accel":
+        return Accelerometer(rate, noise, gravity=section.number("gravity", gt=0.0))
+    return _SENSOR_CLASSES[kind](rate, noise)
+
+
+# -- the suite ----------------------------------------------------------------
+class SensorSuite:
+    """All of the vehicle's sensors; :meth:`sample` returns those due at t."""
+
+    def __init__(self, sensors: list[Sensor], rng: np.random.Generator, noise: bool = True):
+        kinds = [s.kind for s in sensors]
+        if len(set(kinds)) != len(kinds):
+            raise ValueError(f"duplicate sensor kinds: {kinds}")
+        order = {k: i for i, k in enumerate(KINDS)}
+        self.sensors: dict[str, Sensor] = {s.kind: s for s in sorted(sensors, key=lambda s: order[s.kind])}
+        self.rng = rng
+        self.noise = bool(noise)
+        self._zeros4 = np.zeros(4)
+
+    @classmethod
+    def from_config(cls, section: Section, rng: np.random.Generator, noise: bool = True) -> "SensorSuite":
+        """Build from the ``[sensors]`` table of configs/sensors.toml (a
+        ``[sensors.<kind>]`` sub-table per sensor; ``enabled = false`` drops
+        one).  The loaded file's root is accepted too."""
+        if not section.has("position") and section.has("sensors"):
+            section = section.section("sensors")
+        unknown = [k for k in section.keys() if k not in KINDS]
+        if unknown:
+            raise section.error(unknown[0], f"unknown sensor; expected one of {', '.join(KINDS)}")
+        sensors = []
+        for kind in KINDS:
+            if not section.has(kind):
+                continue
+            sub = section.section(kind)
+            if not sub.boolean("enabled", default=True):
+                continue
+            sensors.append(sensor_from_config(kind, sub))
+        return cls(sensors, rng, noise)
+
+    @classmethod
+    def load(cls, rng: np.random.Generator, noise: bool = True, name: str = "sensors.toml") -> "SensorSuite":
+        return cls.from_config(Section.load(name).section("sensors"), rng, noise)
+
+    def reset(self) -> None:
+        """Restart every sensor's schedule at t = 0 (the rng is not reset)."""
+        for sensor in self.sensors.values():
+            sensor.reset()
+
+    @property
+    def rates(self) -> dict[str, float]:
+        return {kind: s.rate_hz for kind, s in self.sensors.items()}
+
+    @property
+    def depth_sensor(self) -> DepthSensor | None:
+        sensor = self.sensors.get("depth")
+        return sensor if isinstance(sensor, DepthSensor) else None
+
+    def sample(self, t: float, p_true: np.ndarray, v_true: np.ndarray,
+               v_dot_true: np.ndarray | None = None) -> list[Measurement]:
+        """The measurements due at time ``t`` from the true pose ``p_true`` =
+        [x, y, z, psi], body velocity ``v_true`` = [u, v, w, r] and its time
+        derivative ``v_dot_true`` (zeros if omitted; only the accelerometer
+        uses it)."""
+        p = np.asarray(p_true, dtype=float)
+        v = np.asarray(v_true, dtype=float)
+        v_dot = self._zeros4 if v_dot_true is None else np.asarray(v_dot_true, dtype=float)
+        out = []
+        for sensor in self.sensors.values():
+            if sensor.due(t):
+                out.append(sensor.measure(t, p, v, v_dot, self.rng, self.noise))
+                sensor._advance(t)
+        return out

@@ -1,0 +1,436 @@
+"""Acceptance tests of the autopilot's EKF (autopilot/estimator.py).
+
+The end-to-end scenarios drive the EKF with the simulator's sensors
+(sim_vehicle/sensors.py); the test may compose the two, the autopilot code
+does not (checked below).
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from filterpy.common import Q_continuous_white_noise
+
+from autopilot.estimator import (EstimatorSettings, FalconEKF, _ProcessNoise, dynamics_jacobian,
+                                 transition)
+from autopilot.reference import Helix
+from sim_vehicle.sensors import SensorSuite
+from sim_vehicle.vehicle import SimulatedFalcon
+from uuv_core.config import ConfigError, Section
+from uuv_core.falcon import Falcon, FalconParameters, wrap_angle
+
+DT = 0.02  # the 50 Hz control step
+
+
+@pytest.fixture(scope="module")
+def settings() -> EstimatorSettings:
+    return EstimatorSettings.from_config(Section.load("estimator_example.toml").section("estimator"))
+
+
+@pytest.fixture(scope="module")
+def model() -> Falcon:
+    return Falcon(FalconParameters.load())
+
+
+def rms(a) -> float:
+    return float(np.sqrt(np.mean(np.square(a))))
+
+
+def sensors(seed: int, only: tuple[str, ...] | None = None) -> SensorSuite:
+    section = Section.load("sensors.toml").section("sensors")
+    if only is not None:
+        section = Section.from_dict({k: v for k, v in section.to_dict().items() if k in only})
+    return SensorSuite.from_config(section, np.random.default_rng(seed))
+
+
+def converged_filter(settings, p=(0.0, 0.0, 5.0, 0.0), v=(0.0, 0.0, 0.0, 0.0), steps=250) -> FalconEKF:
+    """A filter fed 5 s of noise-free measurements of a vehicle at rest at p."""
+    ekf = FalconEKF(settings)
+    p, v = np.array(p), np.array(v)
+    for _ in range(steps):
+        ekf.predict(DT)
+        ekf.update_position(p[0:2])
+        ekf.update_depth(p[2])
+        ekf.update_heading(wrap_angle(p[3]))
+        ekf.update_velocity(v[0:3])
+        ekf.update_yaw_rate(v[3])
+    return ekf
+
+
+# -- settings -------------------------------------------------------------------
+def test_settings_from_example(settings):
+    assert settings.prediction == "kinematic"
+    assert settings.initial_std.shape == (8,)
+    assert settings.gate_probability == 0.999
+    root = EstimatorSettings.from_config(Section.load("estimator_example.toml"))
+    for name in settings.__dataclass_fields__:
+        assert np.array_equal(getattr(root, name), getattr(settings, name)), name
+
+
+def test_settings_validation():
+    data = Section.load("estimator_example.toml").section("estimator").to_dict()
+    with pytest.raises(ConfigError, match="estimator.prediction"):
+        EstimatorSettings.from_config(Section.from_dict({"estimator": {**data, "prediction": "magic"}}))
+    with pytest.raises(ConfigError, match="std_heading"):
+        EstimatorSettings.from_config(Section.from_dict({"estimator": {**data, "std_heading": 0.0}}))
+    with pytest.raises(ConfigError, match="gate_probability"):
+        EstimatorSettings.from_config(Section.from_dict({"estimator": {**data, "gate_probability": 1.0}}))
+
+
+def test_dynamic_needs_a_model(settings):
+    with pytest.raises(ValueError):
+        FalconEKF(replace(settings, prediction="dynamic"))
+
+
+def test_autopilot_side_does_not_import_the_simulator():
+    code = "import sys, autopilot.estimator; print('sim_vehicle' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+# -- process model -------------------------------------------------------------
+def numerical_jacobian(f, x, eps=1e-6):
+    J = np.zeros((x.size, x.size))
+    for i in range(x.size):
+        d = np.zeros_like(x)
+        d[i] = eps
+        J[:, i] = (f(x + d) - f(x - d)) / (2 * eps)
+    return J
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_F_matches_finite_differences(seed, model):
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([rng.uniform(-20, 20, 3), rng.uniform(-4, 4, 1),
+                        rng.uniform(0.2, 1.5, 3) * rng.choice([-1, 1], 3), rng.uniform(0.1, 1.0, 1)])
+    tau = rng.uniform(-200, 200, 4)
+    for dt in (0.02, 0.3):
+        _, F = transition(x, dt)
+        assert np.allclose(F, numerical_jacobian(lambda s: transition(s, dt)[0], x), atol=1e-8)
+        _, Fd = transition(x, dt, model, tau)
+        assert np.allclose(Fd, numerical_jacobian(lambda s: transition(s, dt, model, tau)[0], x), atol=1e-7)
+
+
+def test_dynamics_jacobian_matches_finite_differences(model):
+    v = np.array([0.8, -0.3, 0.4, 0.2])
+    tau = np.array([100.0, -20.0, 60.0, 5.0])
+    num = numerical_jacobian(lambda s: model.acceleration(s, tau), v)
+    assert np.allclose(dynamics_jacobian(model, v), num, atol=1e-8)
+
+
+def test_transition_is_accurate_on_a_constant_turn():
+    # constant u, r: the exact path is a circle of radius u / r
+    u, r, dt = 1.0, 0.1, 0.02
+    x = np.array([0.0, 0.0, 0.0, 0.0, u, 0.0, 0.5, r])
+    for _ in range(5000):
+        x, _ = transition(x, dt)
+    t = 100.0
+    exact = [u / r * math.sin(r * t), u / r * (1 - math.cos(r * t)), 0.5 * t, r * t]
+    assert np.allclose(x[0:4], exact, atol=1e-4)
+
+
+def test_process_noise_structure(settings):
+    q = settings.acceleration_psd
+    Qn = _ProcessNoise(q)
+    unit = Q_continuous_white_noise(2, dt=DT, spectral_density=1.0, block_size=4, order_by_dim=False)
+    Q0 = Qn(DT, 0.0)
+    qq = np.tile(q, 2)
+    assert np.allclose(Q0, unit * np.sqrt(np.outer(qq, qq)))
+    assert Q0[4, 4] == pytest.approx(q[0] * DT) and Q0[0, 0] == pytest.approx(q[0] * DT ** 3 / 3)
+    Q = Qn(DT, 1.1)
+    c, s = math.cos(1.1), math.sin(1.1)
+    T = np.eye(8)
+    T[0:2, 0:2] = [[c, -s], [s, c]]
+    assert np.allclose(Q, T @ Q0 @ T.T) and np.allclose(Q, Q.T)
+    assert np.all(np.linalg.eigvalsh(Q) > -1e-15)
+
+
+def test_predict_edge_cases(settings, model):
+    ekf = FalconEKF(settings, p0=np.array([1.0, 2.0, 3.0, 0.5]), v0=np.array([1.0, 0.0, 0.0, 0.1]))
+    x, P = ekf.x, ekf.P
+    ekf.predict(0.0)
+    assert np.array_equal(ekf.x, x) and np.array_equal(ekf.P, P)
+    with pytest.raises(ValueError):
+        ekf.predict(-0.01)
+    with pytest.raises(ValueError):
+        ekf.predict(float("nan"))
+    # dynamic mode without a usable tau predicts kinematically
+    dyn = FalconEKF(replace(settings, prediction="dynamic"), model, p0=x[0:4], v0=x[4:8])
+    ekf.predict(DT)
+    dyn.predict(DT, None)
+    assert np.allclose(dyn.x, ekf.x) and np.allclose(dyn.P, ekf.P)
+    dyn.predict(DT, np.array([np.nan, 0, 0, 0]))
+    assert np.all(np.isfinite(dyn.x))
+
+
+# -- updates, wrapping, gating --------------------------------------------------
+def test_heading_residual_is_wrapped(settings):
+    psi = math.pi - 0.02
+    ekf = converged_filter(settings, p=(0.0, 0.0, 5.0, psi))
+    assert ekf.p[3] == pytest.approx(psi, abs=1e-3)
+    # the true heading moves to pi + 0.01; the compass reports -pi + 0.01
+    for _ in range(50):
+        ekf.predict(DT)
+        assert ekf.update_heading(-math.pi + 0.01)
+        assert abs(ekf.p[3] - math.pi) < 0.1  # continuous: never jumped by 2 pi
+    assert ekf.p[3] == pytest.approx(math.pi + 0.01, abs=2e-3)
+    assert ekf.heading == pytest.approx(-math.pi + 0.01, abs=2e-3)  # wrapped view
+    assert ekf.counters["heading"]["gated"] == 0
+
+
+def test_gating_rejects_a_50_m_jump(settings):
+    ekf = converged_filter(settings, p=(10.0, -3.0, 5.0, 0.4))
+    x, P = ekf.x, ekf.P
+    assert not ekf.update_position(np.array([60.0, -3.0]))
+    assert np.array_equal(ekf.x, x) and np.array_equal(ekf.P, P)  # untouched
+    c = ekf.counters["position"]
+    assert c["gated"] == 1 and c["resets"] == 0 and c["last_nis"] > 1e4
+    # a good fix afterwards is accepted again
+    assert ekf.update_position(np.array([10.01, -3.0]))
+    assert ekf.counters["position"]["accepted"] == 251 and ekf.counters["position"]["gated"] == 1
+    # the same for a depth and a DVL outlier
+    assert not ekf.update_depth(55.0)
+    assert not ekf.update_velocity(np.array([5.0, 0.0, 0.0]))
+    assert ekf.counters["depth"]["gated"] == 1 and ekf.counters["velocity"]["gated"] == 1
+
+
+def test_persistent_offset_resets_after_configured_rejections(settings):
+    assert settings.reset_after_rejections == 10
+    ekf = converged_filter(settings, p=(10.0, -3.0, 5.0, 0.4))
+    for i in range(10):
+        ekf.predict(DT)
+        ekf.update_position(np.array([60.0, -3.0]))
+    c = ekf.counters["position"]
+    assert c["gated"] == 10 and c["resets"] == 1
+    assert ekf.p[0] == pytest.approx(60.0) and ekf.position_std[0] == pytest.approx(settings.std_position)
+
+
+def test_first_measurement_is_not_gated(settings):
+    ekf = FalconEKF(settings)  # prior at the origin; the vehicle is 1 km away
+    assert ekf.update_position(np.array([1000.0, -500.0]))
+    assert ekf.p[0:2] == pytest.approx([1000.0, -500.0], abs=1e-9)
+    assert ekf.position_std[0:2] == pytest.approx([settings.std_position] * 2)
+    c = ekf.counters["position"]
+    assert c["accepted"] == 1 and c["gated"] == 0 and c["resets"] == 0
+    # a plausible first fix is an ordinary Kalman update with the prior
+    ekf2 = FalconEKF(settings)
+    assert ekf2.update_depth(3.0)
+    w = settings.initial_std[2] ** 2 / (settings.initial_std[2] ** 2 + settings.std_depth ** 2)
+    assert ekf2.p[2] == pytest.approx(3.0 * w)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_nonfinite_measurements_rejected(settings, bad):
+    ekf = converged_filter(settings)
+    x, P = ekf.x, ekf.P
+    assert not ekf.update_position(np.array([bad, 0.0]))
+    assert not ekf.update_depth(bad)
+    assert not ekf.update_heading(bad)
+    assert not ekf.update_velocity(np.array([0.0, bad, 0.0]))
+    assert not ekf.update_yaw_rate(bad)
+    assert np.array_equal(ekf.x, x) and np.array_equal(ekf.P, P)
+    assert all(ekf.counters[k]["nonfinite"] == 1 for k in ("position", "depth", "heading", "velocity", "yaw_rate"))
+    assert all(ekf.counters[k]["gated"] == 0 for k in ekf.counters)
+
+
+def test_wrong_measurement_size_is_an_error(settings):
+    with pytest.raises(ValueError):
+        FalconEKF(settings).update_position(np.zeros(3))
+
+
+def test_handle_dispatches_by_kind(settings):
+    class M:  # duck-typed: the autopilot need not import sim_vehicle
+        def __init__(self, kind, value):
+            self.kind, self.t, self.value = kind, 1.5, np.atleast_1d(np.asarray(value, dtype=float))
+
+    ekf = FalconEKF(settings)
+    assert ekf.handle(M("position", [1.0, 2.0]))
+    assert ekf.handle(M("depth", 3.0))
+    assert ekf.handle(M("heading", 0.3))
+    assert ekf.handle(M("velocity", [0.1, 0.0, 0.0]))
+    assert ekf.handle(M("yaw_rate", 0.01))
+    assert not ekf.handle(M("accel", [0.0, 0.0, -9.81]))
+    assert ekf.ignored == {"accel": 1}
+    assert all(ekf.counters[k]["accepted"] == 1 and ekf.counters[k]["last_t"] == 1.5 for k in ekf.counters)
+    assert ekf.p == pytest.approx([1.0, 2.0, 3.0, 0.3], abs=1e-3)
+
+
+def test_reset(settings):
+    ekf = converged_filter(settings)
+    ekf.reset(np.array([1.0, 2.0, 3.0, 4.0]), np.array([0.5, 0.0, 0.0, 0.0]))
+    assert np.array_equal(ekf.p, [1.0, 2.0, 3.0, 4.0]) and np.array_equal(ekf.v, [0.5, 0, 0, 0])
+    assert np.allclose(np.sqrt(np.diag(ekf.P)), settings.initial_std)
+    assert all(c["accepted"] == 0 for c in ekf.counters.values())
+    assert not ekf.converged
+    p = ekf.p
+    p[0] = 99.0  # p is a copy
+    assert ekf.p[0] == 1.0
+
+
+# -- convergence ------------------------------------------------------------------
+def test_converged_only_after_measurements(settings):
+    ekf = FalconEKF(settings)
+    assert not ekf.converged
+    for _ in range(100):
+        ekf.predict(DT)
+    assert not ekf.converged  # predictions alone never converge
+    s = sensors(seed=5)
+    h = Helix()
+    t_conv = None
+    for k in range(250):
+        t = k * DT
+        if k:
+            ekf.predict(DT)
+        ref = h.sample(t)
+        for m in s.sample(t, ref.p, ref.v):
+            ekf.handle(m)
+        if ekf.converged and t_conv is None:
+            t_conv = t
+    print(f"\nconverged after {t_conv:.2f} s of measurements")
+    assert t_conv is not None and t_conv <= 1.0, t_conv
+    assert ekf.converged
+    assert np.max(ekf.position_std) < settings.converged_position_std
+    assert ekf.heading_std < settings.converged_heading_std
+
+
+def test_paper_sensor_preset(model):
+    section = Section.load("estimator_example.toml").section("estimator_paper_sensors")
+    paper = EstimatorSettings.from_config(section)
+    assert paper.prediction == "dynamic" and paper.converged_sensors == ("position", "depth", "heading")
+    r = fly_helix(paper, model, only=("position", "depth", "heading"))
+    print(f"\nhelix, paper's sensors, paper preset (dynamic): EKF {r['ekf_pos']:.4f} m / "
+          f"{r['ekf_heading']:.4f} rad / {r['ekf_vel']:.4f} (raw {r['raw_pos']:.4f} / {r['raw_heading']:.4f})")
+    assert r["ekf_pos"] < 0.5 * r["raw_pos"]
+    assert r["ekf_heading"] < 0.5 * r["raw_heading"]
+    assert r["ekf_vel"] < 0.25
+    assert all(c["gated"] <= 5 for c in r["counters"].values())
+    with pytest.raises(ConfigError, match="converged_sensors"):
+        EstimatorSettings.from_config(Section.from_dict({**section.to_dict(), "converged_sensors": ["sonar"]}))
+
+
+def test_converged_needs_velocity(settings):
+    ekf = FalconEKF(settings)
+    for _ in range(200):
+        ekf.predict(DT)
+        ekf.update_position(np.zeros(2))
+        ekf.update_depth(0.0)
+        ekf.update_heading(0.0)
+    assert np.max(ekf.position_std) < settings.converged_position_std
+    assert not ekf.converged
+    ekf.update_velocity(np.zeros(3))
+    assert ekf.converged
+
+
+# -- end to end: the EKF beats the raw sensors ------------------------------------
+def fly_helix(settings, model=None, seed=0, only=None, duration=100.0):
+    """Truth = the paper's helix exactly; sensors with the paper's noise."""
+    s = sensors(seed, only)
+    ekf = FalconEKF(settings, model)
+    h = Helix(duration=duration)
+    tau = None if model is None else model.inverse_dynamics(h.sample(0.0).v, np.zeros(4))
+    est_p, est_h, est_v, raw_p, raw_h = [], [], [], [], []
+    last = {}
+    for k in range(int(round(duration / DT)) + 1):
+        t = k * DT
+        if k:
+            ekf.predict(DT, tau)
+        ref = h.sample(t)
+        fresh = s.sample(t, ref.p, ref.v, ref.v_dot)
+        for m in fresh:
+            ekf.handle(m)
+            last[m.kind] = m
+        if t < 5.0:
+            continue
+        est_p.append(np.linalg.norm(ekf.p[0:3] - ref.p[0:3]))
+        est_h.append(wrap_angle(ekf.p[3] - ref.p[3]))
+        est_v.append(np.linalg.norm(ekf.v - ref.v))
+        if any(m.kind == "position" for m in fresh):  # a fresh 3-D fix
+            raw_p.append(np.linalg.norm(np.r_[last["position"].value, last["depth"].value] - ref.p[0:3]))
+        raw_h.append(wrap_angle(last["heading"].value[0] - ref.p[3]))
+    return {"ekf_pos": rms(est_p), "raw_pos": rms(raw_p), "ekf_heading": rms(est_h),
+            "raw_heading": rms(raw_h), "ekf_vel": rms(est_v), "counters": ekf.counters}
+
+
+@pytest.fixture(scope="module")
+def helix_kinematic(settings):
+    return fly_helix(settings)
+
+
+def test_ekf_beats_raw_sensors_on_the_helix(helix_kinematic):
+    r = helix_kinematic
+    print(f"\nhelix, kinematic: raw 3-D position RMS {r['raw_pos']:.4f} m, EKF {r['ekf_pos']:.4f} m; "
+          f"raw heading RMS {r['raw_heading']:.4f} rad, EKF {r['ekf_heading']:.4f} rad; "
+          f"EKF velocity RMS (4-D) {r['ekf_vel']:.4f}")
+    # raw: uniform +-0.1 on x, y, z -> sqrt(3 x 0.1^2 / 3) = 0.100 m; +-0.1 rad -> 0.0577 rad
+    assert r["raw_pos"] == pytest.approx(0.100, rel=0.05)
+    assert r["raw_heading"] == pytest.approx(0.0577, rel=0.05)
+    assert r["ekf_pos"] < 0.35 * r["raw_pos"]
+    assert r["ekf_heading"] < 0.2 * r["raw_heading"]
+    assert r["ekf_vel"] < 0.03
+    assert all(c["gated"] <= 5 and c["resets"] == 0 for c in r["counters"].values())
+
+
+def test_ekf_beats_raw_with_the_papers_sensors_only(settings):
+    # the paper measures only x, y, z, psi: no DVL, no gyro
+    r = fly_helix(settings, only=("position", "depth", "heading"))
+    print(f"\nhelix, paper's sensors only: raw {r['raw_pos']:.4f} m / {r['raw_heading']:.4f} rad, "
+          f"EKF {r['ekf_pos']:.4f} m / {r['ekf_heading']:.4f} rad, velocity RMS {r['ekf_vel']:.4f}")
+    # with the full-suite settings (q_r sized for a 50 Hz gyro) the heading
+    # gains less than with the gyro; it still beats the compass clearly
+    assert r["ekf_pos"] < 0.7 * r["raw_pos"]
+    assert r["ekf_heading"] < 0.7 * r["raw_heading"]
+
+
+def test_dynamic_prediction_with_true_tau_on_the_helix(settings, model, helix_kinematic):
+    r = fly_helix(replace(settings, prediction="dynamic"), model)
+    k = helix_kinematic
+    print(f"\nhelix, dynamic: EKF {r['ekf_pos']:.4f} m / {r['ekf_heading']:.4f} rad / {r['ekf_vel']:.4f} "
+          f"(kinematic {k['ekf_pos']:.4f} / {k['ekf_heading']:.4f} / {k['ekf_vel']:.4f})")
+    assert r["ekf_pos"] <= k["ekf_pos"]
+    assert r["ekf_heading"] <= k["ekf_heading"]
+    assert r["ekf_vel"] <= k["ekf_vel"] * 1.05
+
+
+def fly_thrust_square_wave(settings, model, duration=40.0, seed=0):
+    """A SimulatedFalcon under a hard, partly full-thrust square-wave demand."""
+    sim = SimulatedFalcon(FalconParameters.load(), np.array([0.0, -10.0, 0.0, 0.0]))
+    s = sensors(seed)
+    ekf = FalconEKF(settings, model, p0=sim.p, v0=sim.v)
+    ep, eh, ev = [], [], []
+    for k in range(int(round(duration / DT))):
+        t = k * DT
+        for m in s.sample(t, sim.p, sim.v, sim.v_dot):
+            ekf.handle(m)
+        if t >= 5.0:
+            ep.append(np.linalg.norm(ekf.p[0:3] - sim.p[0:3]))
+            eh.append(wrap_angle(ekf.p[3] - sim.p[3]))
+            ev.append(np.linalg.norm(ekf.v - sim.v))
+        demand = np.array([0.8 * math.sin(0.5 * t), 0.8 * math.sin(0.5 * t + 1), 0.6 * math.sin(0.3 * t + 2),
+                           0.7 * math.sin(0.7 * t), 0.9 * math.sin(0.4 * t)])
+        if int(t / 4) % 2:
+            demand = np.sign(demand)  # full-thrust steps
+        sim.step(demand, DT)
+        ekf.predict(DT, sim.tau_applied)
+    return {"ekf_pos": rms(ep), "ekf_heading": rms(eh), "ekf_vel": rms(ev), "counters": ekf.counters}
+
+
+def test_full_thrust_manoeuvres_kinematic_vs_dynamic(settings, model):
+    kin = fly_thrust_square_wave(settings, None)
+    dyn = fly_thrust_square_wave(replace(settings, prediction="dynamic"), model)
+    print(f"\nsquare-wave thrust: kinematic {kin['ekf_pos']:.4f} m / {kin['ekf_heading']:.4f} rad / "
+          f"{kin['ekf_vel']:.4f}; dynamic (true tau) {dyn['ekf_pos']:.4f} / {dyn['ekf_heading']:.4f} / "
+          f"{dyn['ekf_vel']:.4f}")
+    for r in (kin, dyn):
+        assert r["ekf_pos"] < 0.35 * 0.100
+        assert all(c["gated"] <= 5 and c["resets"] == 0 for c in r["counters"].values()), r["counters"]
+    assert dyn["ekf_pos"] <= kin["ekf_pos"]
+    assert dyn["ekf_vel"] <= kin["ekf_vel"]
+    # and with a 20 % model error the dynamic filter still holds together
+    wrong = Falcon(FalconParameters.load().scaled(inertia=1.2, damping=0.8))
+    bad = fly_thrust_square_wave(replace(settings, prediction="dynamic"), wrong)
+    assert bad["ekf_pos"] < 0.35 * 0.100
+    assert all(c["resets"] == 0 for c in bad["counters"].values())
