@@ -19,6 +19,8 @@ in a sampled controller).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from uuv_core.config import Section
@@ -37,6 +39,7 @@ class FuzzyVelocity:
             raise ValueError(f"v_m must be 4 positive finite numbers, got {v_m!r}")
         self.dead_zone = dead_zone
         self.saturation = saturation
+        self._v_m = self.v_m.tolist()
 
     @classmethod
     def from_config(cls, section: Section) -> "FuzzyVelocity":
@@ -51,33 +54,41 @@ class FuzzyVelocity:
 
     def inference(self, e: np.ndarray) -> np.ndarray:
         """Eq. (12): the inference output M_f."""
-        mu = e / (np.abs(e) + 1.0)
-        magnitude = np.abs(mu)
-        return np.where(magnitude <= self.dead_zone, 0.0,
-                        np.where(magnitude >= self.saturation, np.sign(e), mu))
+        return np.asarray(self.shape(e)[0]) / self.v_m
 
-    def shape(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(v_e, d v_e / d e) for the error vector e, eq. (13)."""
-        a = np.abs(e) + 1.0
-        mu = e / a
-        magnitude = np.abs(mu)
-        inside = (magnitude > self.dead_zone) & (magnitude < self.saturation)
-        M_f = np.where(inside, mu, np.where(magnitude >= self.saturation, np.sign(e), 0.0))
-        dM_f = np.where(inside, 1.0 / (a * a), 0.0)
-        return M_f * self.v_m, dM_f * self.v_m
+    def shape(self, e) -> tuple[list[float], list[float]]:
+        """(v_e, d v_e / d e) of eq. (13) for the error vector e, as plain lists.
+
+        Written on Python floats: on 4-vectors that is several times faster
+        than numpy's per-call overhead, and this runs every control step.
+        """
+        dead, sat = self.dead_zone, self.saturation
+        v_e = [0.0, 0.0, 0.0, 0.0]
+        dv_e = [0.0, 0.0, 0.0, 0.0]
+        for i, (e_i, vm_i) in enumerate(zip(e, self._v_m)):
+            a = abs(e_i) + 1.0
+            mu = e_i / a  # eq. (11)
+            magnitude = abs(mu)
+            if magnitude <= dead:  # eq. (12), first rule
+                continue
+            if magnitude >= sat:  # third rule: M_f = sign(e)
+                v_e[i] = math.copysign(vm_i, e_i)
+            else:  # second rule: M_f = mu
+                v_e[i] = mu * vm_i
+                dv_e[i] = vm_i / (a * a)
+        return v_e, dv_e
 
     def __call__(self, e: np.ndarray) -> np.ndarray:
-        return self.shape(e)[0]
+        return np.asarray(self.shape(e)[0])
 
 
 class RawError:
     """Backstepping's error shaping (BSTT): v_e = e."""
 
     name = "raw"
-    _ones = np.ones(4)
 
-    def shape(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return e, self._ones
+    def shape(self, e) -> tuple[list[float], list[float]]:
+        return list(e), [1.0, 1.0, 1.0, 1.0]
 
     def __call__(self, e: np.ndarray) -> np.ndarray:
-        return e
+        return np.asarray(e, dtype=float)

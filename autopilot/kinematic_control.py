@@ -58,34 +58,39 @@ class KinematicController:
         return e
 
     def command(self, p: np.ndarray, v: np.ndarray, ref: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(v_c, v_c_dot, e): commanded body velocity, its time derivative and the pose error."""
-        k = self.k
-        e = self.pose_error(p, ref.p)
-        v_e, dv_e = self.shaping.shape(e)
-        psi = p[3]
+        """(v_c, v_c_dot, e): commanded body velocity, its time derivative and the pose error.
+
+        Evaluated on Python floats (4-vectors: numpy's per-call overhead would
+        dominate); the formulas are those of the module docstring.
+        """
+        k, k_z, k_psi = self.k, self.k_z, self.k_psi
+        x, y, z, psi = p.tolist()
+        u, vv, w, r = v.tolist()
+        xd, yd, zd, psid = ref.p.tolist()
+        dxd, dyd, dzd, dpsid = ref.p_dot.tolist()
+        u_d, v_d, w_d, r_d = ref.v.tolist()
+        du_d, dv_d, dw_d, dr_d = ref.v_dot.tolist()
+        e = [xd - x, yd - y, zd - z, wrap_angle(psid - psi)]  # eq. (10)
+        v_e, dv_e = self.shaping.shape(e)  # eq. (11)-(13), or raw e for BSTT
         c, s = math.cos(psi), math.sin(psi)
         ce, se = math.cos(e[3]), math.sin(e[3])
-        u_d, v_d = ref.v[0], ref.v[1]
         ex, ey = k * v_e[0], k * v_e[1]
         v_c = np.array([
             c * ex + s * ey + u_d * ce - v_d * se,
             -s * ex + c * ey + u_d * se + v_d * ce,
-            ref.v[2] + self.k_z * v_e[2],
-            ref.v[3] + self.k_psi * v_e[3],
+            w_d + k_z * v_e[2],
+            r_d + k_psi * v_e[3],
         ])
         # e_dot = p_d_dot - J(psi) v (eq. 1); psi_dot = r.
-        e_dot = ref.p_dot - np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2], v[3]])
-        ve_dot = dv_e * e_dot
-        dex, dey = k * ve_dot[0], k * ve_dot[1]
-        r = v[3]
-        du_d, dv_d = ref.v_dot[0], ref.v_dot[1]
+        e_dot = (dxd - (c * u - s * vv), dyd - (s * u + c * vv), dzd - w, dpsid - r)
+        dex, dey = k * dv_e[0] * e_dot[0], k * dv_e[1] * e_dot[1]
         de_psi = e_dot[3]
         v_c_dot = np.array([
             c * dex + s * dey + r * (-s * ex + c * ey)
             + du_d * ce - dv_d * se + de_psi * (-u_d * se - v_d * ce),
             -s * dex + c * dey + r * (-c * ex - s * ey)
             + du_d * se + dv_d * ce + de_psi * (u_d * ce - v_d * se),
-            ref.v_dot[2] + self.k_z * ve_dot[2],
-            ref.v_dot[3] + self.k_psi * ve_dot[3],
+            dw_d + k_z * dv_e[2] * e_dot[2],
+            dr_d + k_psi * dv_e[3] * de_psi,
         ])
-        return v_c, v_c_dot, e
+        return v_c, v_c_dot, np.array(e)

@@ -140,6 +140,10 @@ class SlidingModeController:
         magnitude = np.abs(b)
         if st.K2 == 0.0:
             return b / alpha
+        if st.r == 0.5:
+            # alpha y^2 + K2 y = |b|: the root in its cancellation-free form
+            y = 2.0 * magnitude / (st.K2 + np.sqrt(st.K2 * st.K2 + 4.0 * alpha * magnitude))
+            return np.sign(b) * y * y
         q = 1.0 / st.r
         y = np.minimum(magnitude / st.K2, (magnitude / alpha) ** st.r)
         for _ in range(self.newton_iterations):
@@ -163,7 +167,7 @@ class SlidingModeController:
         b = (1.0 - self._c) * m.m * sigma - 0.5 * lam * m.m * e_v - self.tau_est
         s = self._solve_switching(b)
         a = v_c_dot + sigma - s  # the acceleration tau produces on the model
-        tau = m.m * a + m.coriolis_force(v) + m.damping_force(v) + m.g
+        tau = m.inverse_dynamics(v, a)
         return SlidingModeTerms(e_v, s - sigma, s, tau)
 
     def advance(self, terms: SlidingModeTerms, saturated: bool) -> None:

@@ -127,10 +127,10 @@ def tracking_figure(records: list[RunRecord], title: str, path: Path) -> Path:
         for j, axis in enumerate(AXES_VEL):
             vel_axes.plot(rec.t, rec.v_c[:, j], color=COLOURS.get(rec.controller), lw=0.8,
                           ls=("-", "--", ":", "-.")[j], label=f"{LABELS.get(rec.controller)} {axis}_c")
-    finite = np.concatenate([rec.v_c for rec in records])
-    spread = max(3.0, float(np.percentile(np.abs(finite), 99)))
-    vel_axes.set_ylim(-spread, spread)
-    vel_axes.set_title("(c) control velocities")
+    # symmetric-log scale: FBSTT's fractions of a m/s and BSTT's tens of m/s
+    # on one panel, linear within +-1
+    vel_axes.set_yscale("symlog", linthresh=1.0)
+    vel_axes.set_title("(c) control velocities v_c (symlog)")
     vel_axes.legend(fontsize=6, ncol=2)
     vel_axes.grid(alpha=0.3)
     force_axes = fig.add_subplot(grid[2:4, 2])
@@ -141,8 +141,8 @@ def tracking_figure(records: list[RunRecord], title: str, path: Path) -> Path:
                             label=f"{LABELS.get(rec.controller)} T{j + 1}")
     force_axes.axhline(1.0, color="grey", lw=1)
     force_axes.axhline(-1.0, color="grey", lw=1)
-    force_axes.set_ylim(-3, 3)
-    force_axes.set_title("(d) demanded normalised forces (limit +-1)")
+    force_axes.set_yscale("symlog", linthresh=1.0)
+    force_axes.set_title("(d) demanded T_bar, limit +-1 (symlog)")
     force_axes.set_xlabel("t (s)")
     force_axes.legend(fontsize=6, ncol=3)
     force_axes.grid(alpha=0.3)

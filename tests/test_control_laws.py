@@ -36,7 +36,7 @@ def test_fuzzy_rule_boundaries():
 def test_fuzzy_output_is_bounded_and_has_the_error_sign(e):
     """|v_e| <= v_m and e * v_e >= 0 on every axis (eq. 16's argument)."""
     fuzzy = FuzzyVelocity(V_M)
-    v_e, dv_e = fuzzy.shape(e)
+    v_e, dv_e = (np.asarray(x) for x in fuzzy.shape(e))
     assert np.all(np.abs(v_e) <= V_M + 1e-15)
     assert np.all(e * v_e >= 0.0)
     assert np.all(dv_e >= 0.0)
@@ -50,6 +50,14 @@ def test_fuzzy_derivative_matches_finite_difference(magnitude, sign):
     h = 1e-6
     numeric = (fuzzy(e + h) - fuzzy(e - h)) / (2 * h)
     np.testing.assert_allclose(fuzzy.shape(e)[1], numeric, rtol=1e-4, atol=1e-9)
+
+
+@given(error_vectors)
+def test_fuzzy_inference_matches_a_vectorised_reading_of_eq12(e):
+    """An independent, numpy-vectorised transcription of eq. (11)-(12)."""
+    mu = e / (np.abs(e) + 1.0)
+    expected = np.where(np.abs(mu) <= 0.01, 0.0, np.where(np.abs(mu) >= 0.99, np.sign(e), mu))
+    np.testing.assert_allclose(FuzzyVelocity(V_M).inference(e), expected, rtol=1e-12, atol=1e-15)
 
 
 def test_fuzzy_rejects_bad_parameters():

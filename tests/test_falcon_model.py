@@ -64,6 +64,11 @@ def test_coriolis_is_skew_symmetric_and_does_no_work(v):
     assert abs(v @ C @ v) < 1e-9
     np.testing.assert_allclose(falcon.coriolis_force(v), C @ v, atol=1e-9)
     np.testing.assert_allclose(falcon.damping_force(v), falcon.D(v) @ v, atol=1e-9)
+    # the float implementation of eq. (2) against the textbook matrices
+    np.testing.assert_allclose(falcon.nonlinear_forces(v), C @ v + falcon.D(v) @ v + falcon.g, atol=1e-9)
+    tau = np.array([10.0, -5.0, 3.0, 1.0])
+    np.testing.assert_allclose(falcon.acceleration(v, tau),
+                               np.linalg.solve(falcon.M, tau - C @ v - falcon.D(v) @ v - falcon.g), atol=1e-9)
 
 
 @given(st.floats(-math.pi, math.pi))

@@ -98,6 +98,9 @@ class Falcon:
         self.d_q = p.quadratic_damping.copy()
         #: g of eq. (2): heave restoring force -(W - B) = B - W (Fossen eq. 4.6, phi = theta = 0)
         self.g = np.array([0.0, 0.0, p.net_buoyancy, 0.0])
+        self._m11, self._m22 = float(self.m[0]), float(self.m[1])
+        self._m_inv = self.M_inv_diag.tolist()
+        self._d_l, self._d_q, self._g_z = self.d_l.tolist(), self.d_q.tolist(), float(self.g[2])
         self.thrusters = p.thrusters
         self.B = p.thrusters.B
         self.tau_m = p.thrusters.tau_m
@@ -124,39 +127,71 @@ class Falcon:
         """Damping matrix D(v) = D_l + D_q |v| (diagonal), 4x4."""
         return np.diag(self.d_l + self.d_q * np.abs(v))
 
+    # -- eq. (2) on plain floats -----------------------------------------
+    # The one implementation of the equations of motion.  On 4-vectors
+    # Python floats are several times faster than numpy's per-call overhead,
+    # and these run in the physics loop and every control step; the numpy
+    # methods below wrap them.
+    def _nonlinear_forces(self, v: list[float]) -> list[float]:
+        """C(v) v + D(v) v + g, element by element."""
+        u, vv, w, r = v
+        m11, m22 = self._m11, self._m22
+        dl, dq, gz = self._d_l, self._d_q, self._g_z
+        return [-m22 * vv * r + (dl[0] + dq[0] * abs(u)) * u,
+                m11 * u * r + (dl[1] + dq[1] * abs(vv)) * vv,
+                (dl[2] + dq[2] * abs(w)) * w + gz,
+                (m22 - m11) * u * vv + (dl[3] + dq[3] * abs(r)) * r]
+
+    def _state_derivative(self, x: list[float], tau: list[float]) -> list[float]:
+        """d/dt [p, v] from eq. (1) and (2) for the 8-state x = [p, v]."""
+        psi, u, vv, w, r = x[3], x[4], x[5], x[6], x[7]
+        c, s = math.cos(psi), math.sin(psi)
+        n = self._nonlinear_forces([u, vv, w, r])
+        mi = self._m_inv
+        return [c * u - s * vv, s * u + c * vv, w, r,
+                mi[0] * (tau[0] - n[0]), mi[1] * (tau[1] - n[1]),
+                mi[2] * (tau[2] - n[2]), mi[3] * (tau[3] - n[3])]
+
+    # -- numpy interface -------------------------------------------------
     def coriolis_force(self, v: np.ndarray) -> np.ndarray:
-        """C(v) v, evaluated without building the matrix (hot path)."""
-        m11, m22 = self.m[0], self.m[1]
-        u, vv, r = v[0], v[1], v[3]
+        """C(v) v (without building the matrix)."""
+        m11, m22 = self._m11, self._m22
+        u, vv, r = float(v[0]), float(v[1]), float(v[3])
         return np.array([-m22 * vv * r, m11 * u * r, 0.0, (m22 - m11) * u * vv])
 
     def damping_force(self, v: np.ndarray) -> np.ndarray:
-        """D(v) v (hot path)."""
+        """D(v) v."""
         return (self.d_l + self.d_q * np.abs(v)) * v
+
+    def nonlinear_forces(self, v: np.ndarray) -> np.ndarray:
+        """n(v) = C(v) v + D(v) v + g of eq. (2)."""
+        return np.array(self._nonlinear_forces(v.tolist()))
 
     def acceleration(self, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Eq. (2) solved for v_dot = M^-1 (tau - C(v) v - D(v) v - g)."""
-        return self.M_inv_diag * (tau - self.coriolis_force(v) - self.damping_force(v) - self.g)
+        return self.M_inv_diag * (tau - self.nonlinear_forces(v))
 
     def inverse_dynamics(self, v: np.ndarray, v_dot: np.ndarray) -> np.ndarray:
         """Eq. (2) solved for tau."""
-        return self.m * v_dot + self.coriolis_force(v) + self.damping_force(v) + self.g
+        return self.m * v_dot + self.nonlinear_forces(v)
 
     def derivatives(self, p: np.ndarray, v: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(p_dot, v_dot) from eq. (1) and (2)."""
-        c, s = math.cos(p[3]), math.sin(p[3])
-        p_dot = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2], v[3]])
-        return p_dot, self.acceleration(v, tau)
+        d = self._state_derivative(p.tolist() + v.tolist(), tau.tolist())
+        return np.array(d[:4]), np.array(d[4:])
 
     def rk4_step(self, p: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """One classical Runge-Kutta step of eq. (1)-(2) with tau held constant."""
-        k1p, k1v = self.derivatives(p, v, tau)
-        k2p, k2v = self.derivatives(p + 0.5 * dt * k1p, v + 0.5 * dt * k1v, tau)
-        k3p, k3v = self.derivatives(p + 0.5 * dt * k2p, v + 0.5 * dt * k2v, tau)
-        k4p, k4v = self.derivatives(p + dt * k3p, v + dt * k3v, tau)
-        p_next = p + dt / 6.0 * (k1p + 2.0 * k2p + 2.0 * k3p + k4p)
-        v_next = v + dt / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-        return p_next, v_next
+        f = self._state_derivative
+        tau_l = tau.tolist()
+        x = p.tolist() + v.tolist()
+        k1 = f(x, tau_l)
+        k2 = f([a + 0.5 * dt * b for a, b in zip(x, k1)], tau_l)
+        k3 = f([a + 0.5 * dt * b for a, b in zip(x, k2)], tau_l)
+        k4 = f([a + dt * b for a, b in zip(x, k3)], tau_l)
+        h6 = dt / 6.0
+        x_next = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+        return np.array(x_next[:4]), np.array(x_next[4:])
 
     def kinetic_energy(self, v: np.ndarray) -> float:
         """T = 1/2 v^T M v."""

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -38,7 +39,8 @@ from .config import Section
 
 @dataclass(frozen=True)
 class ThrusterLayout:
-    """Positions, directions and limits of the five thrusters.
+    """Positions, directions and limits of the five thrusters (immutable;
+    the derived matrices are computed once).
 
     ``B`` (4x5) maps thrusts T (N) to tau = [X, Y, Z, N] (N, N, N, N m), eq. (5).
     ``T_m`` (5,) is each thruster's maximum thrust; ``tau_m`` (4,) the largest
@@ -88,7 +90,7 @@ class ThrusterLayout:
         )
 
     # -- eq. (5): B from geometry ----------------------------------------
-    @property
+    @cached_property
     def B(self) -> np.ndarray:
         """4x5 map T -> tau, one column per thruster: [F_x, F_y, F_z, x F_y - y F_x]."""
         F = self.directions
@@ -102,24 +104,29 @@ class ThrusterLayout:
         return self.a / 2 * math.cos(self.alpha) + self.b / 2 * math.sin(self.alpha)
 
     # -- eq. (6)-(8) ------------------------------------------------------
-    @property
+    @cached_property
     def tau_m(self) -> np.ndarray:
         """Eq. (6): tau_m,j = sum_i |B_ji| T_m,i, e.g. [4 T_m cos a, 4 T_m sin a, T_m, 4 T_m A]."""
         return np.abs(self.B) @ self.T_m
 
-    @property
+    @cached_property
     def B_bar(self) -> np.ndarray:
         """Eq. (7): normalised allocation, tau_bar = B_bar T_bar."""
         return (self.B * self.T_m[None, :]) / self.tau_m[:, None]
 
-    @property
+    @cached_property
     def B_bar_pinv(self) -> np.ndarray:
         """Eq. (8): T_bar = B_bar^+ tau_bar (minimum-norm allocation)."""
         return np.linalg.pinv(self.B_bar)
 
+    @cached_property
+    def _force_map(self) -> np.ndarray:
+        return self.tau_m[:, None] * self.B_bar  # = B diag(T_m)
+
     def forces(self, T_bar: np.ndarray) -> np.ndarray:
-        """Generalised force tau (N, N m) produced by normalised thrusts T_bar."""
-        return self.tau_m * (self.B_bar @ T_bar)
+        """Generalised force tau (N, N m) produced by normalised thrusts T_bar:
+        tau = diag(tau_m) B_bar T_bar = B diag(T_m) T_bar (eq. 5-7)."""
+        return self._force_map @ T_bar
 
 
 def saturate(T_bar: np.ndarray) -> np.ndarray:
