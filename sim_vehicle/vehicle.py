@@ -3,7 +3,8 @@
 This is the only place where the thrusters' physical limit |T_bar_i| <= 1 is
 applied to the physics: whatever the controller demands, the vehicle gets the
 clipped thrust.  Non-finite demands are treated as zero thrust, so a faulty
-autopilot can never put NaN into the state.
+autopilot can never put NaN into the state.  The water surface (z = 0) is a
+boundary: the trimmed-buoyant Falcon floats there when its thrusters are off.
 """
 from __future__ import annotations
 
@@ -56,5 +57,10 @@ class SimulatedFalcon:
         v_before = self.v
         for _ in range(n):
             self.p, self.v = self.model.rk4_step(self.p, self.v, self.tau_applied, h)
+            if self.p[2] < 0.0:
+                # the water surface: a positively buoyant vehicle floats there
+                # (z = 0, no upward heave) instead of flying out of the water
+                self.p[2] = 0.0
+                self.v[2] = max(self.v[2], 0.0)
         self.v_dot = (self.v - v_before) / duration
         self.t += duration

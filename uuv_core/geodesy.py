@@ -1,0 +1,59 @@
+"""The local NED frame's origin on the Earth, and conversions (pymap3d, WGS84).
+
+Missions travel in the global frame (MISSION_ITEM_INT lat/lon in degE7,
+depth as negative altitude) and telemetry reports GLOBAL_POSITION_INT; the
+vehicle lives in local NED metres from a configured origin
+(``configs/site.toml``).  Both programs use this one origin.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pymap3d
+
+from .config import Section
+
+
+@dataclass(frozen=True)
+class Origin:
+    latitude: float  #: deg
+    longitude: float  #: deg
+    altitude: float  #: m above the WGS84 ellipsoid of the water surface (NED z = 0)
+
+    @classmethod
+    def from_config(cls, section: Section) -> "Origin":
+        return cls(section.number("latitude", ge=-90.0, le=90.0),
+                   section.number("longitude", ge=-180.0, le=180.0),
+                   section.number("altitude"))
+
+    @classmethod
+    def load(cls, name: str = "site.toml") -> "Origin":
+        return cls.from_config(Section.load(name).section("origin"))
+
+    def to_global(self, north: float, east: float, down: float) -> tuple[float, float, float]:
+        """(lat deg, lon deg, alt m) of a local NED point."""
+        lat, lon, alt = pymap3d.ned2geodetic(north, east, down, self.latitude, self.longitude, self.altitude)
+        return float(lat), float(lon), float(alt)
+
+    def to_local(self, latitude: float, longitude: float, altitude: float) -> tuple[float, float, float]:
+        """(north, east, down) m of a geodetic point."""
+        n, e, d = pymap3d.geodetic2ned(latitude, longitude, altitude, self.latitude, self.longitude, self.altitude)
+        return float(n), float(e), float(d)
+
+    def to_global_int(self, north: float, east: float, down: float) -> tuple[int, int, float]:
+        """(lat degE7, lon degE7, alt m) as MISSION_ITEM_INT / GLOBAL_POSITION_INT carry them."""
+        lat, lon, alt = self.to_global(north, east, down)
+        return int(round(lat * 1e7)), int(round(lon * 1e7)), alt
+
+
+def valid_latitude_e7(value: int) -> bool:
+    return isinstance(value, int) and -900_000_000 <= value <= 900_000_000
+
+
+def valid_longitude_e7(value: int) -> bool:
+    return isinstance(value, int) and -1_800_000_000 <= value <= 1_800_000_000
+
+
+def finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
