@@ -38,19 +38,20 @@ against finite differences).  The discrete process noise is filterpy's
 ordering [x y z psi u v w r] is this state's), scaled per axis, with the
 horizontal position block rotated by J(psi) because the noise acts on the
 *body* acceleration: Q = T Q_body T^T, T = blockdiag(J(psi), I).  Q_body is
-cached per dt.
+cached per dt; only the entries T changes are recomputed each step.
 
 filterpy integration: :class:`_FilterpyEKF` overrides ``predict_x`` to
 compute the nonlinear transition together with F and Q at the prior state, so
 filterpy's own ``predict`` then propagates P = F P F^T + Q; updates use
-filterpy's ``update`` with the linear measurement function of each sensor and
-``residual=`` wrapping for the heading.
+filterpy's ``ExtendedKalmanFilter.update`` with the linear measurement
+function (a selection H of state components) of a sensor or of a stack of
+sensors, and a ``residual=`` that wraps the heading components.
 
-Updates, innovation gating and resets.  Each ``update_*`` checks the
-measurement: a non-finite value is rejected and counted ("nonfinite"); the
-innovation y and S = H P H^T + R give the squared Mahalanobis distance
-d^2 = y^T S^-1 y, and d^2 > chi2.ppf(gate_probability, dim z) rejects the
-measurement ("gated"), leaving the state untouched.  Two exceptions, as PX4's
+Updates, innovation gating and resets.  Each measurement is checked: a
+non-finite value is rejected and counted ("nonfinite"); the innovation y and
+S = H P H^T + R give the squared Mahalanobis distance d^2 = y^T S^-1 y, and
+d^2 > chi2.ppf(gate_probability, dim z) rejects the measurement ("gated"),
+leaving the state untouched.  Two exceptions, as PX4's
 EKF2 does: the first measurement of a sensor after :meth:`FalconEKF.reset`
 is never rejected (it initialises the estimate from whatever prior guess: an
 ordinary update if it passes the gate, otherwise the components it measures
@@ -59,12 +60,51 @@ after ``reset_after_rejections`` consecutive gated measurements of one sensor
 the filter resets the components that sensor measures to its measurement
 (variance R, cross-covariances zero) and counts a "reset" -- a filter whose
 estimate has drifted away never locks itself out of its sensors.
+
+Batched updates.  The measurements of one control step share one time stamp.
+:meth:`FalconEKF.handle_all` gates each of them individually against the
+prior of that instant (its own innovation, S = H_k P H_k^T + R_k, chi-square
+threshold and counters, as above), then fuses all the accepted ones in ONE
+filterpy update with the stacked z = [z_1; ...; z_n], H = [H_1; ...; H_n] and
+R = blockdiag(R_1, ..., R_n).  This is exact, not an approximation: every
+h_k(x) = H_k x is linear, so the EKF update is the exact Gaussian
+conditioning, and the sensors' noises are independent (R block-diagonal), so
+conditioning on them together or one after the other gives the same
+posterior -- in information form P+^-1 = P^-1 + sum_k H_k^T R_k^-1 H_k and
+P+^-1 x+ = P^-1 x + sum_k H_k^T R_k^-1 z_k, whatever the grouping and order.
+The heading residual is wrapped against the prior psi rather than the psi
+the earlier measurements of the step moved: the same 2 pi branch unless the
+residual is within that (tiny) move of +-pi.  The result equals sequential
+:meth:`FalconEKF.handle` calls up to float rounding (tested to 1e-9 over
+40 s of the helix with initialisation and resets; ~1e-12 seen).  Resets are
+not Kalman updates: the accepted measurements before a reset in the batch
+are fused first, so the order of the sequence is kept.  The one difference
+from one-by-one handling: sequential calls gate (and report ``last_nis``)
+against the posterior of the measurements handled before in the same step,
+handle_all against the prediction, independently of the order in the batch.
+``last_nis`` therefore differs for a sensor correlated with one fused before
+it (e.g. the DVL after the compass), and a gating decision differs only when
+the two values straddle the threshold.
+
+Cost (measured side by side, 3000 steps of the helix with the full sensor
+suite: on average 3.4 fused measurements and an ignored accelerometer sample
+per step; Python 3.11, numpy 2.4, scipy 1.17, filterpy 2.0, 2-core machine):
+kinematic prediction, before (``handle`` per measurement + ``predict``)
+~85 + 19 = ~104 us per step; now ``handle_all`` + ``predict`` ~30 + 11 =
+~41 us (``handle`` one by one, now: ~70 + 11 us).  Dynamic prediction:
+~89 + 43 = ~131 us before, ~31 + 18 = ~49 us now.  About 25 us of the
+update is filterpy's ``update`` itself (half of it its ``scipy.linalg.inv``),
+now paid once per step instead of once per measurement; the process model
+runs on Python floats into preallocated F and Q (numpy's per-call overhead
+dominates on 4- and 8-vectors).  Timed with perf_counter around the update
+calls and around predict, measurements generated beforehand, best of 5 runs,
+the previous version of this module run alongside in the same process.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterable, NamedTuple
 
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
@@ -164,6 +204,35 @@ def _sensor_list(section: Section, key: str, default: tuple[str, ...]) -> tuple[
 
 
 # -- process model -------------------------------------------------------------
+# The process model runs once per control step on 4- and 8-vectors, where
+# numpy's per-call overhead dominates: it is computed on Python floats and
+# written into preallocated arrays (the same equations as the matrix form in
+# the docstrings; equal to it up to float rounding, as tested).
+
+#: flat indices of F (8x8, row major) that the transition writes: the pose rows
+#: 0..3 x columns 3..7 (d pose / d psi, d pose / d v) and the velocity block
+_F_POSE = np.array([8 * i + j for i in range(4) for j in range(3, 8)])
+_F_VEL = np.array([8 * i + j for i in range(4, 8) for j in range(4, 8)])
+_I4_FLAT = np.eye(4).reshape(-1).tolist()
+
+
+def _model_constants(model: Falcon) -> tuple[float, float, list[float], list[float], list[float]]:
+    """(m11, m22, M^-1 diagonal, d_l, d_q) of ``model`` as Python floats."""
+    return (float(model.m[0]), float(model.m[1]), model.M_inv_diag.tolist(),
+            model.d_l.tolist(), model.d_q.tolist())
+
+
+def _jacobian_rows(k: tuple, u: float, vv: float, w: float, r: float) -> list[list[float]]:
+    """:func:`dynamics_jacobian` on floats, rows of A; ``k`` from :func:`_model_constants`."""
+    m11, m22, mi, dl, dq = k
+    m0, m1, m2, m3 = -mi[0], -mi[1], -mi[2], -mi[3]
+    d = m22 - m11
+    return [[m0 * (dl[0] + 2.0 * dq[0] * abs(u)), m0 * (-m22 * r), 0.0, m0 * (-m22 * vv)],
+            [m1 * (m11 * r), m1 * (dl[1] + 2.0 * dq[1] * abs(vv)), 0.0, m1 * (m11 * u)],
+            [0.0, 0.0, m2 * (dl[2] + 2.0 * dq[2] * abs(w)), 0.0],
+            [m3 * (d * vv), m3 * (d * u), 0.0, m3 * (dl[3] + 2.0 * dq[3] * abs(r))]]
+
+
 def dynamics_jacobian(model: Falcon, v: np.ndarray) -> np.ndarray:
     """A = d v_dot / d v of ``model.acceleration`` (tau held), 4x4.
 
@@ -171,14 +240,58 @@ def dynamics_jacobian(model: Falcon, v: np.ndarray) -> np.ndarray:
     0, (m22 - m11) u v] and D(v) v = (d_l + d_q |v|) v, whose derivative is
     diag(d_l + 2 d_q |v|).
     """
-    m11, m22 = model.m[0], model.m[1]
-    u, vv, r = v[0], v[1], v[3]
-    dC = np.array([[0.0, -m22 * r, 0.0, -m22 * vv],
-                   [m11 * r, 0.0, 0.0, m11 * u],
-                   [0.0, 0.0, 0.0, 0.0],
-                   [(m22 - m11) * vv, (m22 - m11) * u, 0.0, 0.0]])
-    dC[np.diag_indices(4)] += model.d_l + 2.0 * model.d_q * np.abs(v)
-    return -model.M_inv_diag[:, None] * dC
+    u, vv, w, r = np.asarray(v, dtype=float).tolist()
+    return np.array(_jacobian_rows(_model_constants(model), u, vv, w, r))
+
+
+def _transition(x: list[float], dt: float, a: list[float] | None, A: list[list[float]] | None
+                ) -> tuple[list[float], list[float], list[float] | None]:
+    """:func:`transition` on floats: (x_next, F[_F_POSE], F[_F_VEL] or None).
+
+    ``a`` = v_dot and ``A`` = d v_dot / d v for the dynamic prediction, None
+    for the kinematic one (then F's velocity block is the identity).
+    """
+    px, py, pz, psi, u, vv, w, r = x
+    if a is None:
+        um, vm, wm, rm = u, vv, w, r
+        v_next = [u, vv, w, r]
+    else:
+        h = 0.5 * dt
+        um, vm, wm, rm = u + h * a[0], vv + h * a[1], w + h * a[2], r + h * a[3]
+        v_next = [u + dt * a[0], vv + dt * a[1], w + dt * a[2], r + dt * a[3]]
+    phi = psi + 0.5 * dt * rm
+    c, s = math.cos(phi), math.sin(phi)
+    # d/dphi of dt J(phi) [um, vm]
+    ex, ey = dt * (-s * um - c * vm), dt * (c * um - s * vm)
+    x_next = [px + dt * (c * um - s * vm), py + dt * (s * um + c * vm), pz + dt * wm, psi + dt * rm,
+              *v_next]
+    # G = d p_next / d v_m; F[0:4, 4:8] = G (kinematic) or G Vm, Vm = I + dt/2 A
+    g00, g01, g03 = dt * c, -dt * s, 0.5 * dt * ex
+    g10, g11, g13 = dt * s, dt * c, 0.5 * dt * ey
+    if A is None:
+        pose = [ex, g00, g01, 0.0, g03,
+                ey, g10, g11, 0.0, g13,
+                0.0, 0.0, 0.0, dt, 0.0,
+                1.0, 0.0, 0.0, 0.0, dt]
+        return x_next, pose, None
+    # Vm = I + dt/2 A and I + dt A, unrolled (4x4 on floats)
+    (a00, a01, a02, a03), (a10, a11, a12, a13), (a20, a21, a22, a23), (a30, a31, a32, a33) = A
+    h = 0.5 * dt
+    v00, v01, v02, v03 = 1.0 + h * a00, h * a01, h * a02, h * a03
+    v10, v11, v12, v13 = h * a10, 1.0 + h * a11, h * a12, h * a13
+    v20, v21, v22, v23 = h * a20, h * a21, 1.0 + h * a22, h * a23
+    v30, v31, v32, v33 = h * a30, h * a31, h * a32, 1.0 + h * a33
+    pose = [ex, g00 * v00 + g01 * v10 + g03 * v30, g00 * v01 + g01 * v11 + g03 * v31,
+            g00 * v02 + g01 * v12 + g03 * v32, g00 * v03 + g01 * v13 + g03 * v33,
+            ey, g10 * v00 + g11 * v10 + g13 * v30, g10 * v01 + g11 * v11 + g13 * v31,
+            g10 * v02 + g11 * v12 + g13 * v32, g10 * v03 + g11 * v13 + g13 * v33,
+            0.0, dt * v20, dt * v21, dt * v22, dt * v23,
+            1.0, dt * v30, dt * v31, dt * v32, dt * v33]
+    vel = [1.0 + dt * a00, dt * a01, dt * a02, dt * a03,
+           dt * a10, 1.0 + dt * a11, dt * a12, dt * a13,
+           dt * a20, dt * a21, 1.0 + dt * a22, dt * a23,
+           dt * a30, dt * a31, dt * a32, 1.0 + dt * a33]
+    return x_next, pose, vel
 
 
 def transition(x: np.ndarray, dt: float, model: Falcon | None = None,
@@ -188,67 +301,85 @@ def transition(x: np.ndarray, dt: float, model: Falcon | None = None,
     Kinematic when ``model`` or ``tau`` is None, dynamic otherwise (module
     docstring).
     """
-    v = x[4:8]
-    F = np.eye(DIM_X)
+    xl = np.asarray(x, dtype=float).tolist()
+    a = A = None
     if model is not None and tau is not None:
-        a = model.acceleration(v, tau)
-        A = dynamics_jacobian(model, v)
-        v_m = v + 0.5 * dt * a
-        Vm = np.eye(4) + 0.5 * dt * A
-        v_next = v + dt * a
-        F[4:8, 4:8] += dt * A
-    else:
-        v_m = v
-        Vm = None
-        v_next = v
-    phi = x[3] + 0.5 * dt * v_m[3]
-    c, s = math.cos(phi), math.sin(phi)
-    um, vm = v_m[0], v_m[1]
-    # d/dphi of J(phi) [um, vm] over dt
-    dxy_dphi = (dt * (-s * um - c * vm), dt * (c * um - s * vm))
-    x_next = np.empty(DIM_X)
-    x_next[0] = x[0] + dt * (c * um - s * vm)
-    x_next[1] = x[1] + dt * (s * um + c * vm)
-    x_next[2] = x[2] + dt * v_m[2]
-    x_next[3] = x[3] + dt * v_m[3]
-    x_next[4:8] = v_next
-    F[0, 3] = dxy_dphi[0]
-    F[1, 3] = dxy_dphi[1]
-    # d p_next / d v_m (4x4), then chain through d v_m / d v
-    G = np.array([[dt * c, -dt * s, 0.0, 0.5 * dt * dxy_dphi[0]],
-                  [dt * s, dt * c, 0.0, 0.5 * dt * dxy_dphi[1]],
-                  [0.0, 0.0, dt, 0.0],
-                  [0.0, 0.0, 0.0, dt]])
-    F[0:4, 4:8] = G if Vm is None else G @ Vm
-    return x_next, F
+        a = model.acceleration(np.asarray(x[4:8], dtype=float), tau).tolist()
+        A = _jacobian_rows(_model_constants(model), *xl[4:8])
+    x_next, pose, vel = _transition(xl, dt, a, A)
+    F = np.eye(DIM_X)
+    flat = F.reshape(-1)
+    flat[_F_POSE] = pose
+    if vel is not None:
+        flat[_F_VEL] = vel
+    return np.array(x_next), F
 
 
 class _ProcessNoise:
-    """Q(dt, psi) = T Q_body(dt) T^T with Q_body cached per dt."""
+    """Q(dt, psi) = T Q_body(dt) T^T with Q_body cached per dt.
+
+    Q_body (filterpy's ``Q_continuous_white_noise``, axis-by-axis scaled)
+    couples only the components of one axis: its rows x and y are nonzero at
+    (x, x), (x, u), (y, y), (y, v) only.  T = blockdiag(J(psi), I) therefore
+    changes just the entries between x, y and x, y, u, v, which are written
+    from their closed forms into a copy of Q_body.
+    """
+
+    #: flat indices of the entries T changes:
+    #: (0,0) (0,1) (1,0) (1,1) (0,4) (4,0) (0,5) (5,0) (1,4) (4,1) (1,5) (5,1)
+    _IDX = np.array([0, 1, 8, 9, 4, 32, 5, 40, 12, 33, 13, 41])
 
     def __init__(self, psd: np.ndarray):
         self.scale = np.sqrt(np.outer(np.tile(psd, 2), np.tile(psd, 2)))
-        self._cache: dict[float, np.ndarray] = {}
+        self._cache: dict[float, tuple[np.ndarray, tuple[float, float, float, float]]] = {}
+        self._buffer = np.zeros((DIM_X, DIM_X))
+        self._buffer_dt = float("nan")  # the dt whose Q_body the buffer holds
 
-    def body(self, dt: float) -> np.ndarray:
-        Q = self._cache.get(dt)
-        if Q is None:
+    def _body(self, dt: float) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+        entry = self._cache.get(dt)
+        if entry is None:
             if len(self._cache) > 32:
                 self._cache.clear()
             Q = Q_continuous_white_noise(2, dt=dt, spectral_density=1.0, block_size=4,
                                          order_by_dim=False) * self.scale
-            self._cache[dt] = Q
-        return Q
+            Q.setflags(write=False)
+            structure = np.zeros((2, DIM_X), dtype=bool)
+            structure[0, [0, 4]] = structure[1, [1, 5]] = True
+            assert not Q[0:2][~structure].any()  # what _rotate relies on
+            entry = self._cache[dt] = (Q, (float(Q[0, 0]), float(Q[1, 1]), float(Q[0, 4]), float(Q[1, 5])))
+        return entry
 
-    def __call__(self, dt: float, psi: float) -> np.ndarray:
-        Qb = self.body(dt)
+    def body(self, dt: float) -> np.ndarray:
+        """Q_body(dt) (cached, read-only)."""
+        return self._body(dt)[0]
+
+    def __call__(self, dt: float, psi: float, out: np.ndarray | None = None) -> np.ndarray:
+        """Q(dt, psi) (a new array, or written into ``out``: 8x8, C-contiguous)."""
+        Qb, consts = self._body(dt)
+        if out is None:
+            out = Qb.copy()
+        else:
+            np.copyto(out, Qb)
+        return self._rotate(out, consts, psi)
+
+    def into_buffer(self, dt: float, psi: float) -> np.ndarray:
+        """Q(dt, psi) in this object's own buffer, overwritten by the next call
+        (Q_body is copied in only when dt changed)."""
+        Qb, consts = self._body(dt)
+        out = self._buffer
+        if dt != self._buffer_dt:
+            np.copyto(out, Qb)
+            self._buffer_dt = dt
+        return self._rotate(out, consts, psi)
+
+    def _rotate(self, out: np.ndarray, consts: tuple[float, float, float, float], psi: float) -> np.ndarray:
+        """Q_body in ``out`` -> T Q_body T^T (only the entries T changes)."""
+        a0, a1, b0, b1 = consts
         c, s = math.cos(psi), math.sin(psi)
-        Q = Qb.copy()
-        R = np.array([[c, -s], [s, c]])
-        # rows then columns 0:2 rotated: T Qb T^T with T = blockdiag(R, I6)
-        Q[0:2, :] = R @ Qb[0:2, :]
-        Q[:, 0:2] = Q[:, 0:2] @ R.T
-        return Q
+        xy = c * s * (a0 - a1)
+        out.reshape(-1)[self._IDX] = [c * c * a0 + s * s * a1, xy, xy, s * s * a0 + c * c * a1,
+                                      c * b0, c * b0, -s * b1, -s * b1, s * b0, s * b0, c * b1, c * b1]
+        return out
 
 
 class _FilterpyEKF(ExtendedKalmanFilter):
@@ -286,34 +417,123 @@ class SensorCounters:
                 "last_nis": self.last_nis, "last_t": self.last_t}
 
 
-@dataclass
+def _wrap(a: float) -> float:
+    """wrap_angles on one float (the same floor-modulo)."""
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+def _nis(S: list[list[float]], y: list[float]) -> float:
+    """y^T S^-1 y for a small S (closed forms: S^-1 = adj(S) / det(S))."""
+    n = len(y)
+    if n == 1:
+        return y[0] * y[0] / S[0][0]
+    if n == 2:
+        (a, b), (c, d) = S
+        y0, y1 = y
+        return (d * y0 * y0 - (b + c) * y0 * y1 + a * y1 * y1) / (a * d - b * c)
+    if n == 3:
+        (s00, s01, s02), (s10, s11, s12), (s20, s21, s22) = S
+        c00, c01, c02 = s11 * s22 - s12 * s21, s12 * s20 - s10 * s22, s10 * s21 - s11 * s20
+        c10, c11, c12 = s02 * s21 - s01 * s22, s00 * s22 - s02 * s20, s01 * s20 - s00 * s21
+        c20, c21, c22 = s01 * s12 - s02 * s11, s02 * s10 - s00 * s12, s00 * s11 - s01 * s10
+        y0, y1, y2 = y
+        q = (y0 * (c00 * y0 + c01 * y1 + c02 * y2) + y1 * (c10 * y0 + c11 * y1 + c12 * y2)
+             + y2 * (c20 * y0 + c21 * y1 + c22 * y2))
+        return q / (s00 * c00 + s01 * c01 + s02 * c02)
+    ya = np.array(y)
+    return float(ya @ np.linalg.solve(np.array(S), ya))
+
+
+@dataclass(eq=False)  # hashed by identity: a key of FalconEKF._models
 class _SensorModel:
     name: str
     sl: slice
     angular: bool
     R: np.ndarray
     gate: float
-    H: np.ndarray = field(init=False)
     counters: SensorCounters = field(default_factory=SensorCounters)
 
     def __post_init__(self) -> None:
+        self.start = self.sl.start
         self.size = self.sl.stop - self.sl.start
-        self.H = np.zeros((self.size, DIM_X))
-        self.H[:, self.sl] = np.eye(self.size)
-        H, sl = self.H, self.sl
+        self.R_rows: list[list[float]] = self.R.tolist()
+
+    def nis(self, z: list[float], x: list[float], P: np.ndarray) -> float:
+        """Squared Mahalanobis distance of z from the state (x, P)."""
+        i, n = self.start, self.size
+        if n == 1:
+            y = z[0] - x[i]
+            if self.angular:
+                y = _wrap(y)
+            return y * y / (P.item(i, i) + self.R_rows[0][0])
+        y = [zk - xk for zk, xk in zip(z, x[i:i + n])]
+        if self.angular:
+            y = [_wrap(e) for e in y]
+        return _nis((P[self.sl, self.sl] + self.R).tolist(), y)
+
+
+class _MeasurementModel:
+    """z = H x + noise for a tuple of sensors measured together, for filterpy.
+
+    H stacks the sensors' selection rows, R is block-diagonal (independent
+    sensors), and ``residual`` wraps the heading components only.  One sensor
+    alone is the 1-tuple.  Built once per combination and cached.
+    """
+
+    def __init__(self, sensors: tuple[_SensorModel, ...]):
+        idx = [i for m in sensors for i in range(m.sl.start, m.sl.stop)]
+        n = len(idx)
+        H = np.zeros((n, DIM_X))
+        H[np.arange(n), idx] = 1.0
+        R = np.zeros((n, n))
+        angles: list[int] = []
+        off = 0
+        for m in sensors:
+            R[off:off + m.size, off:off + m.size] = m.R
+            if m.angular:
+                angles.extend(range(off, off + m.size))
+            off += m.size
+        H.setflags(write=False)
+        R.setflags(write=False)
+        self.H, self.R = H, R
         self.HJacobian = lambda x: H
-        self.Hx = lambda x: x[sl]
-        self.residual = angle_residual if self.angular else np.subtract
+        if idx == list(range(idx[0], idx[0] + n)):
+            sl = slice(idx[0], idx[0] + n)
+            self.Hx = lambda x: x[sl]
+        else:
+            sel = np.array(idx)
+            self.Hx = lambda x: x[sel]
+        if angles:
+            ang = tuple(angles)
+
+            def residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
+                y = np.subtract(z, hx)
+                for k in ang:
+                    y[k] = _wrap(y.item(k))
+                return y
+
+            self.residual = residual
+        else:
+            self.residual = np.subtract
+
+
+class _Reading(NamedTuple):
+    """A measurement given to an ``update_*`` method (Measurement-like)."""
+
+    kind: str
+    value: Any
+    t: float | None
 
 
 # -- the estimator -------------------------------------------------------------
 class FalconEKF:
     """The 8-state EKF of the Falcon.
 
-    ``predict(dt, tau)`` once per control step, then the ``update_*`` of the
-    measurements that arrived (or :meth:`handle` for Measurement-like
-    objects).  ``model`` (the autopilot's :class:`Falcon`) is required for
-    ``prediction = "dynamic"``.
+    Each control step: the measurements that arrived, through
+    :meth:`handle_all` (one stacked filterpy update for all of them, the fast
+    path) or one by one through :meth:`handle` / the ``update_*`` methods
+    (sequential updates), then ``predict(dt, tau)``.  ``model`` (the
+    autopilot's :class:`Falcon`) is required for ``prediction = "dynamic"``.
     """
 
     def __init__(self, settings: EstimatorSettings, model: Falcon | None = None,
@@ -325,9 +545,13 @@ class FalconEKF:
         self.settings = settings
         self.model = model
         self.dynamic = settings.prediction == "dynamic"
+        self._model_k = _model_constants(model) if self.dynamic else None
         self._q_kinematic = _ProcessNoise(settings.acceleration_psd)
         self._q_dynamic = _ProcessNoise(settings.model_error_psd)
         self._P0 = np.diag(settings.initial_std ** 2)
+        # F (and Q, in _ProcessNoise) are rewritten in place by every prediction
+        self._F = np.eye(DIM_X)
+        self._F_vel_identity = True
         self._ekf = _FilterpyEKF(self._step)
         self._sensors: dict[str, _SensorModel] = {}
         for name, (sl, angular) in SENSORS.items():
@@ -335,11 +559,7 @@ class FalconEKF:
             R = np.eye(n) * settings.measurement_std(name) ** 2
             self._sensors[name] = _SensorModel(name, sl, angular, R,
                                                float(chi2.ppf(settings.gate_probability, n)))
-        self._dispatch = {
-            "position": self.update_position, "depth": self.update_depth,
-            "heading": self.update_heading, "velocity": self.update_velocity,
-            "yaw_rate": self.update_yaw_rate,
-        }
+        self._models: dict[tuple[_SensorModel, ...], _MeasurementModel] = {}
         self.ignored: dict[str, int] = {}
         self.t = 0.0
         self.reset(p0, v0)
@@ -366,7 +586,7 @@ class FalconEKF:
     @property
     def heading(self) -> float:
         """psi wrapped to [-pi, pi)."""
-        return float(wrap_angles(self._ekf.x[3]))
+        return _wrap(self._ekf.x.item(3))
 
     @property
     def P(self) -> np.ndarray:
@@ -407,7 +627,8 @@ class FalconEKF:
 
     @property
     def filter(self) -> ExtendedKalmanFilter:
-        """The underlying filterpy object (for inspection; do not mutate)."""
+        """The underlying filterpy object (for inspection; do not mutate; its F
+        and Q are rewritten in place by the next prediction)."""
         return self._ekf
 
     # -- reset / predict -------------------------------------------------------
@@ -431,14 +652,26 @@ class FalconEKF:
         self.ignored = {}
 
     def _step(self, x: np.ndarray, u: tuple[float, np.ndarray | None]):
+        """(x_next, F, Q) at the prior x; F and Q are this filter's buffers."""
         dt, tau = u
+        xl = x.tolist()
         if tau is not None and self.dynamic:
-            x_next, F = transition(x, dt, self.model, tau)
-            Q = self._q_dynamic(dt, x[3])
+            a = self.model.acceleration(x[4:8], tau).tolist()
+            A = _jacobian_rows(self._model_k, xl[4], xl[5], xl[6], xl[7])
+            q = self._q_dynamic
         else:
-            x_next, F = transition(x, dt)
-            Q = self._q_kinematic(dt, x[3])
-        return x_next, F, Q
+            a = A = None
+            q = self._q_kinematic
+        x_next, pose, vel = _transition(xl, dt, a, A)
+        flat = self._F.reshape(-1)  # a view (not kept: a copied filter keeps its own F)
+        flat[_F_POSE] = pose
+        if vel is not None:
+            flat[_F_VEL] = vel
+            self._F_vel_identity = False
+        elif not self._F_vel_identity:
+            flat[_F_VEL] = _I4_FLAT
+            self._F_vel_identity = True
+        return np.array(x_next), self._F, q.into_buffer(dt, xl[3])
 
     def predict(self, dt: float, tau: np.ndarray | None = None) -> None:
         """Propagate by ``dt`` seconds; ``tau`` is the applied generalised force
@@ -448,63 +681,122 @@ class FalconEKF:
             raise ValueError(f"dt must be finite and >= 0, got {dt}")
         if dt == 0.0:
             return
-        if tau is not None:
+        if tau is not None and self.dynamic:
             tau = np.asarray(tau, dtype=float)
-            if tau.shape != (4,) or not np.all(np.isfinite(tau)):
+            if tau.shape != (4,) or not all(map(math.isfinite, tau.tolist())):
                 tau = None
-        self._ekf.predict(u=(dt, tau))
-        P = self._ekf.P
-        self._ekf.P = 0.5 * (P + P.T)
+        else:
+            tau = None  # the kinematic prediction does not use it
+        ekf = self._ekf
+        ekf.predict(u=(dt, tau))
+        P = ekf.P
+        ekf.P = 0.5 * (P + P.T)
         self.t += dt
 
     # -- updates -----------------------------------------------------------------
-    def _update(self, name: str, z: Any, t: float | None) -> bool:
-        m = self._sensors[name]
-        c = m.counters
-        if t is not None:
-            c.last_t = float(t)
-        z = np.asarray(z, dtype=float).reshape(-1)
-        if z.shape != (m.size,):
-            raise ValueError(f"{name}: expected {m.size} values, got {z.shape[0]}")
-        if not np.all(np.isfinite(z)):
-            c.nonfinite += 1
-            return False
-        ekf = self._ekf
-        sl = m.sl
-        y = z - ekf.x[sl]
-        if m.angular:
-            y = wrap_angles(y)
-        S = ekf.P[sl, sl] + m.R
-        if m.size == 1:
-            d2 = float(y[0] * y[0] / S[0, 0])
-        else:
-            d2 = float(y @ np.linalg.solve(S, y))
-        c.last_nis = d2
-        if d2 > m.gate and c.accepted == 0:
-            # the first measurement contradicts the prior: the prior was a
-            # guess, so take the measurement (initialisation, not a reset)
-            self._reset_components(m, ekf.x[sl] + y)
-            c.accepted += 1
-            return True
-        if d2 > m.gate:
-            c.gated += 1
-            c.consecutive_gated += 1
-            limit = self.settings.reset_after_rejections
-            if limit and c.consecutive_gated >= limit:
-                self._reset_components(m, ekf.x[sl] + y)
-                c.resets += 1
-                c.consecutive_gated = 0
-                return True
-            return False
-        ekf.update(z, m.HJacobian, m.Hx, R=m.R, residual=m.residual)
-        c.accepted += 1
-        c.consecutive_gated = 0
-        return True
+    def _measurement_model(self, sensors: list[_SensorModel]) -> _MeasurementModel:
+        """The (cached) stacked measurement model of these sensors, in this order."""
+        key = tuple(sensors)
+        mm = self._models.get(key)
+        if mm is None:
+            if len(self._models) > 64:
+                self._models.clear()
+            mm = self._models[key] = _MeasurementModel(key)
+        return mm
 
-    def _reset_components(self, m: _SensorModel, value: np.ndarray) -> None:
+    def _fuse(self, measurements: Iterable[Any]) -> list[bool]:
+        """Gate, count and fuse Measurement-like objects (``kind``, ``value``,
+        optional ``t``) of one instant.
+
+        1. Parse, check and gate every measurement against the prior (the
+           state before this call); nothing changes yet, so a malformed
+           measurement raises before any of them is used.
+        2. In order: count, and collect the accepted ones; a measurement that
+           resets its components (first measurement, reset after rejections)
+           first fuses those collected so far, so the order of the sequence
+           is kept; at the end the collected ones are fused in one filterpy
+           update with the stacked z, H, R.
+        """
+        ekf = self._ekf
+        x = ekf.x.tolist()
+        P = ekf.P
+        sensors = self._sensors
+        parsed: list[tuple] = []
+        for meas in measurements:
+            kind = meas.kind
+            m = sensors.get(kind)
+            if m is None:
+                parsed.append((None, kind, None, None))
+                continue
+            z = np.asarray(meas.value, dtype=float).reshape(-1)
+            if z.shape[0] != m.size:
+                raise ValueError(f"{kind}: expected {m.size} values, got {z.shape[0]}")
+            zl = z.tolist()
+            finite = all(map(math.isfinite, zl))
+            parsed.append((m, getattr(meas, "t", None), zl, m.nis(zl, x, P) if finite else None))
+        limit = self.settings.reset_after_rejections
+        accepted: list[_SensorModel] = []
+        z_accepted: list[float] = []
+        results: list[bool] = []
+        for m, t, zl, d2 in parsed:
+            if m is None:
+                self.ignored[t] = self.ignored.get(t, 0) + 1  # t holds the kind here
+                results.append(False)
+                continue
+            c = m.counters
+            if t is not None:
+                c.last_t = float(t)
+            if d2 is None:
+                c.nonfinite += 1
+                results.append(False)
+                continue
+            c.last_nis = d2
+            if not d2 > m.gate:
+                accepted.append(m)
+                z_accepted.extend(zl)
+                c.accepted += 1
+                c.consecutive_gated = 0
+                results.append(True)
+            elif c.accepted == 0:
+                # the first measurement contradicts the prior: the prior was a
+                # guess, so take the measurement (initialisation, not a reset)
+                self._fuse_accepted(accepted, z_accepted)
+                self._reset_components(m, zl)
+                c.accepted += 1
+                results.append(True)
+            else:
+                c.gated += 1
+                c.consecutive_gated += 1
+                if limit and c.consecutive_gated >= limit:
+                    self._fuse_accepted(accepted, z_accepted)
+                    self._reset_components(m, zl)
+                    c.resets += 1
+                    c.consecutive_gated = 0
+                    results.append(True)
+                else:
+                    results.append(False)
+        self._fuse_accepted(accepted, z_accepted)
+        return results
+
+    def _fuse_accepted(self, accepted: list[_SensorModel], z: list[float]) -> None:
+        """One filterpy update with the stacked accepted measurements, then
+        both lists are cleared."""
+        if not accepted:
+            return
+        mm = self._measurement_model(accepted)
+        self._ekf.update(np.array(z), mm.HJacobian, mm.Hx, R=mm.R, residual=mm.residual)
+        accepted.clear()
+        z.clear()
+
+    def _reset_components(self, m: _SensorModel, z: list[float]) -> None:
+        """The components m measures to z (the heading unwrapped next to the
+        estimate), their variance to R and their cross-covariances to zero."""
         ekf = self._ekf
         x = ekf.x.copy()
-        x[m.sl] = value
+        y = np.subtract(z, x[m.sl])
+        if m.angular:
+            y = wrap_angles(y)
+        x[m.sl] += y
         P = ekf.P.copy()
         P[m.sl, :] = 0.0
         P[:, m.sl] = 0.0
@@ -513,31 +805,38 @@ class FalconEKF:
 
     def update_position(self, xy: Any, t: float | None = None) -> bool:
         """Acoustic fix [x, y] (m, NED).  Returns True if the state changed."""
-        return self._update("position", xy, t)
+        return self._fuse((_Reading("position", xy, t),))[0]
 
     def update_depth(self, z: Any, t: float | None = None) -> bool:
         """Depth z (m, positive down)."""
-        return self._update("depth", z, t)
+        return self._fuse((_Reading("depth", z, t),))[0]
 
     def update_heading(self, psi: Any, t: float | None = None) -> bool:
         """Compass heading (rad, any wrapping; the residual is wrapped)."""
-        return self._update("heading", psi, t)
+        return self._fuse((_Reading("heading", psi, t),))[0]
 
     def update_velocity(self, uvw: Any, t: float | None = None) -> bool:
         """DVL body velocity [u, v, w] (m/s)."""
-        return self._update("velocity", uvw, t)
+        return self._fuse((_Reading("velocity", uvw, t),))[0]
 
     def update_yaw_rate(self, r: Any, t: float | None = None) -> bool:
         """Gyro yaw rate r (rad/s)."""
-        return self._update("yaw_rate", r, t)
+        return self._fuse((_Reading("yaw_rate", r, t),))[0]
 
     def handle(self, measurement: Any) -> bool:
         """Dispatch a Measurement-like object (attributes ``kind``, ``t``,
         ``value``) to its update.  Kinds the filter does not fuse (e.g.
         "accel") are counted in :attr:`ignored` and return False."""
-        kind = measurement.kind
-        update = self._dispatch.get(kind)
-        if update is None:
-            self.ignored[kind] = self.ignored.get(kind, 0) + 1
-            return False
-        return update(measurement.value, getattr(measurement, "t", None))
+        return self._fuse((measurement,))[0]
+
+    def handle_all(self, measurements: Iterable[Any]) -> list[bool]:
+        """Fuse the Measurement-like objects of one instant (a control step's
+        fresh measurements) in one stacked filterpy update; per measurement,
+        whether the state changed (as :meth:`handle` would say).
+
+        Each is gated individually against the prior with its own chi-square
+        threshold and counted per sensor; the accepted ones are fused at once,
+        which equals fusing them one after the other (module docstring,
+        "Batched updates").  Ignored kinds are counted as in :meth:`handle`.
+        """
+        return self._fuse(measurements)

@@ -4,7 +4,7 @@ Only this study harness composes the two (DESIGN.md section 1).  Each control
 period it does what the HIL programs do over MAVLink, in the same order:
 
 1. the simulator's sensors sample the true state (those due now);
-2. the autopilot's EKF takes the measurements;
+2. the autopilot's EKF takes the measurements (one batched update);
 3. the controller computes the demanded thrust from the estimate;
 4. the autopilot's actuator stage saturates it, the simulator applies it
    (and saturates again) and integrates the physics over the period;
@@ -83,8 +83,9 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
 
     for k in range(n):
         t = k * dt
-        for m in sensors.sample(t, vehicle.p, vehicle.v, vehicle.v_dot):
-            ekf.handle(m)
+        fresh = sensors.sample(t, vehicle.p, vehicle.v, vehicle.v_dot)
+        ekf.handle_all(fresh)
+        for m in fresh:
             if m.kind in _POSE_COLUMNS:
                 p_meas[k, _POSE_COLUMNS[m.kind]] = m.value
         p_hat, v_hat = ekf.p, ekf.v

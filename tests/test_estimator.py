@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -340,8 +340,8 @@ def fly_helix(settings, model=None, seed=0, only=None, duration=100.0):
             ekf.predict(DT, tau)
         ref = h.sample(t)
         fresh = s.sample(t, ref.p, ref.v, ref.v_dot)
+        ekf.handle_all(fresh)
         for m in fresh:
-            ekf.handle(m)
             last[m.kind] = m
         if t < 5.0:
             continue
@@ -403,8 +403,7 @@ def fly_thrust_square_wave(settings, model, duration=40.0, seed=0):
     ep, eh, ev = [], [], []
     for k in range(int(round(duration / DT))):
         t = k * DT
-        for m in s.sample(t, sim.p, sim.v, sim.v_dot):
-            ekf.handle(m)
+        ekf.handle_all(s.sample(t, sim.p, sim.v, sim.v_dot))
         if t >= 5.0:
             ep.append(np.linalg.norm(ekf.p[0:3] - sim.p[0:3]))
             eh.append(wrap_angle(ekf.p[3] - sim.p[3]))
@@ -434,3 +433,150 @@ def test_full_thrust_manoeuvres_kinematic_vs_dynamic(settings, model):
     bad = fly_thrust_square_wave(replace(settings, prediction="dynamic"), wrong)
     assert bad["ekf_pos"] < 0.35 * 0.100
     assert all(c["resets"] == 0 for c in bad["counters"].values())
+
+
+# -- batched updates (handle_all) and the in-place prediction --------------------
+@dataclass(frozen=True)
+class Meas:  # Measurement-like, as the sensors produce
+    kind: str
+    value: np.ndarray
+    t: float = 0.0
+
+    @classmethod
+    def of(cls, kind, value, t=0.0):
+        return cls(kind, np.atleast_1d(np.asarray(value, dtype=float)), t)
+
+
+def full_batch(p, v, t=0.0):
+    return [Meas.of("position", p[0:2], t), Meas.of("depth", p[2], t), Meas.of("heading", wrap_angle(p[3]), t),
+            Meas.of("velocity", v[0:3], t), Meas.of("yaw_rate", v[3], t), Meas.of("accel", [0.0, 0.0, -9.81], t)]
+
+
+def assert_same_filter(a: FalconEKF, b: FalconEKF, tol: float, nis: bool = False):
+    np.testing.assert_allclose(a.x, b.x, rtol=0.0, atol=tol)
+    np.testing.assert_allclose(a.P, b.P, rtol=0.0, atol=tol)
+    for kind, ca in a.counters.items():
+        cb = b.counters[kind]
+        keys = [k for k in ca if nis or k != "last_nis"]
+        assert {k: ca[k] for k in keys} == {k: cb[k] for k in keys}, kind
+    assert a.ignored == b.ignored
+
+
+@pytest.mark.parametrize("prediction", ["kinematic", "dynamic"])
+def test_batched_update_equals_sequential_updates(settings, model, prediction):
+    """handle_all (one stacked filterpy update per step) gives the state and
+    covariance of handle() one measurement after the other, on a realistic
+    sequence: the full sensor suite on the paper's helix for 40 s (the heading
+    passes +-pi at 31 s), the prior 1 km off (the first fix re-initialises the
+    position inside the first batch), and a 50 m acoustic offset for 0.6 s
+    (gated 6 times) and for 2 s (gated 10 times, then a reset; and again when
+    it ends)."""
+    st = replace(settings, prediction=prediction)
+    seq, bat = FalconEKF(st, model), FalconEKF(st, model)
+    s, h = sensors(seed=3), Helix(duration=40.0)
+    offset = np.array([50.0, 0.0])
+    for k in range(2001):
+        t = k * DT
+        ref = h.sample(t)
+        tau = model.inverse_dynamics(ref.v, ref.v_dot)
+        p_true = ref.p + np.array([1000.0, 0.0, 0.0, 0.0])
+        fresh = s.sample(t, p_true, ref.v, ref.v_dot)
+        if 10.0 <= t < 10.6 or 15.0 <= t < 17.0:
+            fresh = [Meas(m.kind, m.value + offset, m.t) if m.kind == "position" else m for m in fresh]
+        assert [seq.handle(m) for m in fresh] == bat.handle_all(fresh), t
+        assert_same_filter(seq, bat, 1e-9)
+        seq.predict(DT, tau)
+        bat.predict(DT, tau)
+    c = bat.counters
+    assert c["position"]["resets"] == 2 and c["position"]["gated"] == 6 + 10 + 10
+    assert all(c[k]["gated"] == 0 for k in ("depth", "heading", "velocity", "yaw_rate"))
+    assert c["heading"]["accepted"] == 2001 and bat.ignored == {"accel": 2001}
+    assert bat.p[3] > 3.9  # continuous through +-pi
+
+
+def test_stacked_update_is_order_independent_and_wraps_the_heading(settings):
+    """All measurements of a batch together, in any order, equal the sequential
+    updates; the heading residual across +-pi is wrapped inside the stack."""
+    p, v = (3.0, -2.0, 5.0, math.pi - 0.005), (0.0, 0.0, 0.0, 0.0)
+    seq = converged_filter(settings, p=p, v=v, steps=20)
+    z = full_batch(np.array([3.02, -2.01, 5.03, math.pi + 0.01]), np.array([0.01, -0.005, 0.002, 0.003]))
+    for m in z:
+        seq.handle(m)
+    assert abs(seq.p[3] - math.pi) < 0.02  # the compass said -pi + 0.01: wrapped
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        bat = converged_filter(settings, p=p, v=v, steps=20)
+        order = rng.permutation(len(z))
+        assert bat.handle_all([z[i] for i in order]) == [z[i].kind != "accel" for i in order]
+        assert_same_filter(seq, bat, 1e-12)
+
+
+def test_handle_all_gates_each_measurement_individually(settings):
+    p, v = np.array([10.0, -3.0, 5.0, 0.4]), np.zeros(4)
+    ekf = converged_filter(settings, p=p)
+    ref = converged_filter(settings, p=p)
+    batch = full_batch(p + [50.0, 0.0, 0.01, 0.01], v + [5.0, 0.0, 0.0, 0.001], t=2.5)
+    assert ekf.handle_all(batch) == [False, True, True, False, True, False]
+    # = fusing only the good ones
+    assert ref.update_depth(5.01, t=2.5) and ref.update_heading(0.41, t=2.5) and ref.update_yaw_rate(0.001, t=2.5)
+    np.testing.assert_allclose(ekf.x, ref.x, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(ekf.P, ref.P, rtol=0.0, atol=1e-12)
+    c = ekf.counters
+    assert c["position"]["gated"] == 1 and c["velocity"]["gated"] == 1
+    assert c["position"]["accepted"] == c["velocity"]["accepted"] == 250
+    assert c["depth"]["accepted"] == c["heading"]["accepted"] == c["yaw_rate"]["accepted"] == 251
+    assert c["position"]["last_nis"] > 1e4 and c["depth"]["last_nis"] == pytest.approx(ref.counters["depth"]["last_nis"])
+    assert all(ci["last_t"] == 2.5 for ci in c.values())
+    assert ekf.ignored == {"accel": 1}
+
+
+def test_handle_all_nonfinite_and_malformed(settings):
+    ekf = converged_filter(settings)
+    assert ekf.handle_all([Meas.of("depth", float("nan")), Meas.of("heading", 0.0)]) == [False, True]
+    assert ekf.counters["depth"]["nonfinite"] == 1 and ekf.counters["heading"]["accepted"] == 251
+    x, P, counters = ekf.x, ekf.P, ekf.counters
+    with pytest.raises(ValueError, match="position"):
+        ekf.handle_all([Meas.of("depth", 5.0), Meas.of("position", [1.0, 2.0, 3.0])])
+    # raised before anything was used
+    assert np.array_equal(ekf.x, x) and np.array_equal(ekf.P, P) and ekf.counters == counters
+    assert ekf.handle_all([]) == [] and np.array_equal(ekf.x, x)
+
+
+def test_handle_all_is_one_filterpy_update(settings, monkeypatch):
+    ekf = converged_filter(settings)
+    calls = []
+    update = ekf.filter.update
+    monkeypatch.setattr(ekf.filter, "update", lambda z, *a, **k: (calls.append(np.array(z)), update(z, *a, **k)))
+    ekf.handle_all(full_batch(np.array([0.0, 0.0, 5.0, 0.0]), np.zeros(4)))
+    assert len(calls) == 1 and calls[0].shape == (8,)  # 2 + 1 + 1 + 3 + 1 components
+    # a reset inside the batch fuses the accepted measurements before it first
+    ekf.handle_all([Meas.of("depth", 5.0), *[Meas.of("position", [60.0, 0.0])] * 10, Meas.of("heading", 0.0)])
+    assert len(calls) == 3 and [c.shape for c in calls[1:]] == [(1,), (1,)]
+    assert ekf.counters["position"]["resets"] == 1 and ekf.p[0] == pytest.approx(60.0)
+
+
+def test_predict_matches_transition_and_process_noise(settings, model):
+    """predict (F and Q rewritten in place each step) = filterpy's
+    P = F P F^T + Q from the public transition() and _ProcessNoise, also when
+    dt and the mode (tau / no usable tau) change from step to step."""
+    ekf = FalconEKF(replace(settings, prediction="dynamic"), model, p0=np.array([1.0, 2.0, 3.0, 2.9]),
+                    v0=np.array([1.2, -0.2, 0.3, 0.15]))
+    ekf.predict(DT)
+    ekf.handle_all(full_batch(np.array([1.05, 2.0, 3.0, 2.95]), np.array([1.1, -0.2, 0.3, 0.15])))
+    qk, qd = _ProcessNoise(settings.acceleration_psd), _ProcessNoise(settings.model_error_psd)
+    tau1, tau2 = np.array([150.0, -30.0, 60.0, 8.0]), np.array([-80.0, 20.0, -10.0, -4.0])
+    x, P = ekf.x, ekf.P
+    for dt, tau in [(DT, tau1), (DT, None), (0.05, tau2), (DT, tau1), (DT, np.array([np.inf, 0, 0, 0])),
+                    (0.01, None), (DT, tau2)]:
+        if tau is None or not np.all(np.isfinite(tau)):
+            x, F = transition(x, dt)
+            Q = qk(dt, ekf.x[3])
+        else:
+            x, F = transition(x, dt, model, tau)
+            Q = qd(dt, ekf.x[3])
+        P = F @ P @ F.T + Q
+        P = 0.5 * (P + P.T)
+        ekf.predict(dt, tau)
+        np.testing.assert_allclose(ekf.x, x, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(ekf.P, P, rtol=0.0, atol=1e-12)
+        assert np.array_equal(ekf.filter.F, F) and np.array_equal(ekf.filter.Q, Q)
