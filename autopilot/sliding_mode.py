@@ -106,7 +106,12 @@ class SlidingModeTerms:
 
 
 class SlidingModeController:
-    """Eq. (17)-(24) on the autopilot's (estimated) model."""
+    """Eq. (17)-(24) on the autopilot's (estimated) model.
+
+    Evaluated on Python floats, axis by axis (4-vectors: numpy's per-call
+    overhead would dominate the control step); ``int_e_v`` and ``tau_est``
+    are exposed as arrays.
+    """
 
     #: Newton iterations at most for the scalar switching equation; from the
     #: starting point used it converges to machine precision in a handful
@@ -116,19 +121,36 @@ class SlidingModeController:
         self.model = model
         self.settings = settings
         self.dt = dt
-        self._tau_est_max = settings.tau_est_limit * model.tau_m
+        self._tau_est_max = (settings.tau_est_limit * model.tau_m).tolist()
         # c = k_e / (2 lambda) with k_e = lambda (module docstring)
         self._c = 0.5
-        self._alpha = (1.0 - self._c) * model.m + settings.K1
+        self._m = model.m.tolist()
+        self._alpha = [(1.0 - self._c) * m_j + settings.K1 for m_j in self._m]
         self.reset()
 
     def reset(self) -> None:
-        self.int_e_v = np.zeros(4)
-        self.tau_est = np.zeros(4)
+        self._int = [0.0, 0.0, 0.0, 0.0]
+        self._est = [0.0, 0.0, 0.0, 0.0]
         self._engaged = False
 
-    def _solve_switching(self, b: np.ndarray) -> np.ndarray:
-        """Root s of alpha s + K2 |s|^r sign(s) = b, element-wise.
+    @property
+    def int_e_v(self) -> np.ndarray:
+        return np.array(self._int)
+
+    @int_e_v.setter
+    def int_e_v(self, value) -> None:
+        self._int = [float(x) for x in value]
+
+    @property
+    def tau_est(self) -> np.ndarray:
+        return np.array(self._est)
+
+    @tau_est.setter
+    def tau_est(self, value) -> None:
+        self._est = [float(x) for x in value]
+
+    def _switching_root(self, alpha: float, b: float) -> float:
+        """Root s of alpha s + K2 |s|^r sign(s) = b.
 
         With y = |s|^r the equation reads alpha y^(1/r) + K2 y = |b|: convex and
         increasing in y with slope >= K2.  Each term alone bounds the root from
@@ -136,51 +158,63 @@ class SlidingModeController:
         converges monotonically from there.
         """
         st = self.settings
-        alpha = self._alpha
-        magnitude = np.abs(b)
-        if st.K2 == 0.0:
+        K2, magnitude = st.K2, abs(b)
+        if K2 == 0.0 or magnitude == 0.0:
             return b / alpha
         if st.r == 0.5:
             # alpha y^2 + K2 y = |b|: the root in its cancellation-free form
-            y = 2.0 * magnitude / (st.K2 + np.sqrt(st.K2 * st.K2 + 4.0 * alpha * magnitude))
-            return np.sign(b) * y * y
+            y = 2.0 * magnitude / (K2 + math.sqrt(K2 * K2 + 4.0 * alpha * magnitude))
+            return math.copysign(y * y, b)
         q = 1.0 / st.r
-        y = np.minimum(magnitude / st.K2, (magnitude / alpha) ** st.r)
+        y = min(magnitude / K2, (magnitude / alpha) ** st.r)
         for _ in range(self.newton_iterations):
             y_q1 = y ** (q - 1.0)
-            step = (alpha * y_q1 * y + st.K2 * y - magnitude) / (alpha * q * y_q1 + st.K2)
-            y = y - step
-            if np.all(np.abs(step) <= 1e-13 * (1.0 + y)):
+            step = (alpha * y_q1 * y + K2 * y - magnitude) / (alpha * q * y_q1 + K2)
+            y -= step
+            if abs(step) <= 1e-13 * (1.0 + y):
                 break
-        return np.sign(b) * y ** q
+        return math.copysign(y ** q, b)
+
+    def _solve_switching(self, b) -> np.ndarray:
+        """The root of each axis' switching equation (see _switching_root)."""
+        return np.array([self._switching_root(a, float(b_j)) for a, b_j in zip(self._alpha, b)])
 
     def force(self, v: np.ndarray, v_c: np.ndarray, v_c_dot: np.ndarray) -> SlidingModeTerms:
         """Eq. (17), (21), (24) solved for this step's demanded generalised force."""
         lam = self.settings.lam
-        m = self.model
-        e_v = v_c - v
+        e_v = [c - x for c, x in zip(v_c.tolist(), v.tolist())]
         if not self._engaged:
             # integral sliding mode: start on the surface (module docstring)
             self._engaged = True
-            self.int_e_v = -e_v / lam
-        sigma = 2.0 * lam * e_v + lam * lam * self.int_e_v
-        b = (1.0 - self._c) * m.m * sigma - 0.5 * lam * m.m * e_v - self.tau_est
-        s = self._solve_switching(b)
-        a = v_c_dot + sigma - s  # the acceleration tau produces on the model
-        tau = m.inverse_dynamics(v, a)
-        return SlidingModeTerms(e_v, s - sigma, s, tau)
+            self._int = [-e / lam for e in e_v]
+        one_c = 1.0 - self._c
+        s_list, a_list, sigma_list = [], [], []
+        for j, (e, integral, m_j, est, alpha, vcd) in enumerate(
+                zip(e_v, self._int, self._m, self._est, self._alpha, v_c_dot.tolist())):
+            sigma = 2.0 * lam * e + lam * lam * integral  # eq. (17) without e_v_dot
+            b = one_c * m_j * sigma - 0.5 * lam * m_j * e - est
+            s = self._switching_root(alpha, b)
+            s_list.append(s)
+            sigma_list.append(sigma)
+            a_list.append(vcd + sigma - s)  # the acceleration tau produces on the model
+        a = np.array(a_list)
+        tau = self.model.inverse_dynamics(v, a)
+        s_arr = np.array(s_list)
+        return SlidingModeTerms(np.array(e_v), s_arr - np.array(sigma_list), s_arr, tau)
 
     def advance(self, terms: SlidingModeTerms, saturated: bool) -> None:
-        """Integrate int(e_v) and tau_est over one period, with anti-windup."""
-        dt = self.dt
-        grow_int = terms.e_v * self.int_e_v > 0.0
-        grow_est = terms.s * self.tau_est > 0.0
-        if saturated:
-            self.int_e_v = np.where(grow_int, self.int_e_v, self.int_e_v + terms.e_v * dt)
-            tau_est = np.where(grow_est, self.tau_est, self.tau_est + self.settings.Gamma * terms.s * dt)
-        else:
-            self.int_e_v = self.int_e_v + terms.e_v * dt
-            tau_est = self.tau_est + self.settings.Gamma * terms.s * dt
-        # projection: the adaptive estimate of a model error never exceeds what
-        # the thrusters could deliver anyway
-        self.tau_est = np.clip(tau_est, -self._tau_est_max, self._tau_est_max)
+        """Integrate int(e_v) and tau_est over one period, with anti-windup:
+        on a saturated step an axis' integrator is frozen if it would grow."""
+        dt, gamma = self.dt, self.settings.Gamma
+        new_int, new_est = [], []
+        for integral, est, e, s, limit in zip(self._int, self._est, terms.e_v.tolist(), terms.s.tolist(),
+                                              self._tau_est_max):
+            if not (saturated and e * integral > 0.0):
+                integral += e * dt
+            if not (saturated and s * est > 0.0):
+                est += gamma * s * dt
+            new_int.append(integral)
+            # projection: the adaptive estimate of a model error never exceeds
+            # what the thrusters could deliver anyway
+            new_est.append(min(max(est, -limit), limit))
+        self._int, self._est = new_int, new_est
