@@ -22,6 +22,42 @@ from .thrust_allocation import ThrustAllocator
 from .trajectory_controller import TrajectoryController
 
 CONTROLLERS = ("fbstt", "bstt", "mpc")
+GCS_ACTIONS = ("continue", "hold", "surface")
+
+
+@dataclass(frozen=True)
+class RuntimeSettings:
+    """[failsafe], [mission], [manual] and [telemetry]: what the MAVLink
+    program needs beyond the control pipeline."""
+
+    sensor_timeout: float
+    gcs_timeout: float
+    gcs_action: str
+    default_speed: float
+    default_vertical_speed: float
+    max_mission_items: int
+    manual_timeout: float
+    rates: dict
+    param_stream_per_tick: int
+
+    @classmethod
+    def from_config(cls, section: Section) -> "RuntimeSettings":
+        fs = section.section("failsafe")
+        mission = section.section("mission")
+        manual = section.section("manual")
+        tel = section.section("telemetry")
+        rates = {name: tel.number(name, ge=0.0) for name in tel.keys() if name != "param_stream_per_tick"}
+        return cls(
+            sensor_timeout=fs.number("sensor_timeout", gt=0.0),
+            gcs_timeout=fs.number("gcs_timeout", gt=0.0),
+            gcs_action=fs.string("gcs_action", choices=GCS_ACTIONS),
+            default_speed=mission.number("default_speed", gt=0.0),
+            default_vertical_speed=mission.number("default_vertical_speed", gt=0.0),
+            max_mission_items=mission.integer("max_items", ge=2),
+            manual_timeout=manual.number("input_timeout", gt=0.0),
+            rates=rates,
+            param_stream_per_tick=tel.integer("param_stream_per_tick", ge=1),
+        )
 
 
 @dataclass
@@ -34,6 +70,7 @@ class AutopilotConfig:
     estimator: EstimatorSettings
     mpc: MPCSettings
     sliding_mode: SlidingModeSettings
+    runtime: RuntimeSettings | None  #: None when the file has no MAVLink-program sections (a study-only config)
 
     @classmethod
     def load(cls, name: str | Path = "autopilot.toml") -> "AutopilotConfig":
@@ -60,6 +97,7 @@ class AutopilotConfig:
             estimator=EstimatorSettings.from_config(section.section("estimator")),
             mpc=MPCSettings.from_config(section.section("mpc")),
             sliding_mode=SlidingModeSettings.from_config(section.section("sliding_mode")),
+            runtime=RuntimeSettings.from_config(section) if section.has("failsafe") else None,
         )
         cfg._kinematic(RawError())
         FuzzyVelocity.from_config(section.section("fuzzy"))

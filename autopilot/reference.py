@@ -67,3 +67,40 @@ class Helix:
         p_dot = np.array([cs * ldx - sn * ldy, sn * ldx + cs * ldy, c, w])
         v = np.array([R * w, 0.0, c, w])
         return Reference(t, p, p_dot, v, np.zeros(4))
+
+
+@dataclass(frozen=True)
+class HoldPose:
+    """A stationary reference: hold pose ``p`` (HOLD mode, mission end)."""
+
+    p_hold: tuple[float, float, float, float]
+    duration: float = math.inf
+
+    def sample(self, t: float) -> Reference:
+        zero = np.zeros(4)
+        return Reference(t, np.array(self.p_hold, dtype=float), zero, zero, zero)
+
+
+@dataclass(frozen=True)
+class VerticalLine:
+    """Rise (or sink) from ``start`` to depth ``z_end`` at ``speed`` m/s,
+    holding x, y and heading, then hold (SURFACE mode)."""
+
+    start: tuple[float, float, float, float]
+    z_end: float
+    speed: float
+
+    @property
+    def duration(self) -> float:
+        return abs(self.start[2] - self.z_end) / self.speed
+
+    def sample(self, t: float) -> Reference:
+        x, y, z0, psi = self.start
+        direction = 1.0 if self.z_end > z0 else -1.0
+        if t >= self.duration:
+            return HoldPose((x, y, self.z_end, psi)).sample(t)
+        t = max(t, 0.0)
+        w = direction * self.speed
+        zero = np.zeros(4)
+        return Reference(t, np.array([x, y, z0 + w * t, psi]), np.array([0.0, 0.0, w, 0.0]),
+                         np.array([0.0, 0.0, w, 0.0]), zero)

@@ -1,0 +1,88 @@
+"""uuv-autopilot: the Falcon's autopilot as a MAVLink program.
+
+Receives the simulator's sensors (HIL_SENSOR, VISION_POSITION_ESTIMATE,
+ODOMETRY; see docs/hil_protocol.md), filters them with the EKF, tracks the
+current mission with the selected controller (FBSTT by default; BSTT and MPC
+as baselines: parameter CTL_TYPE), allocates thrust and answers each step with
+HIL_ACTUATOR_CONTROLS.  Serves ground stations (QGroundControl, MAVProxy,
+MAVSDK, uuv-gcs) with standard MAVLink: HEARTBEAT (MAV_TYPE_SUBMARINE,
+generic autopilot, PX4-numbered custom modes), parameters, missions,
+commands with COMMAND_ACK, TIMESYNC and telemetry.
+
+Modes: manual (MANUAL_CONTROL to the thrusters), hold (AUTO/LOITER or
+POSCTL: hold the pose), mission (AUTO/MISSION: fly the uploaded mission),
+surface (AUTO/RTL: rise vertically).  Arming is refused until the sensors
+flow and the EKF has converged.
+"""
+from __future__ import annotations
+
+import os
+
+# The estimator's and controllers' matrices are 8x8 at most: BLAS threads only
+# add latency, and they contend with the simulator for the machine's cores.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+
+from uuv_core.config import ConfigError, Section
+from uuv_core.geodesy import Origin
+from uuv_core.mavlink_link import parse_address
+
+from .app import Autopilot
+from .configuration import CONTROLLERS, AutopilotConfig
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="uuv-autopilot", description=__doc__.split("\n\n", 1)[0],
+                                     epilog=__doc__.split("\n\n", 1)[1],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default="autopilot.toml", help="autopilot configuration (default: configs/autopilot.toml)")
+    parser.add_argument("--sim", help="simulator HOST:PORT (default from the config: 127.0.0.1:4560)")
+    parser.add_argument("--gcs", action="append", help="ground station HOST:PORT to send to; repeatable "
+                        "(default: 127.0.0.1:14550 and 127.0.0.1:14540)")
+    parser.add_argument("--listen", action="append", default=[],
+                        help="also bind HOST:PORT and answer whoever talks to it; repeatable")
+    parser.add_argument("--controller", choices=CONTROLLERS, help="override the configured controller")
+    parser.add_argument("--realtime", action="store_true", help="tell the simulator we are not in lockstep (flag only)")
+    parser.add_argument("--duration", type=float, help="exit after this many wall seconds")
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        section = Section.load(args.config)
+        if args.controller:
+            data = section.to_dict()
+            data["control"] = dict(data["control"], controller=args.controller)
+            section = Section(data, section.source, "", section.path)
+        config = AutopilotConfig.from_section(section)
+        link = section.section("mavlink")
+        base = section.path.parent if section.path else None
+        origin = Origin.from_config(Section.load(link.string("origin"), base).section("origin"))
+        sim = parse_address(args.sim or link.string("sim"))
+        gcs = [parse_address(a) for a in (args.gcs or link.strings("gcs"))]
+        listen = [parse_address(a) for a in args.listen]
+        autopilot = Autopilot(config, origin, sim, gcs, listen, system_id=link.integer("system_id", ge=1, le=255),
+                              component_id=link.integer("component_id", ge=1, le=255), lockstep=not args.realtime)
+    except (ConfigError, ValueError) as exc:
+        print(f"uuv-autopilot: {exc}", file=sys.stderr)
+        return 2
+
+    def stop(signum, frame):
+        autopilot.running = False
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    print(f"[autopilot] {config.controller} on sim {sim[0]}:{sim[1]}, ground stations "
+          + ", ".join(f"{h}:{p}" for h, p in gcs), flush=True)
+    autopilot.run(args.duration)
+    print(f"[autopilot] stopped: {autopilot.counters}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,586 @@
+"""The autopilot program: the pipeline of autopilot/ wired to MAVLink sockets.
+
+One thread, one ``select`` loop over the simulator link and the ground
+station links:
+
+- each HIL_SENSOR from the simulator is a control step (docs/hil_protocol.md):
+  EKF predict + updates, guidance, controller, saturation, HIL_ACTUATOR_CONTROLS,
+  then the telemetry streams due at that simulation time;
+- ground-station messages go to the parameter server, the mission server and
+  the command handler here (arm, modes, mission start, message intervals,
+  requests), every command answered with a COMMAND_ACK;
+- wall-clock tasks: HEARTBEAT at 1 Hz, failsafes (sensor silence, ground
+  station heartbeat loss), mission-protocol timeouts, parameter streaming.
+
+Bad input never reaches the thrusters: messages are validated where they
+enter, and the last line before HIL_ACTUATOR_CONTROLS saturates the thrust
+(finite, within [-1, 1]).
+"""
+from __future__ import annotations
+
+import math
+import select
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uuv_core.config import ConfigError, Section
+from uuv_core.geodesy import Origin
+from uuv_core.mavlink_link import mavlink, receive, udp_client, udp_server
+from uuv_core.thrusters import saturate
+
+from . import telemetry
+from .configuration import CONTROLLERS, AutopilotConfig, RuntimeSettings
+from .mission_plan import mission_to_trajectory
+from .mission_protocol import MissionServer
+from .modes import Mode
+from .parameters import ParameterServer
+from .reference import HoldPose, VerticalLine
+from .sim_link import SimLink
+
+MAV_RESULT = mavlink
+
+
+#: telemetry stream name -> MAVLink message id (for SET_MESSAGE_INTERVAL / REQUEST_MESSAGE)
+STREAM_IDS = {
+    "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    "ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    "LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    "GLOBAL_POSITION_INT": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "VFR_HUD": mavlink.MAVLINK_MSG_ID_VFR_HUD,
+    "SERVO_OUTPUT_RAW": mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    "POSITION_TARGET_LOCAL_NED": mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    "ODOMETRY": mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    "HIL_STATE_QUATERNION": mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+    "DEBUG_FLOAT_ARRAY": mavlink.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY,
+    "MISSION_CURRENT": mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
+}
+ID_STREAMS = {v: k for k, v in STREAM_IDS.items()}
+
+
+@dataclass
+class Link:
+    """One MAVLink socket with its role."""
+
+    name: str
+    conn: object
+    is_sim: bool = False
+    received: int = 0
+    bad: int = 0
+
+
+@dataclass
+class MissionState:
+    items: list = field(default_factory=list)
+    trajectory: object | None = None
+    waypoint_seqs: list[int] = field(default_factory=list)
+    waypoint_times: np.ndarray | None = None
+    t0: float | None = None  # simulation time the mission started
+    next_waypoint: int = 0
+    complete: bool = False
+
+
+class Autopilot:
+    def __init__(self, config: AutopilotConfig, origin: Origin, sim_address: tuple[str, int],
+                 gcs_addresses: list[tuple[str, int]], listen: list[tuple[str, int]] = (),
+                 system_id: int = 1, component_id: int = 1, clock=time.monotonic, out=sys.stdout,
+                 lockstep: bool = True):
+        self.config = config
+        self.origin = origin
+        self.system_id, self.component_id = system_id, component_id
+        self.clock = clock
+        self.out = out
+        self.lockstep = lockstep
+        if config.runtime is None:
+            raise ConfigError(f"{config.section.source}: the autopilot program needs [failsafe], [mission], [manual] and [telemetry]")
+        self.settings = config.runtime
+        self.model = config.model()
+        self.ekf = config.build_estimator(self.model)
+        self.sim = SimLink()
+        self.sim_link = Link("sim", udp_client(*sim_address, system_id, component_id), is_sim=True)
+        self.gcs_links = [Link(f"gcs {h}:{p}", udp_client(h, p, system_id, component_id)) for h, p in gcs_addresses]
+        self.gcs_links += [Link(f"listen {h}:{p}", udp_server(h, p, system_id, component_id)) for h, p in listen]
+        self.streams = telemetry.StreamScheduler(self.settings.rates)
+        self.params = ParameterServer.for_autopilot(config.section.to_dict(), self.send_gcs, on_set=self._param_set,
+                                                    reject=self._param_rejected, config_path=config.section.path,
+                                                    system_id=system_id, component_id=component_id,
+                                                    burst=self.settings.param_stream_per_tick)
+        self.missions = MissionServer(self.send_gcs, self.clock, self._mission_uploaded, system_id, component_id,
+                                      max_items=self.settings.max_mission_items)
+        self.mission = MissionState()
+        # vehicle state
+        self.armed = False
+        self.mode = Mode.HOLD
+        self.controller = None
+        self.trajectory = None  # what the controller tracks (mission, hold, surface)
+        self.t_ref0 = 0.0  # simulation time at which self.trajectory's t = 0
+        self.sim_time = 0.0
+        self.time_usec = 0
+        self.T_applied = np.zeros(5)
+        self.T_demand = np.zeros(5)
+        self.v_c = np.zeros(4)
+        self.p_ref = None
+        self.v_ref_world = None
+        self.controller_us = float("nan")
+        self.last_tick_wall: float | None = None
+        self.sensors_lost = False
+        self.gcs_seen = False
+        self.last_gcs_heartbeat = None
+        self.gcs_lost = False
+        self.manual_input = np.zeros(4)
+        self.manual_input_wall = None
+        self.next_heartbeat = 0.0
+        self.next_sim_heartbeat = 0.0
+        self.uid = 0x46414C434F4E0001  # "FALCON" + 1
+        self.counters = {"ticks": 0, "commands": 0, "bad_datagrams": 0}
+        self.running = True
+
+    # ------------------------------------------------------------------ I/O
+    def send_gcs(self, msg) -> None:
+        for link in self.gcs_links:
+            try:
+                link.conn.mav.send(msg)
+            except OSError:
+                pass  # nobody listening there (yet): UDP
+
+    def send_sim(self, msg) -> None:
+        try:
+            self.sim_link.conn.mav.send(msg)
+        except OSError:
+            pass
+
+    def status(self, severity: int, text: str) -> None:
+        self.send_gcs(telemetry.statustext(severity, text))
+        print(f"[autopilot] {text}", file=self.out, flush=True)
+
+    # ------------------------------------------------------------ main loop
+    def run(self, duration: float | None = None) -> None:
+        start = self.clock()
+        sockets = {link.conn.port.fileno(): link for link in [self.sim_link, *self.gcs_links]}
+        while self.running:
+            now = self.clock()
+            if duration is not None and now - start > duration:
+                break
+            ready, _, _ = select.select(list(sockets), [], [], 0.005)
+            for fd in ready:
+                self.poll(sockets[fd])
+            self.wall_tasks(self.clock())
+
+    def poll(self, link: Link) -> None:
+        messages, bad = receive(link.conn)
+        link.bad += bad
+        self.counters["bad_datagrams"] += bad
+        for msg in messages:
+            link.received += 1
+            try:
+                if link.is_sim:
+                    self.on_sim_message(msg)
+                else:
+                    self.on_gcs_message(msg)
+            except Exception as exc:  # noqa: BLE001 -- one bad message must not stop the vehicle
+                self.counters["bad_datagrams"] += 1
+                print(f"[autopilot] ignored {msg.get_type()}: {exc!r}", file=self.out, flush=True)
+
+    # ------------------------------------------------------- simulator side
+    def on_sim_message(self, msg) -> None:
+        tick = self.sim.accept(msg)
+        if tick is None:
+            return
+        if tick.duplicate:
+            if self.sim.last_actuator is not None:
+                self.send_sim(self.sim.last_actuator)
+            return
+        now = self.clock()
+        if tick.restarted:
+            self.status(mavlink.MAV_SEVERITY_WARNING, "simulator restarted: estimator reset")
+            self.ekf.reset()
+            self.streams.reset()
+            if self.armed and self.mode is not Mode.MANUAL:
+                self.enter_mode(Mode.HOLD, reason="simulator restart", capture=False)
+        if self.sensors_lost:
+            self.sensors_lost = False
+            self.status(mavlink.MAV_SEVERITY_NOTICE, "sensor stream back")
+        dt = tick.time_usec * 1e-6 - self.sim_time if self.last_tick_wall is not None and not tick.restarted else 0.0
+        self.last_tick_wall = now
+        self.control_step(tick.time_usec, dt, tick.measurements)
+
+    def control_step(self, time_usec: int, dt: float, measurements) -> None:
+        self.time_usec = time_usec
+        self.sim_time = time_usec * 1e-6
+        if dt > 0:
+            self.ekf.predict(dt, self.model.thrusters.forces(self.T_applied))
+        self.ekf.handle_all(measurements)
+        self.counters["ticks"] += 1
+        demand = self.compute_demand()
+        self.T_demand = demand
+        # the last line before the thrusters: finite and within [-1, 1]
+        self.T_applied = saturate(demand) if self.armed else np.zeros(5)
+        self.send_sim(self.sim.actuator_message(time_usec, self.T_applied, self.armed, self.lockstep))
+        self.stream_telemetry()
+
+    def compute_demand(self) -> np.ndarray:
+        self.controller_us = float("nan")
+        if not self.armed or self.sensors_lost:
+            self.p_ref = None
+            return np.zeros(5)
+        p, v = self.ekf.p, self.ekf.v
+        if self.mode is Mode.MANUAL:
+            self.p_ref = None
+            return self.manual_demand()
+        if self.mode is Mode.MISSION and self.mission.t0 is None:
+            self.start_mission_clock()
+        if self.controller is None or self.trajectory is None:
+            self.enter_mode(Mode.HOLD, reason="no reference")
+        t_ref = self.sim_time - self.t_ref0
+        start = time.perf_counter()
+        out = self.controller.update(t_ref, p, v, self.trajectory)
+        self.controller_us = (time.perf_counter() - start) * 1e6
+        self.v_c = out.v_c
+        self.p_ref = out.reference.p
+        self.v_ref_world = out.reference.p_dot
+        if self.mode is Mode.MISSION:
+            self.mission_progress(t_ref)
+        return np.where(np.isfinite(out.T_bar), out.T_bar, 0.0)
+
+    def manual_demand(self) -> np.ndarray:
+        wall = self.clock()
+        if self.manual_input_wall is None or wall - self.manual_input_wall > self.settings.manual_timeout:
+            return np.zeros(5)
+        return self.model.B_bar_pinv @ self.manual_input
+
+    # --------------------------------------------------------------- modes
+    def build_controller(self):
+        return self.config.build_controller(self.config.controller, self.model)
+
+    def enter_mode(self, mode: Mode, reason: str = "", capture: bool = True) -> None:
+        previous = self.mode
+        self.mode = mode
+        p = self.ekf.p
+        if mode is Mode.HOLD:
+            hold = tuple(float(x) for x in (self.p_ref if (not capture and self.p_ref is not None) else p))
+            self.trajectory = HoldPose(hold)
+            self.t_ref0 = self.sim_time
+            self.controller = self.build_controller()
+        elif mode is Mode.SURFACE:
+            self.trajectory = VerticalLine(tuple(float(x) for x in p), 0.0, self.settings.default_vertical_speed)
+            self.t_ref0 = self.sim_time
+            self.controller = self.build_controller()
+        elif mode is Mode.MISSION:
+            self.trajectory = self.mission.trajectory
+            self.mission.t0 = None  # starts at the next armed control step
+            self.mission.complete = False
+            self.mission.next_waypoint = 0
+        elif mode is Mode.MANUAL:
+            self.controller = None
+            self.trajectory = None
+        if previous is not mode:
+            self.status(mavlink.MAV_SEVERITY_INFO, f"mode {mode.label}" + (f" ({reason})" if reason else ""))
+
+    def start_mission_clock(self) -> None:
+        self.mission.t0 = self.sim_time
+        self.t_ref0 = self.sim_time
+        self.trajectory = self.mission.trajectory
+        self.controller = self.build_controller()
+        self.missions.send_current(self.mission.waypoint_seqs[0] if self.mission.waypoint_seqs else 0)
+        self.status(mavlink.MAV_SEVERITY_INFO, "mission started")
+
+    def mission_progress(self, t_ref: float) -> None:
+        m = self.mission
+        times = m.waypoint_times
+        while m.next_waypoint < len(times) and t_ref >= times[m.next_waypoint] - 1e-9:
+            seq = m.waypoint_seqs[m.next_waypoint]
+            self.missions.reached(seq)
+            m.next_waypoint += 1
+            if m.next_waypoint < len(times):
+                self.missions.send_current(m.waypoint_seqs[m.next_waypoint])
+        if t_ref >= m.trajectory.duration and not m.complete:
+            m.complete = True
+            self.status(mavlink.MAV_SEVERITY_INFO, "mission complete: holding")
+            self.enter_mode(Mode.HOLD, reason="mission complete", capture=False)
+
+    # ----------------------------------------------------- ground stations
+    def on_gcs_message(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                self.gcs_seen = True
+                self.last_gcs_heartbeat = self.clock()
+                if self.gcs_lost:
+                    self.gcs_lost = False
+                    self.status(mavlink.MAV_SEVERITY_NOTICE, "ground station link back")
+            return
+        if kind.startswith("PARAM_"):
+            self.params.handle(msg)
+        elif kind.startswith("MISSION_"):
+            self.missions.handle(msg)
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self.on_command(msg)
+        elif kind == "SET_MODE":
+            if msg.target_system in (0, self.system_id):
+                self.set_mode_request(msg.base_mode, msg.custom_mode)
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self.send_gcs(mavlink.MAVLink_timesync_message(int(self.sim_time * 1e9), msg.ts1))
+        elif kind == "MANUAL_CONTROL":
+            if msg.target in (0, self.system_id):
+                self.on_manual_control(msg)
+
+    def on_manual_control(self, msg) -> None:
+        values = [msg.x, msg.y, msg.z, msg.r]
+        if not all(isinstance(x, (int, float)) and -1000 <= x <= 1000 for x in values):
+            return
+        # x forward, y right, r yaw in [-1000, 1000]; z the vertical thrust,
+        # 500 neutral (ArduSub / QGroundControl convention for submarines),
+        # 0 = full up, 1000 = full down
+        self.manual_input = np.array([msg.x / 1000.0, msg.y / 1000.0, (msg.z - 500) / 500.0, msg.r / 1000.0])
+        self.manual_input = np.clip(self.manual_input, -1.0, 1.0)
+        self.manual_input_wall = self.clock()
+
+    # ------------------------------------------------------------ commands
+    def ack(self, msg, command: int, result: int) -> None:
+        self.send_gcs(mavlink.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(),
+                                                          msg.get_srcComponent()))
+
+    def on_command(self, msg) -> None:
+        if msg.target_system not in (0, self.system_id) or msg.target_component not in (0, self.component_id):
+            return  # not ours: the addressed component answers
+        self.counters["commands"] += 1
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        if msg.get_type() == "COMMAND_LONG":
+            p += [msg.param5, msg.param6, msg.param7]
+        else:
+            p += [msg.x, msg.y, msg.z]
+        result, text = self.execute(msg.command, p)
+        self.ack(msg, msg.command, result)
+        if text:
+            self.status(mavlink.MAV_SEVERITY_WARNING if result != mavlink.MAV_RESULT_ACCEPTED
+                        else mavlink.MAV_SEVERITY_INFO, text)
+
+    def execute(self, command: int, p: list) -> tuple[int, str]:
+        A, D, T, U, F = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED,
+                         mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_UNSUPPORTED,
+                         mavlink.MAV_RESULT_FAILED)
+        finite = all(isinstance(x, (int, float)) and math.isfinite(x) for x in p[:2])
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not finite or p[0] not in (0.0, 1.0):
+                return D, "arm: param1 must be 0 or 1"
+            return self.arm(p[0] == 1.0)
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
+            if not all(math.isfinite(x) for x in p[:3]):
+                return D, "mode: non-finite parameters"
+            return self.set_mode_request(int(p[0]), (int(p[1]) << 16) | (int(p[2]) << 24))
+        if command == mavlink.MAV_CMD_MISSION_START:
+            if self.mission.trajectory is None:
+                return D, "mission start: no mission uploaded"
+            if finite and (p[0] not in (0.0,) or p[1] not in (0.0, -1.0) and p[1] < len(self.mission.items) - 1):
+                return U, "mission start: only the whole mission (first item 0) is supported"
+            self.enter_mode(Mode.MISSION, reason="mission start")
+            return A, ""
+        if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            if not self.armed:
+                return D, "surface: not armed"
+            self.enter_mode(Mode.SURFACE, reason="return to launch")
+            return A, ""
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self.set_message_interval(p[0], p[1])
+        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            return self.request_message(p[0])
+        if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self.send_gcs(telemetry.autopilot_version(self.uid))
+            return A, ""
+        return U, ""
+
+    def arm(self, arm: bool) -> tuple[int, str]:
+        if not arm:
+            self.armed = False
+            self.status(mavlink.MAV_SEVERITY_INFO, "disarmed")
+            return mavlink.MAV_RESULT_ACCEPTED, ""
+        if self.armed:
+            return mavlink.MAV_RESULT_ACCEPTED, ""
+        reason = self.arming_check()
+        if reason:
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, f"arming refused: {reason}"
+        self.armed = True
+        self.status(mavlink.MAV_SEVERITY_INFO, "armed")
+        self.enter_mode(self.mode, reason="armed")  # a fresh reference from the current pose
+        return mavlink.MAV_RESULT_ACCEPTED, ""
+
+    def arming_check(self) -> str:
+        if self.last_tick_wall is None or self.sensors_lost:
+            return "no sensor data"
+        if not self.ekf.converged:
+            return "estimator not converged"
+        if self.mode is Mode.MISSION and self.mission.trajectory is None:
+            return "mission mode without a mission"
+        return ""
+
+    def set_mode_request(self, base_mode: int, custom_mode: int) -> tuple[int, str]:
+        if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return mavlink.MAV_RESULT_UNSUPPORTED, "mode: only custom modes (PX4 numbering) are supported"
+        mode = Mode.from_custom(custom_mode)
+        if mode is None:
+            return mavlink.MAV_RESULT_UNSUPPORTED, f"mode: unknown custom mode {custom_mode:#x}"
+        if mode is Mode.MISSION and self.mission.trajectory is None:
+            return mavlink.MAV_RESULT_DENIED, "mission mode: no mission uploaded"
+        if mode is not self.mode:
+            self.enter_mode(mode)
+        return mavlink.MAV_RESULT_ACCEPTED, ""
+
+    def set_message_interval(self, msg_id: float, interval_us: float) -> tuple[int, str]:
+        if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
+            return mavlink.MAV_RESULT_DENIED, "message interval: non-finite parameters"
+        name = ID_STREAMS.get(int(msg_id))
+        if name is None:
+            return mavlink.MAV_RESULT_UNSUPPORTED, f"message interval: message {int(msg_id)} is not streamed"
+        if interval_us == -1:
+            self.streams.set_interval(name, None)
+        elif interval_us == 0:
+            self.streams.set_interval(name, -1.0)
+        elif interval_us > 0:
+            self.streams.set_interval(name, interval_us * 1e-6)
+        else:
+            return mavlink.MAV_RESULT_DENIED, "message interval: interval must be -1, 0 or > 0"
+        return mavlink.MAV_RESULT_ACCEPTED, ""
+
+    def request_message(self, msg_id: float) -> tuple[int, str]:
+        if not math.isfinite(msg_id):
+            return mavlink.MAV_RESULT_DENIED, "request message: non-finite id"
+        msg_id = int(msg_id)
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.send_gcs(telemetry.autopilot_version(self.uid))
+        elif msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            self.send_gcs(telemetry.home_position(self.origin, self.time_usec))
+        elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            self.send_gcs(telemetry.gps_global_origin(self.origin, self.time_usec))
+        elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            self.send_gcs(telemetry.heartbeat(self.snapshot()))
+        elif msg_id in ID_STREAMS:
+            self.send_stream(ID_STREAMS[msg_id], self.snapshot())
+        else:
+            return mavlink.MAV_RESULT_UNSUPPORTED, ""
+        return mavlink.MAV_RESULT_ACCEPTED, ""
+
+    # ----------------------------------------------------------- parameters
+    def _param_set(self, name: str, value) -> None:
+        """A parameter changed: rebuild the configuration from the parameter
+        server's copy.  Gains take effect at the next controller start
+        (mode change or mission start), so a running loop is never bumped."""
+        self.config = AutopilotConfig.from_section(Section(self.params.config(), self.config.section.source, "",
+                                                           self.config.section.path))
+        self.settings = self.config.runtime
+
+    def _param_rejected(self, name: str, reason: str) -> None:
+        self.status(mavlink.MAV_SEVERITY_WARNING, f"{name} refused: {reason}"[:50])
+
+    # -------------------------------------------------------------- missions
+    def _mission_uploaded(self, items) -> tuple[int, str]:
+        if not items:
+            if self.mode is Mode.MISSION and self.armed:
+                self.enter_mode(Mode.HOLD, reason="mission cleared")
+            self.mission = MissionState()
+            return mavlink.MAV_MISSION_ACCEPTED, ""
+        try:
+            trajectory, seqs = mission_to_trajectory(items, self.origin, self.settings.default_speed,
+                                                     self.settings.default_vertical_speed,
+                                                     initial_heading=float(self.ekf.p[3]))
+        except ValueError as exc:
+            self.status(mavlink.MAV_SEVERITY_WARNING, f"mission rejected: {exc}"[:50])
+            return mavlink.MAV_MISSION_ERROR, str(exc)
+        if self.mode is Mode.MISSION and self.armed and self.mission.t0 is not None:
+            self.enter_mode(Mode.HOLD, reason="new mission uploaded")
+        self.mission = MissionState(list(items), trajectory, list(seqs), np.asarray(trajectory.waypoint_times))
+        self.status(mavlink.MAV_SEVERITY_INFO, f"mission: {len(seqs)} waypoints, {trajectory.duration:.1f} s")
+        return mavlink.MAV_MISSION_ACCEPTED, ""
+
+    # -------------------------------------------------------------- wall clock
+    def wall_tasks(self, now: float) -> None:
+        if now >= self.next_heartbeat:
+            self.next_heartbeat = now + 1.0
+            self.send_gcs(telemetry.heartbeat(self.snapshot()))
+            if self.last_tick_wall is None or self.sensors_lost:
+                self.send_gcs(telemetry.sys_status(self.snapshot()))
+        if now >= self.next_sim_heartbeat:
+            self.next_sim_heartbeat = now + 1.0
+            self.send_sim(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_GENERIC,
+                                                            0, self.mode.custom_mode, 0, 3))
+        self.check_failsafes(now)
+        self.missions.tick()
+        self.params.tick()
+
+    def check_failsafes(self, now: float) -> None:
+        if (self.last_tick_wall is not None and not self.sensors_lost
+                and now - self.last_tick_wall > self.settings.sensor_timeout):
+            self.sensors_lost = True
+            self.T_applied = np.zeros(5)
+            self.T_demand = np.zeros(5)
+            self.status(mavlink.MAV_SEVERITY_CRITICAL, "sensor stream lost: thrust zero")
+            self.send_gcs(telemetry.heartbeat(self.snapshot()))
+            self.send_gcs(telemetry.sys_status(self.snapshot()))
+            self.send_gcs(telemetry.servo_output_raw(self.snapshot()))
+            if self.sim.last_time_usec is not None:
+                self.send_sim(self.sim.actuator_message(self.sim.last_time_usec, np.zeros(5), False, self.lockstep))
+        if (self.gcs_seen and not self.gcs_lost and self.last_gcs_heartbeat is not None
+                and now - self.last_gcs_heartbeat > self.settings.gcs_timeout):
+            self.gcs_lost = True
+            action = self.settings.gcs_action
+            self.status(mavlink.MAV_SEVERITY_CRITICAL, f"ground station lost: {action}")
+            if self.armed and action == "hold" and self.mode is not Mode.HOLD:
+                self.enter_mode(Mode.HOLD, reason="ground station lost")
+            elif self.armed and action == "surface" and self.mode is not Mode.SURFACE:
+                self.enter_mode(Mode.SURFACE, reason="ground station lost")
+
+    # ------------------------------------------------------------ telemetry
+    def system_status(self) -> int:
+        if self.sensors_lost:
+            return mavlink.MAV_STATE_CRITICAL
+        if self.last_tick_wall is None:
+            return mavlink.MAV_STATE_BOOT
+        return mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+
+    def snapshot(self) -> telemetry.Snapshot:
+        mission_time = (self.sim_time - self.mission.t0) if (self.mode is Mode.MISSION and
+                                                             self.mission.t0 is not None) else float("nan")
+        return telemetry.Snapshot(
+            time_usec=self.time_usec, armed=self.armed, mode=self.mode, system_status=self.system_status(),
+            p=self.ekf.p, v=self.ekf.v, P=self.ekf.P, T_applied=self.T_applied, T_demand=self.T_demand,
+            v_c=self.v_c, p_ref=self.p_ref, v_ref_world=self.v_ref_world, mission_time=mission_time,
+            controller_us=self.controller_us, sensors_healthy=not self.sensors_lost)
+
+    def stream_telemetry(self) -> None:
+        due = self.streams.due(self.sim_time)
+        if not due:
+            return
+        snap = self.snapshot()
+        for name in due:
+            self.send_stream(name, snap)
+
+    def send_stream(self, name: str, snap: telemetry.Snapshot) -> None:
+        if name == "HIL_STATE_QUATERNION":
+            if self.sim.truth is not None:
+                self.send_gcs(self.sim.truth.message)
+            return
+        if name == "MISSION_CURRENT":
+            self.missions.send_current(self.current_seq())
+            return
+        builder = {
+            "SYS_STATUS": telemetry.sys_status, "ATTITUDE": telemetry.attitude,
+            "LOCAL_POSITION_NED": telemetry.local_position_ned,
+            "GLOBAL_POSITION_INT": lambda s: telemetry.global_position_int(s, self.origin),
+            "VFR_HUD": lambda s: telemetry.vfr_hud(s, self.origin), "SERVO_OUTPUT_RAW": telemetry.servo_output_raw,
+            "POSITION_TARGET_LOCAL_NED": telemetry.position_target_local_ned, "ODOMETRY": telemetry.odometry,
+            "DEBUG_FLOAT_ARRAY": telemetry.ctrl_array,
+        }[name]
+        msg = builder(snap)
+        if msg is not None:
+            self.send_gcs(msg)
+
+    def current_seq(self) -> int:
+        m = self.mission
+        if not m.waypoint_seqs:
+            return 0
+        return m.waypoint_seqs[min(m.next_waypoint, len(m.waypoint_seqs) - 1)]
+
+
+__all__ = ["Autopilot", "RuntimeSettings", "CONTROLLERS"]

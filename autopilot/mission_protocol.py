@@ -1,0 +1,615 @@
+"""The vehicle side of the MAVLink mission protocol (socket-free).
+
+https://mavlink.io/en/services/mission.html.  Messages come in through
+:meth:`MissionServer.handle`, replies go out through ``send(msg)``, and
+:meth:`MissionServer.tick` (call it at 20 Hz or more) runs the timeouts on
+the injected clock ``now()``.
+
+Upload (GCS -> vehicle), mission_type MISSION
+    MISSION_COUNT -> MISSION_REQUEST_INT seq 0..n-1, each answered by
+    MISSION_ITEM_INT or the legacy MISSION_ITEM -> MISSION_ACK.  Every item
+    is checked as it arrives (:func:`check_item`); a bad one is answered with
+    the MISSION_ACK result that says why and ends the transfer.  The complete
+    list goes to ``on_upload(items) -> (MAV_MISSION_RESULT, reason)`` before
+    the final ACK, so the autopilot can validate the mission as a whole (build
+    its trajectory).  On any error, cancellation or timeout the old mission
+    stays ("a new mission should be fully uploaded and accepted before the old
+    mission is replaced").  A count above ``max_items`` is refused with
+    MAV_MISSION_NO_SPACE at MISSION_COUNT time.  MISSION_COUNT 0 clears, like
+    MISSION_CLEAR_ALL (the spec: "uploading an empty mission has the same
+    effect as clearing").
+
+    Out-of-sequence items are recoverable, not errors (spec): an item ahead
+    of the expected one is dropped and the expected one re-requested at
+    once; a repeat of an item already received (the GCS answered a
+    re-request whose original answer was only late) is dropped silently,
+    since a request for the expected item is already outstanding -- answering
+    each duplicate with a new request would double the traffic from then on.
+
+Download (vehicle -> GCS)
+    MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT is served with
+    MISSION_ITEM_INT and the legacy MISSION_REQUEST with MISSION_ITEM (as PX4
+    and ArduPilot do: a GCS that asks the legacy way reads the legacy item);
+    the GCS's MISSION_ACK ends it.  Each GCS downloads a snapshot taken at
+    its MISSION_REQUEST_LIST, so an upload finishing meanwhile cannot mix two
+    missions.  A request beyond the count gets MAV_MISSION_INVALID_SEQUENCE.
+    The GCS drives the timeouts of a download (it re-requests); an idle
+    download session is dropped after ``timeout * (retries + 1)``.
+
+Timeouts and retries (spec, "Timeouts and Retries"): a request for a mission
+item is re-sent after ``item_timeout`` = 250 ms without an answer, at most
+``retries`` = 5 times; then the upload is cancelled (MISSION_ACK
+MAV_MISSION_OPERATION_CANCELLED to the GCS, ``on_error`` with the reason) and
+the server is idle again.  The default timeout of 1500 ms bounds the idle
+download sessions and how long a repeated final item is answered with the
+final ACK again (for a GCS whose copy of that ACK was lost).
+
+Concurrency: one upload at a time.  A new MISSION_COUNT (or
+MISSION_REQUEST_LIST, MISSION_CLEAR_ALL) from the GCS that is uploading
+restarts/replaces its transfer; MISSION_COUNT, MISSION_CLEAR_ALL or items from
+another GCS while an upload runs get MAV_MISSION_DENIED.  A GCS is
+identified by its (system, component) ids.  A MISSION_ACK from the uploading
+GCS cancels the upload (the spec's cancellation).
+
+Other mission types: FENCE and RALLY are not stored: their downloads answer
+MISSION_COUNT 0 (QGroundControl asks for them), an upload of 0 items is
+accepted and one of more items gets MAV_MISSION_UNSUPPORTED, clearing is
+accepted.  MISSION_CLEAR_ALL with MAV_MISSION_TYPE_ALL clears the mission.
+Any other type gets MAV_MISSION_UNSUPPORTED; so do the partial-list messages.
+
+Current item: MISSION_SET_CURRENT (or :meth:`MissionServer.set_current`, for
+MAV_CMD_DO_SET_MISSION_CURRENT) answers MISSION_CURRENT, or on failure calls
+``on_error`` (the spec: a STATUSTEXT).  :meth:`send_current` and
+:meth:`reached` are for the autopilot's mission progress.
+
+Items are kept as :class:`MissionItem` in MISSION_ITEM_INT encoding: global
+frames carry latitude/longitude in degE7 (QGroundControl sends the non-_INT
+global frame numbers in MISSION_ITEM_INT with degE7 values too, and they are
+read the same way), local frames metres * 1e4 (spec: "Frames & Positional
+Information"), MAV_FRAME_MISSION x, y as plain integers.  A legacy MISSION_ITEM
+(float degrees / metres) is converted on arrival, and back for a legacy
+download.  An item uploaded with MISSION_ITEM_INT downloads bit-identical.
+
+Supported items (:func:`check_item`):
+* MAV_CMD_NAV_WAYPOINT in MAV_FRAME_GLOBAL(_INT), MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT)
+  or MAV_FRAME_LOCAL_NED.  param1 (hold time) must be 0 or NaN: the reference
+  does not stop at waypoints.  param2-4 (acceptance radius, pass radius, yaw)
+  are accepted and ignored: the reference passes through each waypoint with
+  the path's heading.
+* MAV_CMD_DO_CHANGE_SPEED: param1 speed type 0-3, param2 speed > 0 m/s, -1
+  (no change) or -2 (default speed); param3 (throttle) and param4 ignored.
+  Frame MAV_FRAME_MISSION (QGroundControl, MAVSDK) -- and, since the command
+  has no position, also the waypoint frames, which Mission Planner style
+  files loaded by MAVProxy put on every item.
+Anything else: MAV_MISSION_UNSUPPORTED (command) or
+MAV_MISSION_UNSUPPORTED_FRAME (frame).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import astuple, dataclass
+from typing import Any, Callable, Sequence
+
+from uuv_core.geodesy import valid_latitude_e7, valid_longitude_e7
+from uuv_core.mavlink_link import mavlink
+
+__all__ = [
+    "MissionItem", "MissionServer", "check_item",
+    "ITEM_TIMEOUT", "DEFAULT_TIMEOUT", "MAX_RETRIES", "DEFAULT_MAX_ITEMS",
+    "GLOBAL_FRAMES", "RELATIVE_ALT_FRAMES", "WAYPOINT_FRAMES", "DO_FRAMES", "MAX_ALTITUDE", "MAX_SPEED",
+]
+
+#: Spec "Timeouts and Retries": timeout for mission items (s), the default
+#: timeout (s), and the maximum number of re-sends.
+ITEM_TIMEOUT = 0.25
+DEFAULT_TIMEOUT = 1.5
+MAX_RETRIES = 5
+#: Mission items the vehicle stores by default.
+DEFAULT_MAX_ITEMS = 2000
+
+_M = mavlink
+MISSION = _M.MAV_MISSION_TYPE_MISSION
+FENCE = _M.MAV_MISSION_TYPE_FENCE
+RALLY = _M.MAV_MISSION_TYPE_RALLY
+ALL = _M.MAV_MISSION_TYPE_ALL
+
+#: Frames whose x, y are latitude, longitude (degE7 in MISSION_ITEM_INT).
+GLOBAL_FRAMES = frozenset({_M.MAV_FRAME_GLOBAL, _M.MAV_FRAME_GLOBAL_INT,
+                           _M.MAV_FRAME_GLOBAL_RELATIVE_ALT, _M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+#: Global frames whose altitude is relative to the home (origin) altitude.
+RELATIVE_ALT_FRAMES = frozenset({_M.MAV_FRAME_GLOBAL_RELATIVE_ALT, _M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+LOCAL_FRAMES = frozenset({_M.MAV_FRAME_LOCAL_NED})
+WAYPOINT_FRAMES = GLOBAL_FRAMES | LOCAL_FRAMES
+#: Frames accepted on DO_ items (they carry no position).
+DO_FRAMES = frozenset({_M.MAV_FRAME_MISSION}) | WAYPOINT_FRAMES
+#: |altitude| (m) of a waypoint, beyond any ocean depth or sensible height.
+MAX_ALTITUDE = 1e5
+#: Largest DO_CHANGE_SPEED speed (m/s) accepted by the protocol (the
+#: trajectory's own limit, autopilot.guidance.MAX_SPEED).
+MAX_SPEED = 1e3
+_LOCAL_SCALE = 1e4  # local frames in MISSION_ITEM_INT: metres * 1e4
+_INT32 = (-(2 ** 31), 2 ** 31 - 1)
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One mission item in MISSION_ITEM_INT encoding (see the module docstring)."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+    mission_type: int = MISSION
+
+    @classmethod
+    def from_message(cls, msg) -> "MissionItem":
+        """From a MISSION_ITEM_INT or a legacy MISSION_ITEM (float x, y converted:
+        degrees -> degE7 in global frames, metres -> metres * 1e4 in local ones).
+        Raises ValueError (with the MAV_MISSION_RESULT as ``args[1]``) for a
+        legacy x/y that has no integer encoding (NaN, out of int32)."""
+        x, y = msg.x, msg.y
+        if msg.get_type() == "MISSION_ITEM":
+            x = _legacy_to_int(x, msg.frame, _M.MAV_MISSION_INVALID_PARAM5_X, "x")
+            y = _legacy_to_int(y, msg.frame, _M.MAV_MISSION_INVALID_PARAM6_Y, "y")
+        return cls(int(msg.seq), int(msg.frame), int(msg.command), int(msg.current), int(msg.autocontinue),
+                   float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4),
+                   int(x), int(y), float(msg.z), int(getattr(msg, "mission_type", MISSION)))
+
+    def to_int_message(self, target_system: int, target_component: int, current: bool | None = None):
+        return _M.MAVLink_mission_item_int_message(
+            target_system, target_component, self.seq, self.frame, self.command,
+            self.current if current is None else int(current), self.autocontinue,
+            self.param1, self.param2, self.param3, self.param4, self.x, self.y, self.z, self.mission_type)
+
+    def to_float_message(self, target_system: int, target_component: int, current: bool | None = None):
+        """As a legacy MISSION_ITEM (x, y in degrees or metres)."""
+        if self.frame in GLOBAL_FRAMES:
+            x, y = self.x / 1e7, self.y / 1e7
+        elif self.frame in LOCAL_FRAMES:
+            x, y = self.x / _LOCAL_SCALE, self.y / _LOCAL_SCALE
+        else:
+            x, y = float(self.x), float(self.y)
+        return _M.MAVLink_mission_item_message(
+            target_system, target_component, self.seq, self.frame, self.command,
+            self.current if current is None else int(current), self.autocontinue,
+            self.param1, self.param2, self.param3, self.param4, x, y, self.z, self.mission_type)
+
+    def same_as(self, other: "MissionItem") -> bool:
+        """Field-by-field equality with NaN equal to NaN (QGroundControl sends NaN yaw)."""
+        return all(a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+                   for a, b in zip(astuple(self), astuple(other)))
+
+
+def _legacy_to_int(value: float, frame: int, result: int, label: str) -> int:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{label} is not finite ({value})", result)
+    if frame in GLOBAL_FRAMES:
+        scaled = value * 1e7
+    elif frame in LOCAL_FRAMES:
+        scaled = value * _LOCAL_SCALE
+    else:
+        scaled = value
+    scaled = round(scaled)
+    if not _INT32[0] <= scaled <= _INT32[1]:
+        raise ValueError(f"{label} = {value} cannot be encoded", result)
+    return int(scaled)
+
+
+def check_item(item: MissionItem) -> tuple[int, str] | None:
+    """None if the autopilot can fly ``item``, else (MAV_MISSION_RESULT, reason)."""
+    where = f"mission item {item.seq}"
+    if item.command == _M.MAV_CMD_NAV_WAYPOINT:
+        if item.frame not in WAYPOINT_FRAMES:
+            return (_M.MAV_MISSION_UNSUPPORTED_FRAME,
+                    f"{where}: waypoint frame {item.frame} not supported (use GLOBAL_INT, "
+                    f"GLOBAL_RELATIVE_ALT_INT or LOCAL_NED)")
+        if not (math.isnan(item.param1) or item.param1 == 0.0):
+            return (_M.MAV_MISSION_INVALID_PARAM1,
+                    f"{where}: hold time {item.param1:g} s not supported (the reference does not stop)")
+        if item.frame in GLOBAL_FRAMES:
+            if not valid_latitude_e7(item.x):
+                return _M.MAV_MISSION_INVALID_PARAM5_X, f"{where}: latitude {item.x} degE7 out of range"
+            if not valid_longitude_e7(item.y):
+                return _M.MAV_MISSION_INVALID_PARAM6_Y, f"{where}: longitude {item.y} degE7 out of range"
+        if not (math.isfinite(item.z) and abs(item.z) <= MAX_ALTITUDE):
+            return _M.MAV_MISSION_INVALID_PARAM7, f"{where}: altitude/z {item.z} not finite or out of range"
+        return None
+    if item.command == _M.MAV_CMD_DO_CHANGE_SPEED:
+        if item.frame not in DO_FRAMES:
+            return (_M.MAV_MISSION_UNSUPPORTED_FRAME,
+                    f"{where}: frame {item.frame} not supported for DO_CHANGE_SPEED (use MAV_FRAME_MISSION)")
+        if item.param1 not in (0.0, 1.0, 2.0, 3.0):
+            return _M.MAV_MISSION_INVALID_PARAM1, f"{where}: speed type {item.param1:g} is not 0-3"
+        speed = item.param2
+        if not (speed in (-1.0, -2.0) or (math.isfinite(speed) and 0.0 < speed <= MAX_SPEED)):
+            return (_M.MAV_MISSION_INVALID_PARAM2,
+                    f"{where}: speed {speed:g} must be > 0 m/s, -1 (no change) or -2 (default)")
+        return None
+    return _M.MAV_MISSION_UNSUPPORTED, f"{where}: command {item.command} not supported"
+
+
+@dataclass
+class _Upload:
+    partner: tuple[int, int]
+    count: int
+    items: list
+    expected: int = 0
+    deadline: float = 0.0
+    retries: int = 0
+    legacy: bool = False  # the GCS answered with MISSION_ITEM
+
+
+@dataclass
+class _Download:
+    items: tuple
+    deadline: float
+
+
+def _partner(msg) -> tuple[int, int]:
+    return int(msg.get_srcSystem()), int(msg.get_srcComponent())
+
+
+class MissionServer:
+    """The mission protocol's vehicle side (see the module docstring).
+
+    Parameters
+    ----------
+    send : callable(MAVLink_message)
+        Emits one message.
+    now : callable() -> float
+        The clock (s) for the timeouts.
+    on_upload : callable(list[MissionItem]) -> (MAV_MISSION_RESULT, reason)
+        Judges a complete upload (an empty list: clear) before the final ACK;
+        MAV_MISSION_ACCEPTED replaces the mission, anything else keeps the old
+        one and is sent as the ACK's result.  May also return a bare result,
+        or None for accepted, or raise ValueError (MAV_MISSION_ERROR).
+    system_id, component_id : int
+        Our ids (messages targeted elsewhere are ignored; 0 = broadcast).
+    max_items : int
+        Largest accepted MISSION_COUNT.
+    on_error : callable(str) or None
+        Every refusal, failed MISSION_SET_CURRENT and timeout with its reason
+        (turn it into a STATUSTEXT).
+    on_set_current : callable(seq) -> str | None, or None
+        Asked before the current item changes; a string refuses it.
+    """
+
+    def __init__(self, send: Callable[[Any], None], now: Callable[[], float],
+                 on_upload: Callable[[list], Any], system_id: int = 1, component_id: int = 1,
+                 max_items: int = DEFAULT_MAX_ITEMS, *, on_error: Callable[[str], None] | None = None,
+                 on_set_current: Callable[[int], str | None] | None = None,
+                 item_timeout: float = ITEM_TIMEOUT, timeout: float = DEFAULT_TIMEOUT,
+                 retries: int = MAX_RETRIES):
+        if not 0 <= max_items <= 65535:
+            raise ValueError("max_items must be 0..65535 (MISSION_COUNT is a uint16)")
+        if not (item_timeout > 0 and timeout > 0 and retries >= 0):
+            raise ValueError("timeouts must be > 0 and retries >= 0")
+        self._send = send
+        self._now = now
+        self.on_upload = on_upload
+        self.system_id = system_id
+        self.component_id = component_id
+        self.max_items = max_items
+        self.on_error = on_error
+        self.on_set_current = on_set_current
+        self.item_timeout = item_timeout
+        self.timeout = timeout
+        self.retries = retries
+        self._items: tuple[MissionItem, ...] = ()
+        self.current = 0
+        self._upload: _Upload | None = None
+        self._downloads: dict[tuple[int, int], _Download] = {}
+        # (partner, seq, result, until): a repeat of item `seq` from `partner`
+        # before `until` gets MISSION_ACK `result` again (its ACK was lost)
+        self._last_result: tuple[tuple[int, int], int, int, float] | None = None
+
+    # -- state ----------------------------------------------------------------
+    @property
+    def items(self) -> tuple[MissionItem, ...]:
+        """The stored mission (seq 0..n-1)."""
+        return self._items
+
+    @property
+    def count(self) -> int:
+        return len(self._items)
+
+    @property
+    def busy(self) -> bool:
+        """An upload is in progress."""
+        return self._upload is not None
+
+    @property
+    def uploading_from(self) -> tuple[int, int] | None:
+        return None if self._upload is None else self._upload.partner
+
+    # -- helpers for the autopilot ------------------------------------------
+    def send_current(self, seq: int | None = None, mission_state: int | None = None, mission_mode: int = 0) -> None:
+        """MISSION_CURRENT (seq defaults to :attr:`current`; total is the item
+        count, UINT16_MAX without a mission; mission_state defaults to
+        MISSION_STATE_NO_MISSION without a mission, else UNKNOWN)."""
+        seq = self.current if seq is None else int(seq)
+        total = self.count if self._items else 65535
+        if mission_state is None:
+            mission_state = _M.MISSION_STATE_UNKNOWN if self._items else _M.MISSION_STATE_NO_MISSION
+        self._send(_M.MAVLink_mission_current_message(seq, total, mission_state, mission_mode))
+
+    def reached(self, seq: int) -> None:
+        """MISSION_ITEM_REACHED."""
+        self._send(_M.MAVLink_mission_item_reached_message(int(seq)))
+
+    def set_current(self, seq: int) -> str | None:
+        """Make ``seq`` the current item and broadcast MISSION_CURRENT; returns
+        None, or the reason it was refused (nothing sent; on_error called)."""
+        seq = int(seq)
+        if not 0 <= seq < self.count:
+            reason = f"cannot set current mission item {seq}: the mission has {self.count} items"
+        else:
+            reason = self.on_set_current(seq) if self.on_set_current is not None else None
+        if reason:
+            self._error(reason)
+            return reason
+        self.current = seq
+        self.send_current()
+        return None
+
+    def set_items(self, items: Sequence[MissionItem]) -> None:
+        """Replace the stored mission directly (e.g. one loaded at start-up);
+        items are renumbered 0..n-1 and each must pass :func:`check_item`."""
+        items = [MissionItem(*((i,) + astuple(it)[1:])) for i, it in enumerate(items)]
+        if len(items) > self.max_items:
+            raise ValueError(f"{len(items)} items exceed max_items {self.max_items}")
+        for it in items:
+            problem = check_item(it)
+            if problem is not None:
+                raise ValueError(problem[1])
+        self._items = tuple(items)
+        self.current = 0
+
+    # -- plumbing ---------------------------------------------------------------
+    def _error(self, reason: str) -> None:
+        if self.on_error is not None:
+            self.on_error(reason)
+
+    def _ack(self, partner: tuple[int, int], result: int, mission_type: int = MISSION) -> None:
+        self._send(_M.MAVLink_mission_ack_message(partner[0], partner[1], result, mission_type))
+
+    def _request(self, up: _Upload) -> None:
+        self._send(_M.MAVLink_mission_request_int_message(
+            up.partner[0], up.partner[1], up.expected, MISSION))
+        up.deadline = self._now() + self.item_timeout
+
+    def _addressed_to_us(self, msg) -> bool:
+        return (msg.target_system in (0, self.system_id)
+                and msg.target_component in (0, self.component_id))
+
+    def _end_upload(self, result: int | None, seq: int) -> None:
+        up = self._upload
+        self._upload = None
+        if up is not None and result is not None:
+            self._last_result = (up.partner, seq, result, self._now() + self.timeout)
+
+    # -- message dispatch ---------------------------------------------------
+    _HANDLED = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL",
+                "MISSION_SET_CURRENT", "MISSION_REQUEST_PARTIAL_LIST", "MISSION_WRITE_PARTIAL_LIST")
+
+    def handle(self, msg) -> bool:
+        """Process one received message; True if it was a mission message for us."""
+        kind = msg.get_type()
+        if kind not in self._HANDLED or not self._addressed_to_us(msg):
+            return False
+        partner = _partner(msg)
+        mtype = int(getattr(msg, "mission_type", MISSION))
+        if kind == "MISSION_SET_CURRENT":
+            self.set_current(msg.seq)
+        elif kind in ("MISSION_REQUEST_PARTIAL_LIST", "MISSION_WRITE_PARTIAL_LIST"):
+            self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
+        elif kind == "MISSION_COUNT":
+            self._on_count(partner, int(msg.count), mtype)
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            self._on_item(partner, msg, mtype)
+        elif kind == "MISSION_REQUEST_LIST":
+            self._on_request_list(partner, mtype)
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            self._on_request(partner, int(msg.seq), mtype, legacy=kind == "MISSION_REQUEST")
+        elif kind == "MISSION_ACK":
+            self._on_ack(partner, mtype)
+        elif kind == "MISSION_CLEAR_ALL":
+            self._on_clear(partner, mtype)
+        return True
+
+    def _denied(self, partner: tuple[int, int]) -> bool:
+        """Another GCS is uploading: answer DENIED."""
+        if self._upload is not None and self._upload.partner != partner:
+            self._ack(partner, _M.MAV_MISSION_DENIED)
+            self._error(f"mission upload from {self._upload.partner[0]}/{self._upload.partner[1]} in progress: "
+                        f"request from {partner[0]}/{partner[1]} denied")
+            return True
+        return False
+
+    # -- upload -------------------------------------------------------------------
+    def _on_count(self, partner, count: int, mtype: int) -> None:
+        if mtype in (FENCE, RALLY):
+            if count == 0:
+                self._ack(partner, _M.MAV_MISSION_ACCEPTED, mtype)
+            else:
+                self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
+                self._error(f"{'geofence' if mtype == FENCE else 'rally point'} missions are not supported")
+            return
+        if mtype != MISSION:
+            self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if self._denied(partner):
+            return
+        self._upload = None  # a new MISSION_COUNT from the uploading GCS restarts
+        self._downloads.pop(partner, None)
+        if count > self.max_items:
+            self._ack(partner, _M.MAV_MISSION_NO_SPACE)
+            self._error(f"mission of {count} items refused: at most {self.max_items} fit")
+            return
+        if count == 0:
+            self._finish(partner, [], -1)
+            return
+        self._last_result = None
+        self._upload = _Upload(partner, count, [None] * count)
+        self._request(self._upload)
+
+    def _on_item(self, partner, msg, mtype: int) -> None:
+        if mtype != MISSION:
+            self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        up = self._upload
+        seq = int(msg.seq)
+        if up is None or up.partner != partner:
+            if self._denied(partner):
+                return
+            last = self._last_result
+            if last is not None and last[0] == partner and self._now() <= last[3]:
+                if seq == last[1]:
+                    self._ack(partner, last[2])  # our final ACK was lost: say it again
+                return  # a late duplicate of an item of the finished transfer
+            self._ack(partner, _M.MAV_MISSION_ERROR)
+            return
+        if seq != up.expected:
+            if seq > up.expected:
+                self._request(up)  # skipped ahead: drop it, ask for the expected one again
+            return  # seq < expected: a late duplicate; the request for `expected` is outstanding
+        try:
+            item = MissionItem.from_message(msg)
+        except ValueError as exc:
+            self._abort(up, exc.args[1], f"mission item {seq}: {exc.args[0]}")
+            return
+        problem = check_item(item)
+        if problem is not None:
+            self._abort(up, *problem)
+            return
+        up.items[seq] = item
+        up.legacy = up.legacy or msg.get_type() == "MISSION_ITEM"
+        up.expected += 1
+        up.retries = 0
+        if up.expected < up.count:
+            self._request(up)
+        else:
+            self._upload = None
+            self._finish(partner, up.items, seq)
+
+    def _abort(self, up: _Upload, result: int, reason: str) -> None:
+        self._ack(up.partner, result)
+        self._end_upload(result, up.expected)
+        self._error(reason)
+
+    def _judge(self, items: list) -> tuple[int, str]:
+        """on_upload's verdict as (MAV_MISSION_RESULT, reason)."""
+        try:
+            verdict = self.on_upload(list(items))
+        except ValueError as exc:
+            return _M.MAV_MISSION_ERROR, str(exc)
+        if verdict is None:
+            return _M.MAV_MISSION_ACCEPTED, ""
+        if isinstance(verdict, tuple):
+            return int(verdict[0]), (str(verdict[1]) if len(verdict) > 1 and verdict[1] else "")
+        return int(verdict), ""
+
+    def _finish(self, partner, items: list, seq: int) -> None:
+        """Ask on_upload, then ACK; replace the mission only if accepted."""
+        result, reason = self._judge(items)
+        if result == _M.MAV_MISSION_ACCEPTED:
+            self._items = tuple(items)
+            self.current = 0
+        else:
+            self._error(reason or f"mission refused (MAV_MISSION_RESULT {result})")
+        self._ack(partner, result)
+        if seq >= 0:
+            self._last_result = (partner, seq, result, self._now() + self.timeout)
+
+    # -- download -----------------------------------------------------------------
+    def _on_request_list(self, partner, mtype: int) -> None:
+        if mtype in (FENCE, RALLY):
+            self._send(_M.MAVLink_mission_count_message(partner[0], partner[1], 0, mtype))
+            return
+        if mtype != MISSION:
+            self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if self._upload is not None and self._upload.partner == partner:
+            self._upload = None  # the GCS moved on to another operation
+        self._downloads[partner] = _Download(self._items, self._now() + self._idle_limit())
+        self._send(_M.MAVLink_mission_count_message(partner[0], partner[1], len(self._items), MISSION))
+
+    def _on_request(self, partner, seq: int, mtype: int, legacy: bool) -> None:
+        if mtype != MISSION:
+            result = _M.MAV_MISSION_INVALID_SEQUENCE if mtype in (FENCE, RALLY) else _M.MAV_MISSION_UNSUPPORTED
+            self._ack(partner, result, mtype)
+            return
+        session = self._downloads.get(partner)
+        if session is None:  # no MISSION_REQUEST_LIST first (or it expired): serve the current mission
+            session = self._downloads[partner] = _Download(self._items, 0.0)
+        session.deadline = self._now() + self._idle_limit()
+        if not 0 <= seq < len(session.items):
+            self._ack(partner, _M.MAV_MISSION_INVALID_SEQUENCE)
+            return
+        item = session.items[seq]
+        current = seq == self.current
+        if legacy:
+            self._send(item.to_float_message(partner[0], partner[1], current))
+        else:
+            self._send(item.to_int_message(partner[0], partner[1], current))
+
+    def _on_ack(self, partner, mtype: int) -> None:
+        if mtype != MISSION:
+            return
+        self._downloads.pop(partner, None)
+        if self._upload is not None and self._upload.partner == partner:
+            up = self._upload
+            self._upload = None  # the GCS cancelled its upload
+            self._error(f"mission upload cancelled by {partner[0]}/{partner[1]} at item {up.expected}")
+
+    def _idle_limit(self) -> float:
+        return self.timeout * (self.retries + 1)
+
+    # -- clear ----------------------------------------------------------------------
+    def _on_clear(self, partner, mtype: int) -> None:
+        if mtype in (FENCE, RALLY):
+            self._ack(partner, _M.MAV_MISSION_ACCEPTED, mtype)
+            return
+        if mtype not in (MISSION, ALL):
+            self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        if self._denied(partner):
+            return
+        self._upload = None
+        result, reason = self._judge([])
+        if result == _M.MAV_MISSION_ACCEPTED:
+            self._items = ()
+            self.current = 0
+        else:
+            self._error(reason or f"mission clear refused (MAV_MISSION_RESULT {result})")
+        self._ack(partner, result, mtype)
+
+    # -- timeouts -------------------------------------------------------------------
+    def tick(self) -> None:
+        """Run the timeouts: re-request a missing item, give up after the retries,
+        drop idle download sessions."""
+        t = self._now()
+        up = self._upload
+        if up is not None and t >= up.deadline:
+            if up.retries < self.retries:
+                up.retries += 1
+                self._request(up)
+            else:
+                self._upload = None
+                self._ack(up.partner, _M.MAV_MISSION_OPERATION_CANCELLED)
+                self._error(f"mission upload from {up.partner[0]}/{up.partner[1]} timed out waiting for "
+                            f"item {up.expected} of {up.count} ({self.retries} re-requests)")
+        for partner in [p for p, s in self._downloads.items() if t >= s.deadline]:
+            del self._downloads[partner]
+        if self._last_result is not None and t > self._last_result[3]:
+            self._last_result = None

@@ -1,0 +1,555 @@
+"""The vehicle side of the MAVLink parameter protocol (socket-free).
+
+https://mavlink.io/en/services/parameter.html, as ground stations drive it:
+
+* PARAM_REQUEST_LIST: every parameter is sent as PARAM_VALUE with its
+  ``param_index`` and the total ``param_count``.  The spec asks the vehicle
+  to pause between messages so the stream does not take the whole link;
+  :meth:`ParameterServer.handle` only *queues* the stream and
+  :meth:`ParameterServer.tick` sends up to ``burst`` of them per call (call it
+  from the main loop, e.g. 5 per 20 ms tick = 250 parameters/s).  A new
+  request restarts the stream from index 0 (as PX4 does).  GCSs re-request
+  what they missed by index (QGroundControl does), which PARAM_REQUEST_READ
+  answers at once.
+* PARAM_REQUEST_READ: by index when ``param_index >= 0``, by name when it is
+  -1 (negative).  An unknown name or index gets no PARAM_VALUE -- the spec
+  has no way to say "no such parameter" other than a STATUSTEXT -- and the
+  ``reject(name, reason)`` hook is called so the caller can send one.
+* PARAM_SET: the value is checked (type, finite, integral for INT32, within
+  [min, max], then the ``validator(name, value)`` hook, which the caller uses
+  to check that the whole configuration still validates).  On success the
+  value is stored, ``on_set(name, value)`` is called (if the value changed)
+  and PARAM_VALUE carries the new value; on failure PARAM_VALUE carries the
+  old, unchanged value ("the drone must acknowledge the PARAM_SET by
+  broadcasting a PARAM_VALUE even if the write operation fails") and
+  ``reject(name, reason)`` is called.  An unknown name has no current value to
+  answer with: nothing is sent and ``reject`` is called.
+* Messages addressed to another system or component are ignored
+  (target 0 = broadcast is accepted, e.g. QGroundControl's MAV_COMP_ID_ALL).
+
+Encoding: values travel in the float ``param_value`` field with a C cast
+(MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST, ArduPilot's convention): an
+INT32 parameter 2 is sent as 2.0 with param_type MAV_PARAM_TYPE_INT32, and an
+INT32 PARAM_SET must carry an integral float (a byte-wise encoded integer
+arrives as a tiny denormal and is refused with a reason saying so).  The
+autopilot's AUTOPILOT_VERSION must advertise PARAM_ENCODE_C_CAST.  A
+PARAM_SET whose param_type is REAL32 is accepted for an INT32 parameter when
+its value is integral (pymavlink's ``param_set_send`` defaults to REAL32);
+any other type mismatch is refused.  A received float32 is read back as the
+shortest decimal that rounds to it (0.12f -> 0.12), so the configuration
+gets the number the user typed, and range checks at the bounds are exact.
+
+The parameter table of the autopilot is :func:`autopilot_parameters`, built
+from a loaded ``configs/autopilot.toml`` dict: each parameter names the
+dotted key it maps to ("sliding_mode.K1", "fuzzy.v_m[2]") or None for the
+the failsafe and mission settings.  :meth:`ParameterServer.config`
+gives the configuration dict with the current values applied.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from uuv_core.mavlink_link import mavlink
+
+__all__ = [
+    "ParameterDefinition", "ParameterServer", "autopilot_parameters", "apply_parameters",
+    "validate_autopilot_config", "REAL32", "INT32", "CONTROLLER_CHOICES", "GCS_ACTIONS",
+]
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+_INT32_MIN, _INT32_MAX = -(2 ** 31), 2 ** 31 - 1
+#: CTL_TYPE values, in this order (autopilot.configuration.CONTROLLERS).
+CONTROLLER_CHOICES = ("fbstt", "bstt", "mpc")
+#: FS_GCS_ACT values: what to do when the ground station's heartbeat is lost.
+GCS_ACTIONS = ("continue", "hold", "surface")
+
+_NAME = re.compile(r"^[\x21-\x7e]{1,16}$")  # printable ASCII, no spaces, 1..16 chars
+_KEY_PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
+
+
+@dataclass(frozen=True)
+class ParameterDefinition:
+    """One parameter: its MAVLink identity, limits and where it lives.
+
+    ``min``/``max`` are inclusive hard limits checked on PARAM_SET (the
+    configuration's own validation runs after them through the server's
+    ``validator``).  ``key`` is the dotted path into the autopilot config dict
+    ("sliding_mode.K1", "fuzzy.v_m[0]" for a list element) or None for a
+    runtime-only parameter.  ``choices``: for an INT32 enum whose config value
+    is a string, the strings for 0, 1, 2...
+    """
+
+    name: str
+    type: int
+    default: float
+    min: float
+    max: float
+    description: str
+    key: str | None = None
+    units: str = ""
+    choices: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not _NAME.match(self.name):
+            raise ValueError(f"parameter name {self.name!r} must be 1-16 printable ASCII characters")
+        if self.type not in (REAL32, INT32):
+            raise ValueError(f"{self.name}: type must be MAV_PARAM_TYPE_REAL32 or _INT32, got {self.type!r}")
+        for label in ("default", "min", "max"):
+            value = getattr(self, label)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{self.name}: {label} must be a finite number, got {value!r}")
+            if self.type == INT32 and (value != int(value) or not _INT32_MIN <= value <= _INT32_MAX):
+                raise ValueError(f"{self.name}: {label} must be an int32 for an INT32 parameter, got {value!r}")
+        if not self.min <= self.default <= self.max:
+            raise ValueError(f"{self.name}: default {self.default} outside [{self.min}, {self.max}]")
+        if self.choices is not None:
+            if self.type != INT32 or self.min != 0 or self.max != len(self.choices) - 1:
+                raise ValueError(f"{self.name}: an enum needs type INT32 and range 0..{len(self.choices) - 1}")
+        if self.key is not None:
+            _parse_key(self.key)
+
+    @property
+    def is_integer(self) -> bool:
+        return self.type == INT32
+
+    def coerce(self, value: float) -> float | int:
+        """The stored form of an accepted value: int for INT32, float for REAL32."""
+        return int(value) if self.is_integer else float(value)
+
+    def config_value(self, value: float | int) -> Any:
+        """The value as the config file holds it (the enum string for choices)."""
+        if self.choices is not None:
+            return self.choices[int(value)]
+        return self.coerce(value)
+
+
+def _parse_key(key: str) -> list[tuple[str, int | None]]:
+    parts = []
+    for part in key.split("."):
+        match = _KEY_PART.match(part)
+        if not match:
+            raise ValueError(f"config key {key!r}: bad component {part!r}")
+        parts.append((match.group(1), None if match.group(2) is None else int(match.group(2))))
+    return parts
+
+
+def _get_key(config: Mapping[str, Any], key: str) -> Any:
+    node: Any = config
+    for name, index in _parse_key(key):
+        if not isinstance(node, Mapping) or name not in node:
+            raise KeyError(key)
+        node = node[name]
+        if index is not None:
+            if not isinstance(node, list) or index >= len(node):
+                raise KeyError(key)
+            node = node[index]
+    return node
+
+
+def _set_key(config: dict[str, Any], key: str, value: Any) -> None:
+    parts = _parse_key(key)
+    node: Any = config
+    for i, (name, index) in enumerate(parts):
+        last = i == len(parts) - 1
+        if index is None:
+            if last:
+                node[name] = value
+            else:
+                node = node.setdefault(name, {})
+        else:
+            seq = node[name]
+            if last:
+                seq[index] = value
+            else:
+                node = seq[index]
+
+
+def apply_parameters(config: Mapping[str, Any], definitions: Iterable[ParameterDefinition],
+                     values: Mapping[str, float | int]) -> dict[str, Any]:
+    """A deep copy of ``config`` with each mapped parameter's value written to its key."""
+    out = copy.deepcopy(dict(config))
+    for d in definitions:
+        if d.key is not None and d.name in values:
+            _set_key(out, d.key, d.config_value(values[d.name]))
+    return out
+
+
+def validate_autopilot_config(config: Mapping[str, Any], path: str | Path | None = None) -> str | None:
+    """None if ``config`` (an autopilot.toml dict) builds an AutopilotConfig, else the error.
+
+    ``path`` is the file the dict came from (relative files such as the
+    model's are resolved next to it; default: ``configs/``).
+    """
+    from uuv_core.config import ConfigError, Section
+
+    from .configuration import AutopilotConfig
+
+    section = Section(dict(config), Path(path).name if path else "autopilot.toml", "",
+                      Path(path) if path else None)
+    try:
+        AutopilotConfig.from_section(section)
+    except (ConfigError, ValueError) as exc:
+        return str(exc)
+    return None
+
+
+def _wire_float(value: float) -> float:
+    """A float32 from the wire as the shortest decimal that rounds to it."""
+    f32 = np.float32(value)
+    if not np.isfinite(f32):
+        return float(f32)
+    return float(str(f32))
+
+
+def _decode_id(raw: Any) -> str:
+    if isinstance(raw, (bytes, bytearray)):
+        raw = bytes(raw).split(b"\x00", 1)[0].decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+class ParameterServer:
+    """The parameter protocol for one component (see the module docstring).
+
+    Parameters
+    ----------
+    definitions : sequence of ParameterDefinition
+        The parameter table; its order is the ``param_index`` order, and it
+        does not change while the server runs (the spec requires an
+        invariant table).
+    send : callable(MAVLink_message)
+        Emits one message (the caller's link sends it).
+    on_set : callable(name, value) or None
+        Called after a PARAM_SET (or :meth:`set`) stored a *changed* value;
+        may raise ValueError to refuse it (the old value is restored).
+    validator : callable(name, value) -> str | None
+        Extra check before storing; returns the reason to refuse, or None.
+        :meth:`config_with` gives the whole configuration with the candidate
+        applied, for validating it.
+    reject : callable(name, reason) or None
+        Called for every refused PARAM_SET and unknown read (turn it into a
+        STATUSTEXT).
+    system_id, component_id : int
+        Our ids: messages targeted elsewhere are ignored.
+    base_config : dict or None
+        The loaded autopilot.toml dict that mapped parameters write into
+        (:meth:`config`).
+    burst : int
+        PARAM_VALUEs sent per :meth:`tick` while streaming the list.
+    """
+
+    def __init__(self, definitions: Sequence[ParameterDefinition], send: Callable[[Any], None],
+                 on_set: Callable[[str, float | int], None] | None = None, *,
+                 validator: Callable[[str, float | int], str | None] | None = None,
+                 reject: Callable[[str, str], None] | None = None,
+                 system_id: int = 1, component_id: int = 1,
+                 base_config: Mapping[str, Any] | None = None, burst: int = 5):
+        defs = list(definitions)
+        if len(defs) > 65535:
+            raise ValueError("at most 65535 parameters fit param_count")
+        names = [d.name for d in defs]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"duplicate parameter names: {sorted(dup)}")
+        if burst < 1:
+            raise ValueError("burst must be >= 1")
+        self.definitions: tuple[ParameterDefinition, ...] = tuple(defs)
+        self._index = {d.name: i for i, d in enumerate(defs)}
+        self._values: dict[str, float | int] = {d.name: d.coerce(d.default) for d in defs}
+        self._send = send
+        self.on_set = on_set
+        self.validator = validator
+        self.reject = reject
+        self.system_id = system_id
+        self.component_id = component_id
+        self.base_config = copy.deepcopy(dict(base_config)) if base_config is not None else None
+        self.burst = burst
+        self._stream_next: int | None = None  # next index of the PARAM_REQUEST_LIST stream
+
+    # -- construction for the autopilot ------------------------------------
+    @classmethod
+    def for_autopilot(cls, config: Mapping[str, Any], send: Callable[[Any], None],
+                      on_set: Callable[[str, float | int], None] | None = None, *,
+                      reject: Callable[[str, str], None] | None = None,
+                      config_path: str | Path | None = None, **kwargs) -> "ParameterServer":
+        """The autopilot's table (:func:`autopilot_parameters`) with a validator
+        that refuses any value for which the whole configuration no longer
+        validates (:func:`validate_autopilot_config`)."""
+        server: ParameterServer
+
+        def validator(name: str, value: float | int) -> str | None:
+            return validate_autopilot_config(server.config_with(name, value), config_path)
+
+        server = cls(autopilot_parameters(config), send, on_set, validator=validator, reject=reject,
+                     base_config=config, **kwargs)
+        return server
+
+    # -- values -------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.definitions)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._index
+
+    def __getitem__(self, name: str) -> float | int:
+        return self._values[name]
+
+    def get(self, name: str, default: Any = None) -> Any:
+        return self._values.get(name, default)
+
+    def values(self) -> dict[str, float | int]:
+        """Every parameter's current value (int for INT32)."""
+        return dict(self._values)
+
+    def definition(self, name: str) -> ParameterDefinition:
+        return self.definitions[self._index[name]]
+
+    def config(self) -> dict[str, Any]:
+        """The base configuration with every mapped parameter's current value."""
+        if self.base_config is None:
+            raise ValueError("this ParameterServer has no base_config")
+        return apply_parameters(self.base_config, self.definitions, self._values)
+
+    def config_with(self, name: str, value: float | int) -> dict[str, Any]:
+        """:meth:`config` with ``name`` set to ``value`` (for validators)."""
+        if self.base_config is None:
+            raise ValueError("this ParameterServer has no base_config")
+        values = dict(self._values)
+        values[name] = self.definition(name).coerce(value)
+        return apply_parameters(self.base_config, self.definitions, values)
+
+    def check(self, name: str, value: float) -> str | None:
+        """Why ``value`` cannot be stored in ``name`` (None if it can)."""
+        if name not in self._index:
+            return f"unknown parameter {name!r}"
+        d = self.definition(name)
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+            return f"{name}: value must be a number, got {value!r}"
+        value = float(value)
+        if not math.isfinite(value):
+            return f"{name}: value must be finite, got {value}"
+        if d.is_integer and value != math.floor(value):
+            hint = " (byte-wise encoded? this vehicle uses C-cast encoding: send the integer as a float)" \
+                if 0.0 < abs(value) < 1e-30 else ""
+            return f"{name}: must be an integer, got {value!r}{hint}"
+        if not d.min <= value <= d.max:
+            return f"{name}: {value:g} is outside [{d.min:g}, {d.max:g}]"
+        if self.validator is not None:
+            reason = self.validator(name, d.coerce(value))
+            if reason:
+                return f"{name}: {reason}"
+        return None
+
+    def set(self, name: str, value: float) -> str | None:
+        """Set a parameter locally (same checks as PARAM_SET) and broadcast the
+        PARAM_VALUE (the spec: PARAM_VALUE whenever a parameter changes).
+        Returns None on success, else the reason (nothing is sent then)."""
+        reason = self._store(name, value)
+        if reason is None:
+            self._send_value(self._index[name])
+        return reason
+
+    def _store(self, name: str, value: float) -> str | None:
+        reason = self.check(name, value)
+        if reason is not None:
+            return reason
+        d = self.definition(name)
+        new = d.coerce(value)
+        old = self._values[name]
+        if new == old:
+            return None
+        self._values[name] = new
+        if self.on_set is not None:
+            try:
+                self.on_set(name, new)
+            except ValueError as exc:
+                self._values[name] = old
+                return f"{name}: {exc}"
+        return None
+
+    # -- protocol -------------------------------------------------------------
+    def _addressed_to_us(self, msg) -> bool:
+        return (msg.target_system in (0, self.system_id)
+                and msg.target_component in (0, self.component_id))
+
+    def handle(self, msg) -> bool:
+        """Process one received message; True if it was a parameter message for us."""
+        kind = msg.get_type()
+        if kind not in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            return False
+        if not self._addressed_to_us(msg):
+            return False
+        if kind == "PARAM_REQUEST_LIST":
+            self._stream_next = 0 if self.definitions else None
+        elif kind == "PARAM_REQUEST_READ":
+            self._handle_read(msg)
+        else:
+            self._handle_set(msg)
+        return True
+
+    def _handle_read(self, msg) -> None:
+        index = int(msg.param_index)
+        if index >= 0:
+            if index >= len(self.definitions):
+                self._reject(f"#{index}", f"no parameter with index {index} (count {len(self.definitions)})")
+                return
+            self._send_value(index)
+            return
+        name = _decode_id(msg.param_id)
+        if name not in self._index:
+            self._reject(name, f"unknown parameter {name!r}")
+            return
+        self._send_value(self._index[name])
+
+    def _handle_set(self, msg) -> None:
+        name = _decode_id(msg.param_id)
+        if name not in self._index:
+            self._reject(name, f"unknown parameter {name!r}")  # no current value to answer with
+            return
+        d = self.definition(name)
+        value = _wire_float(msg.param_value)
+        ptype = int(msg.param_type)
+        if ptype == d.type or (d.is_integer and ptype == REAL32):
+            reason = self._store(name, value)
+        else:
+            reason = f"{name}: param_type {ptype} does not match the parameter's type {d.type}"
+        if reason is not None:
+            self._reject(name, reason)
+        self._send_value(self._index[name])  # the new value, or the old one if refused
+
+    def _reject(self, name: str, reason: str) -> None:
+        if self.reject is not None:
+            self.reject(name, reason)
+
+    def _send_value(self, index: int) -> None:
+        d = self.definitions[index]
+        self._send(mavlink.MAVLink_param_value_message(
+            d.name.encode("ascii"), float(self._values[d.name]), d.type, len(self.definitions), index))
+
+    # -- pacing the list stream ------------------------------------------------
+    def pending(self) -> int:
+        """PARAM_VALUEs of the list stream not sent yet."""
+        return 0 if self._stream_next is None else len(self.definitions) - self._stream_next
+
+    def tick(self, limit: int | None = None) -> int:
+        """Send up to ``limit`` (default ``burst``) PARAM_VALUEs of the list
+        stream; returns how many were sent."""
+        if self._stream_next is None:
+            return 0
+        n = self.burst if limit is None else max(0, int(limit))
+        sent = 0
+        while sent < n and self._stream_next is not None:
+            index = self._stream_next
+            self._stream_next = index + 1 if index + 1 < len(self.definitions) else None
+            self._send_value(index)
+            sent += 1
+        return sent
+
+
+# ---------------------------------------------------------------------------
+# The autopilot's parameter table
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Spec:
+    name: str
+    key: str
+    min: float
+    max: float
+    units: str
+    description: str
+    type: int = REAL32
+    choices: tuple[str, ...] | None = field(default=None)
+
+
+# Config-mapped parameters: (name, dotted key, min, max, units, description).
+# The limits are generous sanity bounds; the configuration's own validation
+# (autopilot/configuration.py, through the server's validator) is stricter
+# where it has to be (e.g. 0 < SMC_R < 1, FZY_DEAD_ZONE < FZY_SATURATION).
+_CONFIG_SPECS = (
+    _Spec("CTL_TYPE", "control.controller", 0, 2, "",
+          "Trajectory controller: 0 FBSTT (fuzzy backstepping + SMC, the paper's), "
+          "1 BSTT (backstepping + the same SMC), 2 MPC baseline", INT32, CONTROLLER_CHOICES),
+    _Spec("KIN_K", "kinematic.k", 0.01, 20.0, "1/s", "Kinematic law gain k on x, y (eq. 14; paper 2.5)"),
+    _Spec("KIN_K_Z", "kinematic.k_z", 0.01, 20.0, "1/s", "Kinematic law gain k_z on depth (eq. 14; paper 1)"),
+    _Spec("KIN_K_PSI", "kinematic.k_psi", 0.01, 20.0, "1/s", "Kinematic law gain k_psi on heading (eq. 14; paper 1)"),
+    _Spec("FZY_DEAD_ZONE", "fuzzy.dead_zone", 0.0, 0.5, "",
+          "Fuzzy dead zone: |mu| at or below it gives M_f = 0 (eq. 12; paper 0.01)"),
+    _Spec("FZY_SATURATION", "fuzzy.saturation", 0.5, 1.0, "",
+          "Fuzzy saturation: |mu| at or above it gives M_f = sign(e) (eq. 12; paper 0.99)"),
+    _Spec("FZY_VM_X", "fuzzy.v_m[0]", 0.001, 2.0, "m/s", "Fuzzy correction speed v_m on x (eq. 13)"),
+    _Spec("FZY_VM_Y", "fuzzy.v_m[1]", 0.001, 2.0, "m/s", "Fuzzy correction speed v_m on y (eq. 13)"),
+    _Spec("FZY_VM_Z", "fuzzy.v_m[2]", 0.001, 2.0, "m/s", "Fuzzy correction speed v_m on depth (eq. 13)"),
+    _Spec("FZY_VM_PSI", "fuzzy.v_m[3]", 0.001, 2.0, "rad/s", "Fuzzy correction rate v_m on heading (eq. 13)"),
+    _Spec("SMC_K1", "sliding_mode.K1", 0.0, 1000.0, "", "Sliding mode linear gain K1 (eq. 22; paper 50)"),
+    _Spec("SMC_K2", "sliding_mode.K2", 0.0, 1000.0, "", "Sliding mode power-rate gain K2 (eq. 22; paper 50)"),
+    _Spec("SMC_LAMBDA", "sliding_mode.lambda", 0.01, 10.0, "1/s",
+          "Sliding surface bandwidth lambda (eq. 17)"),
+    _Spec("SMC_R", "sliding_mode.r", 0.01, 0.99, "", "Power-rate exponent r, 0 < r < 1 (eq. 22)"),
+    _Spec("SMC_GAMMA", "sliding_mode.Gamma", 0.0, 100.0, "",
+          "Adaptation gain Gamma of tau_est_dot = Gamma s"),
+    _Spec("SMC_TAUEST_LIM", "sliding_mode.tau_est_limit", 0.001, 1.0, "",
+          "Projection of the adaptive term: at most this share of each axis' tau_m"),
+    _Spec("MPC_HORIZON", "mpc.horizon_steps", 20, 200, "steps", "MPC prediction horizon (control periods)", INT32),
+    _Spec("MPC_Q_X", "mpc.q_position[0]", 0.0, 1e6, "1/m^2", "MPC weight on the x error"),
+    _Spec("MPC_Q_Y", "mpc.q_position[1]", 0.0, 1e6, "1/m^2", "MPC weight on the y error"),
+    _Spec("MPC_Q_Z", "mpc.q_position[2]", 0.0, 1e6, "1/m^2", "MPC weight on the depth error"),
+    _Spec("MPC_Q_PSI", "mpc.q_position[3]", 0.0, 1e6, "1/rad^2", "MPC weight on the heading error"),
+    _Spec("MPC_Q_U", "mpc.q_velocity[0]", 0.0, 1e6, "s^2/m^2", "MPC weight on the surge velocity error"),
+    _Spec("MPC_Q_V", "mpc.q_velocity[1]", 0.0, 1e6, "s^2/m^2", "MPC weight on the sway velocity error"),
+    _Spec("MPC_Q_W", "mpc.q_velocity[2]", 0.0, 1e6, "s^2/m^2", "MPC weight on the heave velocity error"),
+    _Spec("MPC_Q_R", "mpc.q_velocity[3]", 0.0, 1e6, "s^2/rad^2", "MPC weight on the yaw rate error"),
+    _Spec("MPC_R_THRUST", "mpc.r_thrust", 0.001, 1e4, "",
+          "MPC weight on the thrust deviation from the reference thrust (all thrusters)"),
+    _Spec("MPC_MAX_POS_ERR", "mpc.max_position_error", 0.1, 100.0, "m",
+          "Cap on the position deviation the MPC's QP sees (linearisation validity)"),
+    _Spec("FS_SENS_TOUT", "failsafe.sensor_timeout", 0.05, 10.0, "s",
+          "Sensor failsafe: the sensor stream silent for longer than this -> zero thrust, CRITICAL"),
+    _Spec("FS_GCS_TOUT", "failsafe.gcs_timeout", 1.0, 600.0, "s",
+          "Ground-station failsafe: no GCS HEARTBEAT for longer than this triggers FS_GCS_ACT"),
+    _Spec("FS_GCS_ACT", "failsafe.gcs_action", 0, 2, "",
+          "Action on ground-station loss: 0 continue the mission, 1 hold position, 2 surface", INT32, GCS_ACTIONS),
+    _Spec("MIS_SPEED", "mission.default_speed", 0.01, 3.0, "m/s",
+          "Default horizontal (ground) speed of a mission without MAV_CMD_DO_CHANGE_SPEED"),
+    _Spec("MIS_VSPEED", "mission.default_vertical_speed", 0.01, 1.0, "m/s",
+          "Default speed on purely vertical mission legs and when surfacing"),
+)
+
+def autopilot_parameters(config: Mapping[str, Any]) -> list[ParameterDefinition]:
+    """The autopilot's parameter table from a loaded configs/autopilot.toml dict.
+
+    Every gain of [kinematic], [fuzzy] (v_m as four parameters) and
+    [sliding_mode], the main [mpc] ones, the controller choice CTL_TYPE, and
+    the failsafe and mission settings ([failsafe], [mission]).  Defaults are the config's
+    values (the range is widened to include a configured value outside it,
+    so that any valid configuration loads).  A config key that is missing or
+    not a number (e.g. a per-thruster ``r_thrust`` list) has no parameter.
+    """
+    defs: list[ParameterDefinition] = []
+    for spec in _CONFIG_SPECS:
+        try:
+            raw = _get_key(config, spec.key)
+        except KeyError:
+            continue
+        if spec.choices is not None:
+            if raw not in spec.choices:
+                continue
+            default: float = spec.choices.index(raw)
+        elif isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
+            continue
+        elif spec.type == INT32 and raw != int(raw):
+            continue
+        else:
+            default = int(raw) if spec.type == INT32 else float(raw)
+        lo, hi = min(spec.min, default), max(spec.max, default)
+        if spec.type == INT32:
+            lo, hi = int(lo), int(hi)
+        defs.append(ParameterDefinition(spec.name, spec.type, default, lo, hi, spec.description,
+                                        spec.key, spec.units, spec.choices))
+    return defs

@@ -1,0 +1,242 @@
+"""Telemetry: MAVLink messages built from one plain snapshot of the autopilot.
+
+Every builder is a pure function of a :class:`Snapshot`; the program decides
+when to send (:class:`StreamScheduler`, rates in *simulation* seconds, so a
+log holds the same messages per simulated second at any lockstep speed) and
+over which links.  Timestamps (time_boot_ms, time_usec) are simulation time.
+
+The controller's internals travel as one DEBUG_FLOAT_ARRAY named ``CTRL``
+per control step, laid out as :data:`CTRL_LAYOUT` (the ground-station report
+reads it by these names).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from uuv_core.geodesy import Origin
+from uuv_core.mavlink_link import mavlink
+
+from .modes import Mode
+
+#: DEBUG_FLOAT_ARRAY "CTRL" layout: name -> slice of data[58]
+CTRL_LAYOUT = {
+    "T_demand": slice(0, 5),  # demanded normalised thrust, pre-saturation (Tables II/III)
+    "T_applied": slice(5, 10),  # what was sent to the thrusters
+    "v_c": slice(10, 14),  # commanded body velocity (Table I)
+    "error": slice(14, 18),  # p_d - p_estimate (heading wrapped)
+    "p_ref": slice(18, 22),  # the reference pose
+    "mission_time": slice(22, 23),  # s since mission start (NaN outside a mission)
+    "controller_us": slice(23, 24),  # controller compute time of the step, us
+    "position_std": slice(24, 27),  # EKF 1-sigma of x, y, z
+}
+CTRL_NAME = "CTRL"
+CTRL_ARRAY_ID = 1
+CONTROLLER_IDS = {"fbstt": 0, "bstt": 1, "mpc": 2}
+
+SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+           | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION)
+
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT)
+#: flight_sw_version: major.minor.patch.type (type 255 = release)
+FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255
+
+
+@dataclass
+class Snapshot:
+    """Everything telemetry reports about one instant."""
+
+    time_usec: int
+    armed: bool
+    mode: Mode
+    system_status: int
+    p: np.ndarray  # estimated pose
+    v: np.ndarray  # estimated body velocity
+    P: np.ndarray  # EKF covariance 8x8
+    T_applied: np.ndarray
+    T_demand: np.ndarray
+    v_c: np.ndarray
+    p_ref: np.ndarray | None
+    v_ref_world: np.ndarray | None  # reference p_dot
+    mission_time: float
+    controller_us: float
+    sensors_healthy: bool
+    comm_drop_rate: float = 0.0
+
+    @property
+    def time_boot_ms(self) -> int:
+        return int(self.time_usec // 1000) & 0xFFFFFFFF
+
+    def world_velocity(self) -> np.ndarray:
+        c, s = math.cos(self.p[3]), math.sin(self.p[3])
+        u, vv, w, _ = self.v
+        return np.array([c * u - s * vv, s * u + c * vv, w])
+
+
+def quaternion_from_yaw(psi: float) -> list[float]:
+    return [math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)]
+
+
+def wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def heartbeat(s: Snapshot) -> object:
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if s.armed:
+        base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    if s.mode is Mode.MANUAL:
+        base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    else:
+        base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        if s.mode is Mode.MISSION:
+            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_GENERIC,
+                                             base, s.mode.custom_mode, s.system_status, 3)
+
+
+def sys_status(s: Snapshot) -> object:
+    health = SENSORS if s.sensors_healthy else SENSORS & ~(
+        mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+        | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG)
+    return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, 0, 65535, -1, -1,
+                                              int(min(max(s.comm_drop_rate, 0.0), 1.0) * 10000), 0, 0, 0, 0, 0)
+
+
+def attitude(s: Snapshot) -> object:
+    return mavlink.MAVLink_attitude_message(s.time_boot_ms, 0.0, 0.0, wrap(s.p[3]), 0.0, 0.0, float(s.v[3]))
+
+
+def local_position_ned(s: Snapshot) -> object:
+    vn, ve, vd = s.world_velocity()
+    return mavlink.MAVLink_local_position_ned_message(s.time_boot_ms, *map(float, s.p[:3]), vn, ve, vd)
+
+
+def global_position_int(s: Snapshot, origin: Origin) -> object:
+    lat, lon, alt = origin.to_global_int(*map(float, s.p[:3]))
+    vn, ve, vd = s.world_velocity()
+    hdg = int(round(math.degrees(s.p[3]) % 360.0 * 100)) % 36000
+    return mavlink.MAVLink_global_position_int_message(s.time_boot_ms, lat, lon, int(round(alt * 1000)),
+                                                       int(round(-s.p[2] * 1000)), int(round(vn * 100)),
+                                                       int(round(ve * 100)), int(round(vd * 100)), hdg)
+
+
+def vfr_hud(s: Snapshot, origin: Origin) -> object:
+    vn, ve, vd = s.world_velocity()
+    throttle = int(round(100 * float(np.mean(np.abs(s.T_applied)))))
+    heading = int(round(math.degrees(s.p[3]))) % 360
+    return mavlink.MAVLink_vfr_hud_message(0.0, math.hypot(vn, ve), heading, throttle,
+                                           origin.altitude - float(s.p[2]), -vd)
+
+
+def servo_output_raw(s: Snapshot) -> object:
+    pwm = [int(round(1500 + 400 * float(x))) for x in s.T_applied] + [0] * 11
+    return mavlink.MAVLink_servo_output_raw_message(int(s.time_usec) & 0xFFFFFFFF, 0, *pwm)
+
+
+def position_target_local_ned(s: Snapshot) -> object | None:
+    if s.p_ref is None:
+        return None
+    vel = s.v_ref_world if s.v_ref_world is not None else np.zeros(4)
+    ignore_accel = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+    return mavlink.MAVLink_position_target_local_ned_message(
+        s.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, ignore_accel, *map(float, s.p_ref[:3]),
+        float(vel[0]), float(vel[1]), float(vel[2]), 0.0, 0.0, 0.0, wrap(float(s.p_ref[3])), float(vel[3]))
+
+
+def odometry(s: Snapshot) -> object:
+    """The EKF's estimate with its covariance (DESIGN.md section 5)."""
+    P = s.P
+    # pose covariance: upper triangle of the 6x6 over (x, y, z, roll, pitch, yaw)
+    idx = [0, 1, 2, None, None, 3]
+    pose_cov = []
+    for i in range(6):
+        for j in range(i, 6):
+            a, b = idx[i], idx[j]
+            pose_cov.append(float(P[a, b]) if a is not None and b is not None else (0.0 if i != j else float("nan")))
+    vidx = [4, 5, 6, None, None, 7]
+    vel_cov = []
+    for i in range(6):
+        for j in range(i, 6):
+            a, b = vidx[i], vidx[j]
+            vel_cov.append(float(P[a, b]) if a is not None and b is not None else (0.0 if i != j else float("nan")))
+    return mavlink.MAVLink_odometry_message(
+        int(s.time_usec), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, *map(float, s.p[:3]),
+        quaternion_from_yaw(float(s.p[3])), *map(float, s.v[:3]), 0.0, 0.0, float(s.v[3]), pose_cov, vel_cov,
+        0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if s.sensors_healthy else 0)
+
+
+def ctrl_array(s: Snapshot) -> object:
+    data = [float("nan")] * 58
+    std = np.sqrt(np.maximum(np.diag(s.P)[:3], 0.0))
+    error = (s.p_ref - s.p) if s.p_ref is not None else np.full(4, np.nan)
+    if s.p_ref is not None:
+        error[3] = wrap(float(error[3]))
+    values = {
+        "T_demand": s.T_demand, "T_applied": s.T_applied, "v_c": s.v_c, "error": error,
+        "p_ref": s.p_ref if s.p_ref is not None else np.full(4, np.nan),
+        "mission_time": [s.mission_time], "controller_us": [s.controller_us], "position_std": std,
+    }
+    for name, sl in CTRL_LAYOUT.items():
+        data[sl] = [float(x) for x in values[name]]
+    return mavlink.MAVLink_debug_float_array_message(int(s.time_usec), CTRL_NAME.encode(), CTRL_ARRAY_ID, data)
+
+
+def statustext(severity: int, text: str) -> object:
+    return mavlink.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
+
+
+def autopilot_version(uid: int) -> object:
+    return mavlink.MAVLink_autopilot_version_message(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
+                                                     [0] * 8, 0, 0, uid, [0] * 18)
+
+
+def home_position(origin: Origin, time_usec: int) -> object:
+    return mavlink.MAVLink_home_position_message(int(round(origin.latitude * 1e7)), int(round(origin.longitude * 1e7)),
+                                                 int(round(origin.altitude * 1000)), 0.0, 0.0, 0.0,
+                                                 [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time_usec))
+
+
+def gps_global_origin(origin: Origin, time_usec: int) -> object:
+    return mavlink.MAVLink_gps_global_origin_message(int(round(origin.latitude * 1e7)),
+                                                     int(round(origin.longitude * 1e7)),
+                                                     int(round(origin.altitude * 1000)), int(time_usec))
+
+
+class StreamScheduler:
+    """Per-message intervals in simulation seconds; SET_MESSAGE_INTERVAL edits them."""
+
+    def __init__(self, rates_hz: dict[str, float]):
+        self.default_interval = {name: (1.0 / rate if rate > 0 else None) for name, rate in rates_hz.items()}
+        self.interval = dict(self.default_interval)
+        self._next: dict[str, float] = {}
+
+    def set_interval(self, name: str, interval_s: float | None) -> None:
+        """None disables the stream; a negative value restores the default."""
+        if interval_s is not None and interval_s < 0:
+            interval_s = self.default_interval.get(name)
+        self.interval[name] = interval_s
+        self._next.pop(name, None)
+
+    def due(self, t: float) -> list[str]:
+        names = []
+        for name, interval in self.interval.items():
+            if interval is None:
+                continue
+            nxt = self._next.get(name)
+            if nxt is None or t + 1e-9 >= nxt or t < nxt - 2 * interval:
+                names.append(name)
+                base = t if nxt is None or t < nxt - 2 * interval or t >= nxt + interval else nxt
+                self._next[name] = base + interval
+        return names
+
+    def reset(self) -> None:
+        self._next.clear()

@@ -1,0 +1,78 @@
+"""A flight's MAVLink telemetry turned back into a :class:`RunRecord`.
+
+The autopilot streams, every control step, the simulator's truth
+(HIL_STATE_QUATERNION, relayed) and its own internals (DEBUG_FLOAT_ARRAY
+"CTRL", laid out as :data:`autopilot.telemetry.CTRL_LAYOUT`), both stamped
+with the step's simulation time.  Joining the two on ``time_usec`` over the
+mission gives the same time series the in-process study records, so the
+same figures of merit and plots apply to a HIL flight or its log.
+"""
+from __future__ import annotations
+
+import math
+from typing import Iterable
+
+import numpy as np
+
+from autopilot.telemetry import CTRL_LAYOUT, CTRL_NAME
+from uuv_core.geodesy import Origin
+
+from .run_record import RunRecord
+
+
+def _name(raw) -> str:
+    text = raw.decode(errors="replace") if isinstance(raw, (bytes, bytearray)) else str(raw)
+    return text.rstrip("\x00")
+
+
+def truth_pose(msg, origin: Origin) -> tuple[np.ndarray, np.ndarray]:
+    """(pose [x, y, z, psi], body velocity [u, v, w, r]) from HIL_STATE_QUATERNION."""
+    n, e, d = origin.to_local(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+    q0, q1, q2, q3 = msg.attitude_quaternion
+    psi = math.atan2(2.0 * (q0 * q3 + q1 * q2), 1.0 - 2.0 * (q2 * q2 + q3 * q3))
+    vn, ve, vd = msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([n, e, d, psi]), np.array([c * vn + s * ve, -s * vn + c * ve, vd, msg.yawspeed])
+
+
+def record_from_messages(messages: Iterable, origin: Origin, controller: str = "fbstt",
+                         scenario: str = "hil") -> RunRecord:
+    """The mission part of a flight (the steps with a finite mission time)."""
+    truth: dict[int, object] = {}
+    ctrl: dict[int, list[float]] = {}
+    for msg in messages:
+        kind = msg.get_type()
+        if kind == "HIL_STATE_QUATERNION":
+            truth[int(msg.time_usec)] = msg
+        elif kind == "DEBUG_FLOAT_ARRAY" and _name(msg.name) == CTRL_NAME:
+            data = list(msg.data)
+            if math.isfinite(data[CTRL_LAYOUT["mission_time"].start]):
+                ctrl[int(msg.time_usec)] = data
+    times = sorted(t for t in ctrl if t in truth)
+    if not times:
+        raise ValueError("no mission steps with both truth and controller telemetry in the log")
+    # one mission: keep the last contiguous run of mission time starting near 0
+    mission_time = np.array([ctrl[t][CTRL_LAYOUT["mission_time"].start] for t in times])
+    starts = np.flatnonzero(np.diff(mission_time) < 0) + 1
+    first = int(starts[-1]) if len(starts) else 0
+    times = times[first:]
+
+    def column(name: str) -> np.ndarray:
+        sl = CTRL_LAYOUT[name]
+        return np.array([ctrl[t][sl] for t in times], dtype=float)
+
+    poses, vels = zip(*(truth_pose(truth[t], origin) for t in times))
+    p_ref = column("p_ref")
+    error = column("error")
+    p_est = p_ref - error
+    p_est[:, 3] = p_ref[:, 3] - error[:, 3]
+    p_true = np.array(poses)
+    # unwrap the true heading onto the reference's branch for the errors
+    p_true[:, 3] = p_ref[:, 3] - ((p_ref[:, 3] - p_true[:, 3] + math.pi) % (2 * math.pi) - math.pi)
+    return RunRecord(
+        controller=controller, scenario=scenario, t=column("mission_time")[:, 0],
+        p_true=p_true, p_desired=p_ref, p_estimate=p_est, p_measured=None, v_c=column("v_c"),
+        v_true=np.array(vels), T_demand=column("T_demand"), T_applied=column("T_applied"),
+        step_time_s=column("controller_us")[:, 0] * 1e-6,
+        extra={"steps_in_log": len(ctrl), "sim_time_start_s": times[0] * 1e-6},
+    )

@@ -1,0 +1,328 @@
+"""The ground-station side of MAVLink: one vehicle link with the client ends of
+the command, parameter and mission protocols (pymavlink on the wire).
+
+A background thread receives everything (and hands every message to an
+optional ``on_message`` callback, e.g. the MCAP logger) and sends the
+ground station's HEARTBEAT at 1 Hz; the protocol methods wait on what it
+received, with the MAVLink spec's timeouts and retries.
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+from uuv_core.mavlink_link import mavlink, mavutil
+
+from autopilot.modes import Mode
+
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+
+
+class LinkError(RuntimeError):
+    """A protocol exchange failed (timeout, refusal); the message says which."""
+
+
+@dataclass
+class ParamValue:
+    name: str
+    value: float
+    type: int
+    index: int
+    count: int
+
+
+class VehicleLink:
+    def __init__(self, url: str = "udpin:127.0.0.1:14550", target_system: int = 1, target_component: int = 1,
+                 on_message: Callable | None = None, heartbeat: bool = True,
+                 source_system: int = GCS_SYSTEM_ID, source_component: int = GCS_COMPONENT_ID):
+        self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
+                                               dialect="common", robust_parsing=True)
+        self.target_system, self.target_component = target_system, target_component
+        self.on_message = on_message
+        self._cond = threading.Condition()
+        self._inbox: deque = deque(maxlen=20000)
+        self._latest: dict[str, object] = {}
+        self._stop = threading.Event()
+        self._send_lock = threading.Lock()
+        self.send_heartbeats = heartbeat
+        self.received = 0
+        self._thread = threading.Thread(target=self._run, name="vehicle-link", daemon=True)
+        self._thread.start()
+
+    # -- plumbing ----------------------------------------------------------
+    def _run(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self.send_heartbeats and now >= next_hb:  # (udpin drops sends until a peer is heard)
+                next_hb = now + 1.0
+                self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                            0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            except Exception:  # noqa: BLE001 -- garbage on the wire never stops the link
+                continue
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            self.received += 1
+            if self.on_message is not None:
+                try:
+                    self.on_message(msg)
+                except Exception:  # noqa: BLE001
+                    pass
+            with self._cond:
+                self._inbox.append(msg)
+                self._latest[msg.get_type()] = msg
+                self._cond.notify_all()
+
+    def send(self, msg) -> None:
+        with self._send_lock:
+            try:
+                self.conn.mav.send(msg)
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self.conn.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def latest(self, kind: str):
+        with self._cond:
+            return self._latest.get(kind)
+
+    def wait(self, predicate: Callable, timeout: float, consume: bool = True):
+        """The first received message (after now, from the inbox) satisfying predicate."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for i, msg in enumerate(self._inbox):
+                    if predicate(msg):
+                        if consume:
+                            del self._inbox[i]
+                        return msg
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(min(remaining, 0.05))
+
+    def drain(self) -> None:
+        with self._cond:
+            self._inbox.clear()
+
+    def wait_type(self, kind: str, timeout: float, where: Callable | None = None):
+        return self.wait(lambda m: m.get_type() == kind and (where is None or where(m)), timeout)
+
+    def wait_heartbeat(self, timeout: float = 10.0):
+        msg = self.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == self.target_system
+                        and m.get_srcComponent() == self.target_component, timeout)
+        if msg is None:
+            raise LinkError(f"no HEARTBEAT from vehicle {self.target_system}/{self.target_component} in {timeout} s")
+        return msg
+
+    # -- commands ----------------------------------------------------------
+    def command(self, command: int, *params: float, timeout: float = 1.0, retries: int = 3) -> int:
+        """COMMAND_LONG, resent with an increasing confirmation until its COMMAND_ACK; the MAV_RESULT."""
+        p = list(params) + [0.0] * (7 - len(params))
+        for confirmation in range(retries + 1):
+            self.send(mavlink.MAVLink_command_long_message(self.target_system, self.target_component, command,
+                                                           confirmation, *p))
+            ack = self.wait_type("COMMAND_ACK", timeout, where=lambda m: m.command == command)
+            if ack is not None:
+                return ack.result
+        raise LinkError(f"no COMMAND_ACK for command {command} after {retries + 1} tries")
+
+    def arm(self, arm: bool = True) -> int:
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+    def set_mode(self, mode: Mode) -> int:
+        main, sub = mode.value
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+    def start_mission(self) -> int:
+        return self.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
+
+    # -- parameters --------------------------------------------------------
+    @staticmethod
+    def _param(msg) -> ParamValue:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        return ParamValue(name.rstrip("\x00"), msg.param_value, msg.param_type, msg.param_index, msg.param_count)
+
+    def param_list(self, timeout: float = 5.0, retries: int = 3) -> dict[str, ParamValue]:
+        self.drain_type("PARAM_VALUE")
+        self.send(mavlink.MAVLink_param_request_list_message(self.target_system, self.target_component))
+        params: dict[int, ParamValue] = {}
+        count = None
+        deadline = time.monotonic() + timeout
+        attempts = 0
+        while True:
+            msg = self.wait_type("PARAM_VALUE", 0.5)
+            if msg is not None:
+                p = self._param(msg)
+                count = p.count
+                if 0 <= p.index < p.count:
+                    params[p.index] = p
+                if count is not None and len(params) >= count:
+                    break
+                continue
+            if count is not None and attempts < retries:
+                # re-request what is missing, one by one (the spec's recovery)
+                attempts += 1
+                for index in range(count):
+                    if index not in params:
+                        self.send(mavlink.MAVLink_param_request_read_message(self.target_system, self.target_component,
+                                                                             b"", index))
+                continue
+            if time.monotonic() > deadline:
+                break
+        if count is None or len(params) < count:
+            raise LinkError(f"parameter list incomplete: {len(params)} of {count}")
+        return {p.name: p for p in params.values()}
+
+    def drain_type(self, kind: str) -> None:
+        with self._cond:
+            keep = [m for m in self._inbox if m.get_type() != kind]
+            self._inbox.clear()
+            self._inbox.extend(keep)
+
+    def param_get(self, name: str, timeout: float = 1.0, retries: int = 3) -> ParamValue:
+        for _ in range(retries + 1):
+            self.send(mavlink.MAVLink_param_request_read_message(self.target_system, self.target_component,
+                                                                 name.encode(), -1))
+            msg = self.wait_type("PARAM_VALUE", timeout, where=lambda m: self._param(m).name == name)
+            if msg is not None:
+                return self._param(msg)
+        raise LinkError(f"no PARAM_VALUE for {name}")
+
+    def param_set(self, name: str, value: float, param_type: int | None = None, timeout: float = 1.0,
+                  retries: int = 3) -> ParamValue:
+        """PARAM_SET; the vehicle's PARAM_VALUE answer (the old value if it refused)."""
+        if param_type is None:
+            param_type = self.param_get(name).type
+        for _ in range(retries + 1):
+            self.send(mavlink.MAVLink_param_set_message(self.target_system, self.target_component, name.encode(),
+                                                        float(value), param_type))
+            msg = self.wait_type("PARAM_VALUE", timeout, where=lambda m: self._param(m).name == name)
+            if msg is not None:
+                return self._param(msg)
+        raise LinkError(f"no PARAM_VALUE answering PARAM_SET {name}")
+
+    # -- missions ----------------------------------------------------------
+    def upload_mission(self, items: list, timeout: float = 1.5, retries: int = 5,
+                       mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> int:
+        """Send MISSION_ITEM_INT messages (seq 0..n-1) through the mission
+        protocol; the final MISSION_ACK's result (MAV_MISSION_ACCEPTED = 0)."""
+        self.drain_type("MISSION_ACK")
+        count_msg = mavlink.MAVLink_mission_count_message(self.target_system, self.target_component, len(items),
+                                                          mission_type)
+        self.send(count_msg)
+        tries = 0
+        while True:
+            msg = self.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
+                            and getattr(m, "mission_type", 0) == mission_type, timeout)
+            if msg is None:
+                tries += 1
+                if tries > retries:
+                    raise LinkError("mission upload: the vehicle stopped answering")
+                self.send(count_msg)
+                continue
+            tries = 0
+            if msg.get_type() == "MISSION_ACK":
+                return msg.type
+            if not 0 <= msg.seq < len(items):
+                continue
+            item = items[msg.seq]
+            if msg.get_type() == "MISSION_REQUEST":
+                item = _item_as_float(item)
+            self.send(item)
+
+    def download_mission(self, timeout: float = 1.5, retries: int = 5,
+                         mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> list:
+        for _ in range(retries + 1):
+            self.send(mavlink.MAVLink_mission_request_list_message(self.target_system, self.target_component,
+                                                                   mission_type))
+            count = self.wait_type("MISSION_COUNT", timeout)
+            if count is not None:
+                break
+        else:
+            raise LinkError("mission download: no MISSION_COUNT")
+        items = []
+        for seq in range(count.count):
+            for _ in range(retries + 1):
+                self.send(mavlink.MAVLink_mission_request_int_message(self.target_system, self.target_component,
+                                                                      seq, mission_type))
+                item = self.wait_type("MISSION_ITEM_INT", timeout, where=lambda m, s=seq: m.seq == s)
+                if item is not None:
+                    items.append(item)
+                    break
+            else:
+                raise LinkError(f"mission download: no item {seq}")
+        self.send(mavlink.MAVLink_mission_ack_message(self.target_system, self.target_component,
+                                                      mavlink.MAV_MISSION_ACCEPTED, mission_type))
+        return items
+
+    def clear_mission(self, timeout: float = 1.5, retries: int = 3) -> int:
+        for _ in range(retries + 1):
+            self.send(mavlink.MAVLink_mission_clear_all_message(self.target_system, self.target_component,
+                                                                mavlink.MAV_MISSION_TYPE_MISSION))
+            ack = self.wait_type("MISSION_ACK", timeout)
+            if ack is not None:
+                return ack.type
+        raise LinkError("mission clear: no MISSION_ACK")
+
+
+def _item_as_float(item):
+    """MISSION_ITEM (float lat/lon) for a vehicle that asked with MISSION_REQUEST."""
+    local = item.frame in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_ENU)
+    scale = 1e-4 if local else 1e-7
+    frame = {mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
+             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT}.get(item.frame, item.frame)
+    return mavlink.MAVLink_mission_item_message(item.target_system, item.target_component, item.seq, frame,
+                                                item.command, item.current, item.autocontinue, item.param1,
+                                                item.param2, item.param3, item.param4, item.x * scale,
+                                                item.y * scale, item.z, item.mission_type)
+
+
+def waypoint_item(seq: int, lat_e7: int, lon_e7: int, relative_alt: float, target=(1, 1)):
+    """A MAV_CMD_NAV_WAYPOINT in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (depth = -alt)."""
+    return mavlink.MAVLink_mission_item_int_message(target[0], target[1], seq,
+                                                    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                                    mavlink.MAV_CMD_NAV_WAYPOINT, 1 if seq == 0 else 0, 1,
+                                                    0.0, 0.0, 0.0, math.nan, lat_e7, lon_e7, float(relative_alt),
+                                                    mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+def change_speed_item(seq: int, speed: float, speed_type: int = 1, target=(1, 1)):
+    """MAV_CMD_DO_CHANGE_SPEED (speed type 1 = ground speed)."""
+    return mavlink.MAVLink_mission_item_int_message(target[0], target[1], seq, mavlink.MAV_FRAME_MISSION,
+                                                    mavlink.MAV_CMD_DO_CHANGE_SPEED, 0, 1, float(speed_type),
+                                                    float(speed), -1.0, 0.0, 0, 0, 0.0,
+                                                    mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+def helix_mission_items(origin, radius=10.0, omega=0.1, climb_rate=0.5, duration=100.0, spacing_s=1.0,
+                        start=(0.0, 0.0, 0.0, 0.0), target=(1, 1)):
+    """The paper's helix as a ground station uploads it: waypoints every
+    ``spacing_s`` seconds of the helix (global frame, relative altitude =
+    -depth), with MAV_CMD_DO_CHANGE_SPEED to R * omega after the first."""
+    from autopilot.guidance import helix_waypoints
+
+    waypoints, speed = helix_waypoints(radius, omega, climb_rate, duration, spacing_s=spacing_s, start=start)
+    items = []
+    for i, (n, e, d) in enumerate(waypoints):
+        lat, lon, _ = origin.to_global_int(float(n), float(e), 0.0)
+        items.append(waypoint_item(len(items), lat, lon, -float(d), target))
+        if i == 0:
+            items.append(change_speed_item(len(items), speed, 1, target))
+    return items

@@ -1,0 +1,151 @@
+"""Start the real programs as a user does and talk to them over loopback.
+
+``HilSession`` launches ``uuv-sim`` and ``uuv-autopilot`` (the installed
+console scripts, or ``python -m`` when they are not on PATH) on free ports,
+opens a ground-station link (pymavlink, listening like QGroundControl) and
+records the telemetry the tests assert on.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+from autopilot.modes import Mode
+from gcs_tools.vehicle_link import VehicleLink, helix_mission_items
+from uuv_core.geodesy import Origin
+
+RECORDED = {"HIL_STATE_QUATERNION", "DEBUG_FLOAT_ARRAY", "STATUSTEXT", "HEARTBEAT", "SYS_STATUS",
+            "SERVO_OUTPUT_RAW", "COMMAND_ACK", "MISSION_ITEM_REACHED", "MISSION_CURRENT"}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def program(name: str, module: str) -> list[str]:
+    exe = shutil.which(name)
+    return [exe] if exe else [sys.executable, "-m", module]
+
+
+class HilSession:
+    def __init__(self, workdir: Path, noise: bool = False, sim_args=(), autopilot_args=()):
+        self.workdir = Path(workdir)
+        self.sim_port, self.gcs_port = free_udp_port(), free_udp_port()
+        self.noise = noise
+        self.sim_args, self.autopilot_args = list(sim_args), list(autopilot_args)
+        self.messages = defaultdict(list)  # type -> [(wall time, msg)]
+        self._lock = threading.Lock()
+        self.sim = self.autopilot = self.link = None
+        self.origin = Origin.load()
+
+    # -- processes -----------------------------------------------------------
+    def start_sim(self) -> None:
+        args = program("uuv-sim", "sim_vehicle") + ["--port", str(self.sim_port)] + self.sim_args
+        if not self.noise:
+            args.append("--no-noise")
+        self.sim_out = open(self.workdir / f"sim-{time.monotonic_ns()}.log", "w")
+        self.sim = subprocess.Popen(args, stdout=self.sim_out, stderr=subprocess.STDOUT, env=_env())
+
+    def start_autopilot(self) -> None:
+        args = program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{self.sim_port}",
+                                                        "--gcs", f"127.0.0.1:{self.gcs_port}"] + self.autopilot_args
+        self.ap_out = open(self.workdir / f"autopilot-{time.monotonic_ns()}.log", "w")
+        self.autopilot = subprocess.Popen(args, stdout=self.ap_out, stderr=subprocess.STDOUT, env=_env())
+
+    def start(self, sim: bool = True) -> "HilSession":
+        if sim:
+            self.start_sim()
+        self.start_autopilot()
+        self.link = VehicleLink(f"udpin:127.0.0.1:{self.gcs_port}", on_message=self._record)
+        self.link.wait_heartbeat(20.0)
+        return self
+
+    def _record(self, msg) -> None:
+        kind = msg.get_type()
+        if kind in RECORDED:
+            with self._lock:
+                self.messages[kind].append((time.monotonic(), msg))
+
+    def stop(self) -> None:
+        if self.link is not None:
+            self.link.close()
+        for proc in (self.autopilot, self.sim):
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+        for f in (getattr(self, "sim_out", None), getattr(self, "ap_out", None)):
+            if f is not None:
+                f.close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def sim_log(self) -> str:
+        self.sim_out.flush()
+        return Path(self.sim_out.name).read_text()
+
+    # -- recorded telemetry --------------------------------------------------
+    def recorded(self, kind: str, since: float = 0.0) -> list:
+        with self._lock:
+            return [m for t, m in self.messages[kind] if t >= since]
+
+    def statustexts(self, since: float = 0.0) -> list[str]:
+        return [_text(m.text) for m in self.recorded("STATUSTEXT", since)]
+
+    def wait_statustext(self, fragment: str, timeout: float, since: float = 0.0) -> float | None:
+        """Wall time at which a STATUSTEXT containing ``fragment`` arrived."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                for t, m in self.messages["STATUSTEXT"]:
+                    if t >= since and fragment in _text(m.text):
+                        return t
+            time.sleep(0.02)
+        return None
+
+    # -- a whole mission -----------------------------------------------------
+    def arm_when_ready(self, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.link.arm(True) == 0:
+                return
+            time.sleep(0.2)
+        raise AssertionError("the autopilot never accepted arming")
+
+    def fly_helix(self, timeout: float = 240.0, **helix) -> float:
+        """Upload the paper's helix, arm, start it, wait for its end; the wall time it took."""
+        result = self.link.upload_mission(helix_mission_items(self.origin, **helix))
+        assert result == 0, f"mission upload refused: MAV_MISSION_RESULT {result}"
+        self.arm_when_ready()
+        start = time.monotonic()
+        assert self.link.set_mode(Mode.MISSION) == 0
+        assert self.wait_statustext("mission complete", timeout, since=start) is not None, \
+            f"mission did not complete; sim log:\n{self.sim_log()[-2000:]}"
+        return time.monotonic() - start
+
+
+def _text(raw) -> str:
+    return (raw.decode(errors="replace") if isinstance(raw, (bytes, bytearray)) else str(raw)).rstrip("\x00")
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
