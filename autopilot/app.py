@@ -28,7 +28,7 @@ import numpy as np
 
 from uuv_core.config import ConfigError, Section
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink, receive, udp_client, udp_server
+from uuv_core.mavlink_link import DatagramReader, mavlink, receive, udp_client, udp_server
 from uuv_core.thrusters import saturate
 
 from . import telemetry
@@ -69,6 +69,11 @@ class Link:
     is_sim: bool = False
     received: int = 0
     bad: int = 0
+    reader: DatagramReader | None = None
+
+    def __post_init__(self):
+        self.conn.first_byte = False  # no MAVLink-version auto-switching on hostile input
+        self.reader = DatagramReader(self.conn.port)
 
 
 @dataclass
@@ -169,7 +174,7 @@ class Autopilot:
             self.wall_tasks(self.clock())
 
     def poll(self, link: Link) -> None:
-        messages, bad = receive(link.conn)
+        messages, bad = receive(link.reader)
         link.bad += bad
         self.counters["bad_datagrams"] += bad
         for msg in messages:

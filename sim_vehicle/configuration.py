@@ -8,9 +8,51 @@ import numpy as np
 
 from uuv_core.config import Section
 from uuv_core.falcon import FalconParameters
+from uuv_core.geodesy import Origin
 
 from .sensors import SensorSuite
 from .vehicle import PhysicsSettings, SimulatedFalcon
+
+
+@dataclass(frozen=True)
+class HilSettings:
+    """The ``[hil]`` table: the simulator's end of docs/hil_protocol.md."""
+
+    host: str
+    port: int
+    dt: float  #: step (control and lockstep) period, s; a multiple of the physics dt
+    resend_timeout: float  #: wall s without a reply before a step is resent
+    autopilot_timeout: float  #: wall s without a reply before freewheeling
+    system_id: int
+    component_id: int
+    origin: str  #: the file with the local frame's [origin] table
+
+    @classmethod
+    def from_config(cls, section: Section, physics_dt: float) -> "HilSettings":
+        host = section.string("host")
+        if not host.strip():
+            raise section.error("host", "must not be empty")
+        dt = section.number("dt", gt=0.0, le=1.0)
+        ratio = dt / physics_dt
+        if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
+            raise section.error("dt", f"must be a whole multiple of physics.dt = {physics_dt}, got {dt}")
+        if abs(dt * 1e6 - round(dt * 1e6)) > 1e-6:
+            raise section.error("dt", f"must be a whole number of microseconds (time_usec), got {dt}")
+        resend = section.number("resend_timeout", gt=0.0, le=10.0)
+        silence = section.number("autopilot_timeout", gt=0.0, le=60.0)
+        if not resend < silence:
+            raise section.error("resend_timeout",
+                                f"must be < autopilot_timeout = {silence}, got {resend}")
+        return cls(
+            host=host,
+            port=section.integer("port", ge=1, le=65535),
+            dt=dt,
+            resend_timeout=resend,
+            autopilot_timeout=silence,
+            system_id=section.integer("system_id", ge=1, le=255),
+            component_id=section.integer("component_id", ge=1, le=255),
+            origin=section.string("origin"),
+        )
 
 
 @dataclass
@@ -23,6 +65,8 @@ class SimConfig:
     sensors: Section
     noise: bool
     seed: int
+    #: the [hil] table (None when the file has none: in-process use only)
+    hil: HilSettings | None = None
 
     @classmethod
     def load(cls, name: str | Path = "sim.toml") -> "SimConfig":
@@ -32,16 +76,27 @@ class SimConfig:
         params = FalconParameters.from_config(Section.load(vehicle.string("file"), base))
         initial = section.section("initial")
         sensors = section.section("sensors")
+        physics = PhysicsSettings.from_config(section.section("physics"))
+        hil = HilSettings.from_config(section.section("hil"), physics.dt) if section.has("hil") else None
         return cls(
             section=section,
             params=params,
-            physics=PhysicsSettings.from_config(section.section("physics")),
+            physics=physics,
             initial_pose=initial.vector("pose", 4),
             initial_velocity=initial.vector("velocity", 4),
             sensors=Section.load(sensors.string("file"), base),
             noise=sensors.boolean("noise"),
             seed=sensors.integer("seed", ge=0),
+            hil=hil,
         )
+
+    def load_origin(self) -> Origin:
+        """The local frame's origin named by ``[hil] origin`` (looked up next
+        to this config file, then in configs/)."""
+        if self.hil is None:
+            raise self.section.error("hil", "missing (needed for the HIL link)")
+        base = self.section.path.parent if self.section.path else None
+        return Origin.from_config(Section.load(self.hil.origin, base).section("origin"))
 
     def build_vehicle(self, initial_pose: np.ndarray | None = None) -> SimulatedFalcon:
         pose = self.initial_pose if initial_pose is None else initial_pose

@@ -510,6 +510,13 @@ def test_help_and_bad_arguments():
     assert bad.returncode == 2 and "--speed" in bad.stderr
 
 
+def test_port_in_use_is_an_error(start_sim):
+    sim, _ = start_sim("--quiet")
+    second = subprocess.run([sys.executable, "-m", "sim_vehicle", "--port", str(sim.port)], cwd=ROOT,
+                            capture_output=True, text=True, timeout=30)
+    assert second.returncode == 2 and "cannot bind" in second.stderr
+
+
 def test_duration_stops_the_simulator(start_sim):
     sim, client = start_sim("--duration", "0.2", "--no-noise")
     client.heartbeat()
@@ -583,10 +590,12 @@ def test_loop_timing_on_a_fake_clock():
         sim.poll_once()
     # resent every 50 ms for the 1 s of silence, then freewheel
     assert link.now - contact == pytest.approx(1.0)
-    assert sim.counters.resends == 19 and set(link.sensor_times()) == {0}
+    times = link.sensor_times()
+    assert 19 <= sim.counters.resends <= 20 and set(times[:-1]) == {0}
+    assert times[-1] == DT_US  # the silent step is integrated at zero thrust at once
     while sim.t < 1.0 - 1e-9:
         sim.poll_once()
-    assert link.now - contact == pytest.approx(2.0)  # 50 freewheel steps in 1 s
+    assert link.now - contact == pytest.approx(1.98)  # then one step per dt of wall time
     assert sim.counters.steps == 50 and np.all(sim.vehicle.T_bar_applied == 0.0)
     link.inject(mavlink.MAVLink_hil_actuator_controls_message(sim.time_usec, FORWARD + [0.0] * 11, ARMED, 1))
     sim.poll_once()

@@ -10,14 +10,83 @@
 """
 from __future__ import annotations
 
+import collections
 import os
+import socket
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its wire version
 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-__all__ = ["mavlink", "mavutil", "udp_server", "udp_client", "receive", "parse_address"]
+__all__ = ["mavlink", "mavutil", "udp_server", "udp_client", "receive", "parse_address", "DatagramReader"]
+
+#: larger datagrams are refused unparsed (a MAVLink 2 frame is at most 280 bytes)
+MAX_DATAGRAM = 16384
+
+
+class DatagramReader:
+    """``recv_msg()`` for :func:`receive`, one UDP datagram at a time, each
+    parsed by itself; every message gets ``_hil_from`` (the sender's address).
+    A datagram with anything bad in it yields one BAD_DATA.
+
+    pymavlink's connection objects parse the socket as one byte stream, so an
+    incomplete frame at the end of one bad datagram would swallow the good
+    datagrams after it; a datagram is a frame boundary on UDP, and here it is
+    treated as one.
+    """
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self._queue: collections.deque = collections.deque()
+        self._parser = self._new_parser()
+
+    @staticmethod
+    def _new_parser():
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        return parser
+
+    def recv_msg(self):
+        while not self._queue:
+            try:
+                data, address = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return None
+            except OSError as exc:  # e.g. ECONNREFUSED reported by the kernel
+                return mavlink.MAVLink_bad_data(bytearray(), f"socket error: {exc}")
+            self._queue.extend(self._parse(data, address))
+        return self._queue.popleft()
+
+    def _parse(self, data: bytes, address) -> list:
+        if len(data) > MAX_DATAGRAM:
+            return [mavlink.MAVLink_bad_data(bytearray(data[:16]), "datagram too large")]
+        good, bad = [], False
+        # skip to the first frame marker (garbage before it is bad, and parsing
+        # it would yield one BAD_DATA per byte)
+        starts = [i for i in (data.find(b"\xfd"), data.find(b"\xfe")) if i >= 0]
+        start = min(starts) if starts else len(data)
+        if start:
+            bad = True
+            data = data[start:]
+        if data:
+            try:
+                messages = self._parser.parse_buffer(bytearray(data)) or []
+            except Exception:  # noqa: BLE001 -- pymavlink raises assorted errors on garbage
+                messages, bad = [], True
+                self._parser = self._new_parser()
+            for msg in messages:
+                if msg.get_type() == "BAD_DATA":
+                    bad = True
+                else:
+                    msg._hil_from = address
+                    good.append(msg)
+            if self._parser.buf_len() > 0:  # an incomplete frame: the datagram ends here
+                bad = True
+                self._parser = self._new_parser()
+        if bad:
+            good.append(mavlink.MAVLink_bad_data(bytearray(data[:16]), "bad datagram"))
+        return good
 
 
 def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
