@@ -67,7 +67,8 @@ def main(argv=None) -> int:
         gcs = [parse_address(a) for a in (args.gcs or link.strings("gcs"))]
         listen = [parse_address(a) for a in args.listen]
         autopilot = Autopilot(config, origin, sim, gcs, listen, system_id=link.integer("system_id", ge=1, le=255),
-                              component_id=link.integer("component_id", ge=1, le=255), lockstep=not args.realtime)
+                              component_id=link.integer("component_id", ge=1, le=255), lockstep=not args.realtime,
+                              spin_wait=link.number("spin_wait", ge=0.0, le=0.02))
     except (ConfigError, ValueError) as exc:
         print(f"uuv-autopilot: {exc}", file=sys.stderr)
         return 2

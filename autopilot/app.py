@@ -91,13 +91,14 @@ class Autopilot:
     def __init__(self, config: AutopilotConfig, origin: Origin, sim_address: tuple[str, int],
                  gcs_addresses: list[tuple[str, int]], listen: list[tuple[str, int]] = (),
                  system_id: int = 1, component_id: int = 1, clock=time.monotonic, out=sys.stdout,
-                 lockstep: bool = True):
+                 lockstep: bool = True, spin_wait: float = 0.0):
         self.config = config
         self.origin = origin
         self.system_id, self.component_id = system_id, component_id
         self.clock = clock
         self.out = out
         self.lockstep = lockstep
+        self.spin_wait = spin_wait
         if config.runtime is None:
             raise ConfigError(f"{config.section.source}: the autopilot program needs [failsafe], [mission], [manual] and [telemetry]")
         self.settings = config.runtime
@@ -129,6 +130,8 @@ class Autopilot:
         self.p_ref = None
         self.v_ref_world = None
         self.controller_us = float("nan")
+        self.estimator_us = float("nan")
+        self.autopilot_us = float("nan")
         self.last_tick_wall: float | None = None
         self.sensors_lost = False
         self.gcs_seen = False
@@ -168,7 +171,16 @@ class Autopilot:
             now = self.clock()
             if duration is not None and now - start > duration:
                 break
-            ready, _, _ = select.select(list(sockets), [], [], 0.005)
+            ready, _, _ = select.select(list(sockets), [], [], 0.0)
+            if not ready and self.spin_wait:
+                # poll before sleeping: in lockstep the simulator's next step
+                # usually arrives within this, and a sleeping process pays a
+                # scheduler wake-up on every step
+                spin_until = time.perf_counter() + self.spin_wait
+                while not ready and time.perf_counter() < spin_until:
+                    ready, _, _ = select.select(list(sockets), [], [], 0.0)
+            if not ready:
+                ready, _, _ = select.select(list(sockets), [], [], 0.005)
             for fd in ready:
                 self.poll(sockets[fd])
             self.wall_tasks(self.clock())
@@ -212,17 +224,21 @@ class Autopilot:
         self.control_step(tick.time_usec, dt, tick.measurements)
 
     def control_step(self, time_usec: int, dt: float, measurements) -> None:
+        start = time.perf_counter()
         self.time_usec = time_usec
         self.sim_time = time_usec * 1e-6
         if dt > 0:
             self.ekf.predict(dt, self.model.thrusters.forces(self.T_applied))
         self.ekf.handle_all(measurements)
+        self.estimator_us = (time.perf_counter() - start) * 1e6
         self.counters["ticks"] += 1
         demand = self.compute_demand()
         self.T_demand = demand
         # the last line before the thrusters: finite and within [-1, 1]
         self.T_applied = saturate(demand) if self.armed else np.zeros(5)
-        self.send_sim(self.sim.actuator_message(time_usec, self.T_applied, self.armed, self.lockstep))
+        actuator = self.sim.actuator_message(time_usec, self.T_applied, self.armed, self.lockstep)
+        self.autopilot_us = (time.perf_counter() - start) * 1e6
+        self.send_sim(actuator)
         self.stream_telemetry()
 
     def compute_demand(self) -> np.ndarray:
@@ -551,7 +567,8 @@ class Autopilot:
             time_usec=self.time_usec, armed=self.armed, mode=self.mode, system_status=self.system_status(),
             p=self.ekf.p, v=self.ekf.v, P=self.ekf.P, T_applied=self.T_applied, T_demand=self.T_demand,
             v_c=self.v_c, p_ref=self.p_ref, v_ref_world=self.v_ref_world, mission_time=mission_time,
-            controller_us=self.controller_us, sensors_healthy=not self.sensors_lost)
+            controller_us=self.controller_us, sensors_healthy=not self.sensors_lost,
+            estimator_us=self.estimator_us, autopilot_us=self.autopilot_us)
 
     def stream_telemetry(self) -> None:
         due = self.streams.due(self.sim_time)

@@ -31,6 +31,8 @@ CTRL_LAYOUT = {
     "mission_time": slice(22, 23),  # s since mission start (NaN outside a mission)
     "controller_us": slice(23, 24),  # controller compute time of the step, us
     "position_std": slice(24, 27),  # EKF 1-sigma of x, y, z
+    "estimator_us": slice(27, 28),  # EKF predict + update time of the step, us
+    "autopilot_us": slice(28, 29),  # sensor tick processed -> HIL_ACTUATOR_CONTROLS built, us
 }
 CTRL_NAME = "CTRL"
 CTRL_ARRAY_ID = 1
@@ -68,6 +70,8 @@ class Snapshot:
     mission_time: float
     controller_us: float
     sensors_healthy: bool
+    estimator_us: float = float("nan")
+    autopilot_us: float = float("nan")
     comm_drop_rate: float = 0.0
 
     @property
@@ -184,6 +188,7 @@ def ctrl_array(s: Snapshot) -> object:
         "T_demand": s.T_demand, "T_applied": s.T_applied, "v_c": s.v_c, "error": error,
         "p_ref": s.p_ref if s.p_ref is not None else np.full(4, np.nan),
         "mission_time": [s.mission_time], "controller_us": [s.controller_us], "position_std": std,
+        "estimator_us": [s.estimator_us], "autopilot_us": [s.autopilot_us],
     }
     for name, sl in CTRL_LAYOUT.items():
         data[sl] = [float(x) for x in values[name]]

@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         speed = args.speed if args.speed is not None else 1.0
         pose = None if args.initial_pose is None else np.array(args.initial_pose, dtype=float)
         try:
-            link = UdpLink(host, port, settings.system_id, settings.component_id)
+            link = UdpLink(host, port, settings.system_id, settings.component_id, settings.spin_wait)
         except OSError as exc:
             print(f"uuv-sim: cannot bind {host}:{port}: {exc}", file=sys.stderr, flush=True)
             return 2

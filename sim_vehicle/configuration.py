@@ -26,6 +26,7 @@ class HilSettings:
     system_id: int
     component_id: int
     origin: str  #: the file with the local frame's [origin] table
+    spin_wait: float = 0.0  #: s of polling before sleeping in select (lockstep latency)
 
     @classmethod
     def from_config(cls, section: Section, physics_dt: float) -> "HilSettings":
@@ -52,6 +53,7 @@ class HilSettings:
             system_id=section.integer("system_id", ge=1, le=255),
             component_id=section.integer("component_id", ge=1, le=255),
             origin=section.string("origin"),
+            spin_wait=section.number("spin_wait", ge=0.0, le=0.02),
         )
 
 

@@ -117,6 +117,33 @@ class Counters:
                 f"ignored {self.ignored}, freewheels {self.freewheels}")
 
 
+class StepTiming:
+    """Per-step compute time of the simulator (physics, sensors, encoding,
+    sending) and the wall period between steps, for the benchmarks; bounded
+    memory (the last ``keep`` steps)."""
+
+    def __init__(self, keep: int = 200_000):
+        self.compute = collections.deque(maxlen=keep)
+        self.period = collections.deque(maxlen=keep)
+        self._last_start: float | None = None
+
+    def step(self, start: float, end: float) -> None:
+        self.compute.append(end - start)
+        if self._last_start is not None:
+            self.period.append(start - self._last_start)
+        self._last_start = start
+
+    @staticmethod
+    def _stats(values) -> str:
+        if not values:
+            return "n/a"
+        data = np.asarray(values) * 1e6
+        return f"p50 {np.percentile(data, 50):.0f} us, p99 {np.percentile(data, 99):.0f} us"
+
+    def line(self) -> str:
+        return f"compute per step {self._stats(self.compute)}; step period {self._stats(self.period)}"
+
+
 @dataclass(frozen=True)
 class Command:
     """A thruster command from the wire, already saturated (finite, |T| <= 1)."""
@@ -142,8 +169,9 @@ class UdpLink:
     """The simulator's socket: bound to host:port (loopback by default), sends
     to the current peer only, parses each datagram on its own."""
 
-    def __init__(self, host: str, port: int, system: int, component: int):
+    def __init__(self, host: str, port: int, system: int, component: int, spin_wait: float = 0.0):
         self.host, self.port = host, port
+        self.spin_wait = spin_wait
         # pymavlink's udpin sets SO_REUSEADDR, with which Linux lets a second
         # simulator bind the same port silently: probe without it first
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
@@ -179,6 +207,11 @@ class UdpLink:
     def wait(self, timeout: float) -> None:
         """Block until a datagram is readable or ``timeout`` (s) has passed."""
         try:
+            if self.spin_wait:
+                end = time.perf_counter() + min(self.spin_wait, timeout)
+                while time.perf_counter() < end:
+                    if select.select([self.sock], [], [], 0.0)[0]:
+                        return
             select.select([self.sock], [], [], max(0.0, timeout))
         except (OSError, ValueError):
             time.sleep(max(0.0, min(timeout, MAX_WAIT)))
@@ -253,6 +286,7 @@ class HilSimulator:
         self._sent_first = self._sent_last = now  # wall time the current batch was (re)sent
         self._last_alive = now  # last reply (or contact / resume)
         self._due = now  # next freewheel / real-time step
+        self.timing = StepTiming()
         self._recent: collections.deque = collections.deque()  # (time_usec, wall) sent in freewheel
         self._latest: tuple[np.ndarray, float] | None = None  # real time: (T_bar, wall)
         self._silent = False  # real time: the latest command is stale
@@ -496,11 +530,13 @@ class HilSimulator:
 
     def _advance(self, T_bar: np.ndarray) -> None:
         """Integrate one dt with T_bar held and send the next step's batch."""
+        start = time.perf_counter()
         self.vehicle.step(saturate(T_bar), self.dt)
         self.k += 1
         self.counters.steps += 1
         now = self.clock()
         self._send_new_batch(now)
+        self.timing.step(start, time.perf_counter())
         if self.mode is Mode.FREEWHEEL:
             self._recent.append((self.time_usec, now))
         if self.duration is not None and self.t >= self.duration - 1e-9:
@@ -600,4 +636,5 @@ class HilSimulator:
                 f"{self.counters.line()}")
 
     def summary(self) -> str:
-        return f"stopped at t = {self.t:.2f} s ({self.mode.value}): {self.counters.line()}"
+        return (f"stopped at t = {self.t:.2f} s ({self.mode.value}): {self.counters.line()}\n"
+                f"uuv-sim: timing: {self.timing.line()}")

@@ -96,7 +96,8 @@ class HilSession:
         self.stop()
 
     def sim_log(self) -> str:
-        self.sim_out.flush()
+        if not self.sim_out.closed:
+            self.sim_out.flush()
         return Path(self.sim_out.name).read_text()
 
     # -- recorded telemetry --------------------------------------------------

@@ -52,9 +52,9 @@ def test_killed_autopilot_means_zero_thrust_within_a_second(tmp_path):
             time.sleep(0.02)
         noticed = time.monotonic()
         assert "autopilot silent" in session.sim_log()
-        assert noticed - killed < 1.5  # the simulator's 1 s timeout plus polling here
+        assert noticed - killed < 1.0  # the simulator's 0.5 s timeout plus polling here
         match = re.search(r"autopilot silent for ([0-9.]+) s", session.sim_log())
-        assert match and float(match.group(1)) <= 1.0 + 0.1
+        assert match and float(match.group(1)) <= 0.5 + 0.1
         assert session.sim.poll() is None  # still simulating, unpowered
         print(f"simulator went safe {noticed - killed:.3f} s after the autopilot was killed")
 

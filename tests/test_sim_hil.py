@@ -528,7 +528,7 @@ def test_duration_stops_the_simulator(start_sim):
 
 def test_hil_settings_are_validated():
     config = SimConfig.load()
-    assert config.hil == HilSettings("127.0.0.1", 4560, 0.02, 0.05, 1.0, 1, 25, "site.toml")
+    assert config.hil == HilSettings("127.0.0.1", 4560, 0.02, 0.05, 0.5, 1, 25, "site.toml", 0.002)
     base = Section.load("sim.toml").to_dict()["hil"]
     for change, message in (({"dt": 0.015}, "multiple of physics.dt"),
                             ({"resend_timeout": 2.0}, "must be < autopilot_timeout"),
@@ -588,14 +588,16 @@ def test_loop_timing_on_a_fake_clock():
     contact = link.now
     while sim.mode is Mode.LOCKSTEP:
         sim.poll_once()
-    # resent every 50 ms for the 1 s of silence, then freewheel
-    assert link.now - contact == pytest.approx(1.0)
+    # resent every 50 ms for the autopilot_timeout of silence, then freewheel
+    timeout = sim.settings.autopilot_timeout
+    assert link.now - contact == pytest.approx(timeout)
     times = link.sensor_times()
-    assert 19 <= sim.counters.resends <= 20 and set(times[:-1]) == {0}
+    resends = round(timeout / sim.settings.resend_timeout)
+    assert resends - 1 <= sim.counters.resends <= resends and set(times[:-1]) == {0}
     assert times[-1] == DT_US  # the silent step is integrated at zero thrust at once
     while sim.t < 1.0 - 1e-9:
         sim.poll_once()
-    assert link.now - contact == pytest.approx(1.98)  # then one step per dt of wall time
+    assert link.now - contact == pytest.approx(timeout + 0.98)  # then one step per dt of wall time
     assert sim.counters.steps == 50 and np.all(sim.vehicle.T_bar_applied == 0.0)
     link.inject(mavlink.MAVLink_hil_actuator_controls_message(sim.time_usec, FORWARD + [0.0] * 11, ARMED, 1))
     sim.poll_once()

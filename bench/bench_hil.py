@@ -1,0 +1,98 @@
+#!/usr/bin/env python3
+"""The lockstep HIL loop: real-time factor and where each step's time goes.
+
+Starts uuv-sim (the paper's noise on) and uuv-autopilot as separate
+processes, with a ground station receiving all telemetry (pymavlink, as
+uuv-gcs would), flies the paper's 100 s helix in lockstep and prints:
+
+1. the real-time factor (simulated seconds per wall second of the mission);
+2. a per-step latency breakdown: simulator (physics + sensors + encoding,
+   measured by uuv-sim), autopilot (EKF, controller, the rest of its step,
+   from its CTRL telemetry), and what is left of the step period: the wire
+   (two loopback datagram hops, parsing) and the process switches;
+3. real-time mode (--speed 1): the simulator's step period jitter (p50, p99).
+
+Usage: python bench/bench_hil.py [--realtime-seconds 5]
+"""
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from autopilot.telemetry import CTRL_LAYOUT  # noqa: E402
+from gcs_tools.flight_record import _name  # noqa: E402
+from hil_harness import HilSession  # noqa: E402
+
+
+def _timing(log: str, label: str) -> tuple[float, float]:
+    match = re.search(label + r" p50 (\d+) us, p99 (\d+) us", log)
+    return (float(match.group(1)), float(match.group(2))) if match else (float("nan"), float("nan"))
+
+
+def lockstep(workdir: Path) -> dict:
+    session = HilSession(workdir, noise=True).start()
+    try:
+        wall = session.fly_helix()
+        ctrl = [m for m in session.recorded("DEBUG_FLOAT_ARRAY") if _name(m.name) == "CTRL"]
+        received = session.link.received
+    finally:
+        session.stop()
+    log = session.sim_log()
+    data = np.array([list(m.data) for m in ctrl])
+    mission = np.isfinite(data[:, CTRL_LAYOUT["mission_time"].start])
+    part = {name: data[mission, CTRL_LAYOUT[name].start] for name in ("estimator_us", "controller_us", "autopilot_us")}
+    return {"wall": wall, "steps": int(mission.sum()), "received": received,
+            "sim": _timing(log, "compute per step"), "period": _timing(log, "step period"), **part}
+
+
+def realtime(workdir: Path, seconds: float) -> tuple[float, float]:
+    session = HilSession(workdir, noise=True, sim_args=["--realtime", "--speed", "1"],
+                         autopilot_args=["--realtime"]).start()
+    try:
+        time.sleep(seconds)
+    finally:
+        session.stop()
+    return _timing(session.sim_log(), "step period")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--realtime-seconds", type=float, default=5.0)
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        print("flying the helix in lockstep ...", file=sys.stderr)
+        r = lockstep(Path(tmp))
+        print(f"real time for {args.realtime_seconds:.0f} s ...", file=sys.stderr)
+        jitter = realtime(Path(tmp), args.realtime_seconds)
+    period = r["wall"] / max(r["steps"], 1) * 1e6
+    est, ctl, ap = (float(np.median(r[k])) for k in ("estimator_us", "controller_us", "autopilot_us"))
+    sim = r["sim"][0]
+    print("\n## Lockstep HIL, 100 s helix, 50 Hz control, EKF on, telemetry to one ground station\n")
+    print(f"- mission wall time {r['wall']:.2f} s for {r['steps']} steps: **{100.0 / r['wall']:.0f}x real time**")
+    print(f"- ground station received {r['received']} messages\n")
+    print("| part of a step | median (us) | share |")
+    print("|---|---|---|")
+    rows = [("simulator: physics + sensors + encode + send", sim), ("autopilot: EKF", est),
+            ("autopilot: controller (FBSTT)", ctl), ("autopilot: rest until the reply is built", ap - est - ctl),
+            ("wire, parsing, telemetry, process switches (the rest)", period - sim - ap)]
+    for name, value in rows:
+        print(f"| {name} | {value:.0f} | {100 * value / period:.0f} % |")
+    print(f"| **step period** | **{period:.0f}** | 100 % |")
+    print(f"\nSimulator step period in lockstep: p50 {r['period'][0]:.0f} us, p99 {r['period'][1]:.0f} us")
+    print(f"\n## Real-time mode (speed 1, dt 20 ms): step period p50 {jitter[0]:.0f} us, p99 {jitter[1]:.0f} us "
+          f"(jitter p99 - p50 = {jitter[1] - jitter[0]:.0f} us)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
