@@ -183,3 +183,27 @@ def test_arming_refused_before_the_ekf_converges(tmp_path):
         assert session.wait_statustext("arming refused: estimator not converged", 2.0, since) is not None
     finally:
         session.stop()
+
+
+def test_manual_mode_drives_the_thrusters_from_manual_control(session):
+    link = session.link
+    assert link.set_mode(Mode.MANUAL) == 0
+    session.arm_when_ready()
+    try:
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            link.send(mavlink.MAVLink_manual_control_message(1, 1000, 0, 500, 0, 0))  # full ahead, heave neutral
+            time.sleep(0.05)
+        link.drain_type("SERVO_OUTPUT_RAW")
+        link.send(mavlink.MAVLink_manual_control_message(1, 1000, 0, 500, 0, 0))
+        servo = session.link.wait_type("SERVO_OUTPUT_RAW", 2)
+        forward = [getattr(servo, f"servo{i}_raw") for i in range(1, 6)]
+        assert all(pwm > 1700 for pwm in forward[:4]) and forward[4] == 1500
+        # pilot input stops: thrust back to zero after the manual timeout
+        time.sleep(1.5)
+        link.drain_type("SERVO_OUTPUT_RAW")
+        servo = session.link.wait_type("SERVO_OUTPUT_RAW", 2)
+        assert all(getattr(servo, f"servo{i}_raw") == 1500 for i in range(1, 6))
+    finally:
+        assert link.arm(False) == 0
+        assert link.set_mode(Mode.HOLD) == 0

@@ -1,0 +1,448 @@
+"""uuv-gcs: a ground station for the Falcon autopilot, on the command line.
+
+Talks standard MAVLink to uuv-autopilot (or anything that serves the same
+protocols): by default it listens on 127.0.0.1:14550, where the autopilot
+sends, as QGroundControl does; --connect takes any pymavlink URL.
+
+  uuv-gcs mission helix [--save FILE]   the paper's helix: upload it, or write FILE.plan and FILE.waypoints
+  uuv-gcs mission upload FILE           a QGroundControl .plan or a QGC WPL 110 file
+  uuv-gcs mission download [FILE]       print the vehicle's mission, or write it
+  uuv-gcs mission clear
+  uuv-gcs arm | disarm | start | mode NAME
+  uuv-gcs param list | get NAME | set NAME VALUE
+  uuv-gcs log OUT.mcap                  record everything received until Ctrl-C
+  uuv-gcs fly [--mission FILE]          upload (or keep the current mission), arm, start, record, summarise
+  uuv-gcs report LOG.mcap --out DIR     the paper's tables and figures from a flight log
+  uuv-gcs demo                          start uuv-sim and uuv-autopilot, fly the helix, log, report
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from autopilot.modes import Mode
+from autopilot.telemetry import CTRL_LAYOUT
+from uuv_core.config import ConfigError
+from uuv_core.geodesy import Origin
+from uuv_core.mavlink_link import mavlink
+
+from .progress import ProgressBar
+from .vehicle_link import LinkError, VehicleLink, helix_mission_items
+
+RESULT_NAMES = {v: k for k, v in vars(mavlink).items() if k.startswith("MAV_RESULT_")}
+MISSION_RESULT_NAMES = {v: k for k, v in vars(mavlink).items() if k.startswith("MAV_MISSION_") and
+                        isinstance(v, int) and k not in ("MAV_MISSION_TYPE_MISSION",)}
+
+
+class Stop(Exception):
+    """Ctrl-C or SIGTERM: finish cleanly."""
+
+
+def _signals() -> None:
+    def handler(signum, frame):
+        raise Stop()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+# -- argument parsing ---------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="uuv-gcs", description=__doc__.split("\n\n")[0],
+                                     epilog=__doc__.split("\n\n", 2)[2],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--connect", default="udpin:127.0.0.1:14550",
+                        help="pymavlink URL of the vehicle link (default: listen on 127.0.0.1:14550)")
+    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle (default 10)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    mission = sub.add_parser("mission", help="missions: helix, upload, download, clear")
+    msub = mission.add_subparsers(dest="mission_command", required=True)
+    helix = msub.add_parser("helix", help="the paper's helix (x = R sin wt, y = R - R cos wt, z = c t)")
+    _helix_options(helix)
+    helix.add_argument("--save", metavar="FILE", help="write FILE.plan and FILE.waypoints instead of uploading")
+    up = msub.add_parser("upload", help="upload a QGroundControl .plan or QGC WPL 110 file")
+    up.add_argument("file", type=Path)
+    down = msub.add_parser("download", help="download the vehicle's mission (print it, or write FILE)")
+    down.add_argument("file", type=Path, nargs="?")
+    msub.add_parser("clear", help="clear the vehicle's mission")
+
+    sub.add_parser("arm", help="arm the thrusters (refused until the estimator has converged)")
+    sub.add_parser("disarm", help="disarm (thrust zero)")
+    sub.add_parser("start", help="start the mission (MAV_CMD_MISSION_START)")
+    mode = sub.add_parser("mode", help="set the flight mode")
+    mode.add_argument("name", help="manual, hold, mission or surface")
+
+    param = sub.add_parser("param", help="parameters: list, get, set")
+    psub = param.add_subparsers(dest="param_command", required=True)
+    psub.add_parser("list", help="download and print every parameter")
+    get = psub.add_parser("get", help="read one parameter")
+    get.add_argument("name")
+    pset = psub.add_parser("set", help="set one parameter (the vehicle answers with the value it kept)")
+    pset.add_argument("name")
+    pset.add_argument("value", type=float)
+
+    log = sub.add_parser("log", help="record everything received to MCAP until interrupted")
+    log.add_argument("out", type=Path)
+    log.add_argument("--duration", type=float, help="stop after this many seconds")
+
+    fly = sub.add_parser("fly", help="upload, arm, start, record to MCAP until the mission ends, summarise")
+    fly.add_argument("--mission", type=Path, help="a .plan or WPL file (default: the vehicle's current mission)")
+    fly.add_argument("--helix", action="store_true", help="fly the paper's helix")
+    fly.add_argument("--log", type=Path, default=Path("flight.mcap"), help="MCAP output (default flight.mcap)")
+    fly.add_argument("--report", type=Path, help="also write the report to this folder")
+    fly.add_argument("--scenario", default="noise", choices=("constrained", "noise"),
+                     help="which of the paper's tables the report fills (default noise)")
+    fly.add_argument("--mission-timeout", type=float, default=900.0, help="wall seconds to wait for the end")
+
+    report = sub.add_parser("report", help="the paper's tables and figures from a flight log")
+    report.add_argument("log", type=Path)
+    report.add_argument("--out", type=Path, default=Path("report"))
+    report.add_argument("--scenario", default="noise", choices=("constrained", "noise"))
+    report.add_argument("--controller", default="fbstt", choices=("fbstt", "bstt", "mpc"))
+
+    demo = sub.add_parser("demo", help="start uuv-sim and uuv-autopilot, fly the paper's helix, log and report")
+    demo.add_argument("--out", type=Path, default=Path("demo_out"), help="folder for demo.mcap and the report")
+    demo.add_argument("--no-noise", action="store_true", help="exact sensors (the paper's noise-free case)")
+    demo.add_argument("--controller", default="fbstt", choices=("fbstt", "bstt", "mpc"))
+    demo.add_argument("--sim-port", type=int, default=0, help="simulator port (default: a free one)")
+    demo.add_argument("--gcs-port", type=int, default=0, help="ground-station port (default: a free one)")
+    return parser
+
+
+def _helix_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--radius", type=float, default=10.0, help="m (paper: 10)")
+    p.add_argument("--omega", type=float, default=0.1, help="rad/s (paper: 0.1)")
+    p.add_argument("--climb-rate", type=float, default=0.5, help="m/s of depth (paper: 0.5)")
+    p.add_argument("--duration", type=float, default=100.0, help="s (paper: 100)")
+    p.add_argument("--spacing", type=float, default=1.0, help="s of helix between waypoints (default 1)")
+    p.add_argument("--start", type=float, nargs=4, default=(0.0, 0.0, 0.0, 0.0), metavar=("X", "Y", "Z", "PSI"),
+                   help="start point in local NED and heading (default the origin, 0)")
+
+
+def _helix_items(args, origin: Origin):
+    for name in ("radius", "omega", "duration", "spacing"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise SystemExit(f"uuv-gcs: --{name.replace('_', '-')} must be a positive number, got {value}")
+    if not all(math.isfinite(v) for v in (*args.start, args.climb_rate)):
+        raise SystemExit("uuv-gcs: --start and --climb-rate must be finite")
+    return helix_mission_items(origin, args.radius, args.omega, args.climb_rate, args.duration, args.spacing,
+                               tuple(args.start))
+
+
+# -- commands -----------------------------------------------------------------
+def connect(args, on_message=None) -> VehicleLink:
+    link = VehicleLink(args.connect, on_message=on_message)
+    link.wait_heartbeat(args.timeout)
+    return link
+
+
+def _result(code: int, names=RESULT_NAMES) -> str:
+    return names.get(code, str(code))
+
+
+def cmd_mission(args, origin: Origin) -> int:
+    from .mission_files import read_mission_file, write_plan, write_wpl
+
+    if args.mission_command == "helix" and args.save:
+        items = _helix_items(args, origin)
+        base = Path(args.save)
+        base = base.with_suffix("") if base.suffix in (".plan", ".waypoints", ".txt") else base
+        write_plan(base.with_suffix(".plan"), items, origin)
+        write_wpl(base.with_suffix(".waypoints"), items)
+        print(f"wrote {base.with_suffix('.plan')} and {base.with_suffix('.waypoints')} ({len(items)} items)")
+        return 0
+    with connect(args) as link:
+        if args.mission_command == "helix":
+            items = _helix_items(args, origin)
+        elif args.mission_command == "upload":
+            items = read_mission_file(args.file)
+        elif args.mission_command == "download":
+            items = link.download_mission()
+            if args.file:
+                if args.file.suffix == ".plan":
+                    write_plan(args.file, items, origin)
+                else:
+                    write_wpl(args.file, items)
+                print(f"wrote {args.file} ({len(items)} items)")
+            else:
+                for it in items:
+                    print(f"{it.seq:4d} cmd {it.command:4d} frame {it.frame:2d} "
+                          f"lat {it.x * 1e-7:.7f} lon {it.y * 1e-7:.7f} alt {it.z:.3f} "
+                          f"p1 {it.param1:g} p2 {it.param2:g}")
+            return 0
+        else:  # clear
+            result = link.clear_mission()
+            print(f"mission clear: {_result(result, MISSION_RESULT_NAMES)}")
+            return 0 if result == 0 else 1
+        result = link.upload_mission(items)
+        print(f"mission upload ({len(items)} items): {_result(result, MISSION_RESULT_NAMES)}")
+        return 0 if result == 0 else 1
+
+
+def cmd_simple(args) -> int:
+    with connect(args) as link:
+        if args.command == "arm":
+            result = link.arm(True)
+        elif args.command == "disarm":
+            result = link.arm(False)
+        elif args.command == "start":
+            result = link.start_mission()
+        else:
+            mode = Mode.from_name(args.name)
+            if mode is None:
+                print(f"uuv-gcs: unknown mode {args.name!r}; choose manual, hold, mission or surface", file=sys.stderr)
+                return 2
+            result = link.set_mode(mode)
+        print(f"{args.command}: {_result(result)}")
+        if result != 0:
+            text = link.wait_type("STATUSTEXT", 0.5)
+            if text is not None:
+                print(f"  vehicle says: {_text(text.text)}")
+        return 0 if result == 0 else 1
+
+
+def cmd_param(args) -> int:
+    with connect(args) as link:
+        if args.param_command == "list":
+            params = link.param_list()
+            for name in sorted(params):
+                print(f"{name:<16} {params[name].value:g}")
+            print(f"{len(params)} parameters")
+            return 0
+        if args.param_command == "get":
+            p = link.param_get(args.name)
+            print(f"{p.name} = {p.value:g}")
+            return 0
+        p = link.param_set(args.name, args.value)
+        ok = math.isclose(p.value, args.value, rel_tol=1e-6, abs_tol=1e-9)
+        print(f"{p.name} = {p.value:g}" + ("" if ok else f"  (refused: {args.value:g} not accepted)"))
+        return 0 if ok else 1
+
+
+def _text(raw) -> str:
+    return (raw.decode(errors="replace") if isinstance(raw, (bytes, bytearray)) else str(raw)).rstrip("\x00")
+
+
+class Recorder:
+    """Every received message to MCAP, from the link's receive thread."""
+
+    def __init__(self, path: Path, origin: Origin):
+        from .mcap_log import McapLogger
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.logger = McapLogger(path, origin=origin)
+        self.count = 0
+        self.mission_time = float("nan")
+        self.texts: list[str] = []
+
+    def __call__(self, msg) -> None:
+        self.logger.write(msg, time.time_ns())
+        self.count += 1
+        kind = msg.get_type()
+        if kind == "DEBUG_FLOAT_ARRAY" and _text(msg.name) == "CTRL":
+            self.mission_time = msg.data[CTRL_LAYOUT["mission_time"].start]
+        elif kind == "STATUSTEXT":
+            self.texts.append(_text(msg.text))
+
+    def close(self) -> None:
+        self.logger.close()
+
+
+def cmd_log(args, origin: Origin) -> int:
+    recorder = Recorder(args.out, origin)
+    link = VehicleLink(args.connect, on_message=recorder)
+    start = time.monotonic()
+    try:
+        print(f"logging to {args.out} (Ctrl-C to stop)", file=sys.stderr)
+        while args.duration is None or time.monotonic() - start < args.duration:
+            time.sleep(0.2)
+    except Stop:
+        pass
+    finally:
+        link.close()
+        recorder.close()
+    print(f"wrote {args.out}: {recorder.count} messages")
+    return 0
+
+
+def fly(link: VehicleLink, recorder: Recorder, items, timeout: float, quiet: bool = False) -> dict:
+    """Upload (if items), arm, start, wait for the end with a progress bar."""
+    if items is not None:
+        result = link.upload_mission(items)
+        if result != 0:
+            raise LinkError(f"mission refused: {_result(result, MISSION_RESULT_NAMES)}")
+    deadline = time.monotonic() + 30.0
+    while (result := link.arm(True)) != 0:
+        if time.monotonic() > deadline:
+            raise LinkError(f"arming refused: {_result(result)} ({'; '.join(recorder.texts[-2:])})")
+        time.sleep(0.3)
+    start_texts = len(recorder.texts)
+    result = link.set_mode(Mode.MISSION)
+    if result != 0:
+        raise LinkError(f"mission mode refused: {_result(result)}")
+    downloaded = items if items is not None else link.download_mission()
+    duration = _mission_duration_estimate(recorder, downloaded)
+    bar = ProgressBar(duration, "mission", enabled=not quiet)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if any("mission complete" in t for t in recorder.texts[start_texts:]):
+            break
+        if math.isfinite(recorder.mission_time):
+            bar.update(recorder.mission_time)
+        time.sleep(0.05)
+    else:
+        raise LinkError("the mission did not complete in time")
+    bar.close()
+    link.arm(False)
+    return {"messages": recorder.count}
+
+
+def _mission_duration_estimate(recorder: Recorder, items) -> float:
+    for text in reversed(recorder.texts):
+        if text.startswith("mission:") and " s" in text:
+            try:
+                return float(text.rsplit(",", 1)[1].strip().rstrip("s").strip())
+            except ValueError:
+                break
+    return 100.0
+
+
+def _print_summary(summary: dict) -> None:
+    fe = summary["final_error"]
+    print(f"mission {summary['duration_s']:.1f} s, {summary['steps']} control steps")
+    print(f"  final error (truth): x {fe['x']:+.4f} m  y {fe['y']:+.4f} m  z {fe['z']:+.4f} m  psi {fe['psi']:+.4f} rad")
+    print(f"  RMS 3-D error over the last 50 s: {summary['rms_error_last_50s']:.4f} m")
+    print(f"  peak demanded |T_bar|: {summary['peak_abs_thrust_demand']:.4f}  "
+          f"saturated steps: {100 * summary['saturated_fraction']:.1f} %")
+
+
+def cmd_fly(args, origin: Origin) -> int:
+    from .flight_report import report_from_log
+    from .mission_files import read_mission_file
+
+    items = read_mission_file(args.mission) if args.mission else (helix_mission_items(origin) if args.helix else None)
+    recorder = Recorder(args.log, origin)
+    link = VehicleLink(args.connect, on_message=recorder)
+    try:
+        link.wait_heartbeat(args.timeout)
+        fly(link, recorder, items, args.mission_timeout)
+    except Stop:
+        print("interrupted: disarming", file=sys.stderr)
+        link.arm(False)
+        return 130
+    finally:
+        link.close()
+        recorder.close()
+    out = args.report or args.log.with_name(f"{args.log.stem}_report")
+    summary = report_from_log(args.log, out, origin, scenario=args.scenario)
+    _print_summary(summary)
+    print(f"wrote {args.log} ({recorder.count} messages)")
+    return 0
+
+
+def cmd_report(args, origin: Origin) -> int:
+    from .flight_report import report_from_log
+
+    summary = report_from_log(args.log, args.out, origin, controller=args.controller, scenario=args.scenario)
+    _print_summary(summary)
+    print(f"wrote {args.out}/summary.json, tables.md and fig_tracking.png")
+    return 0
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _program(name: str, module: str) -> list[str]:
+    exe = shutil.which(name)
+    return [exe] if exe else [sys.executable, "-m", module]
+
+
+def cmd_demo(args, origin: Origin) -> int:
+    from .flight_report import report_from_log
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    sim_port = args.sim_port or _free_port()
+    gcs_port = args.gcs_port or _free_port()
+    log_path = out / "demo.mcap"
+    procs = []
+    sim_args = _program("uuv-sim", "sim_vehicle") + ["--port", str(sim_port), "--quiet"]
+    if args.no_noise:
+        sim_args.append("--no-noise")
+    ap_args = _program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{sim_port}",
+                                                        "--gcs", f"127.0.0.1:{gcs_port}",
+                                                        "--controller", args.controller]
+    recorder = Recorder(log_path, origin)
+    link = None
+    try:
+        with open(out / "sim.log", "w") as sim_log, open(out / "autopilot.log", "w") as ap_log:
+            procs.append(subprocess.Popen(sim_args, stdout=sim_log, stderr=subprocess.STDOUT))
+            procs.append(subprocess.Popen(ap_args, stdout=ap_log, stderr=subprocess.STDOUT))
+            print(f"uuv-sim on 127.0.0.1:{sim_port}, uuv-autopilot ({args.controller}) -> ground station "
+                  f"127.0.0.1:{gcs_port}", file=sys.stderr)
+            link = VehicleLink(f"udpin:127.0.0.1:{gcs_port}", on_message=recorder)
+            link.wait_heartbeat(30.0)
+            fly(link, recorder, helix_mission_items(origin), timeout=900.0)
+    except Stop:
+        print("interrupted: stopping the simulator and the autopilot", file=sys.stderr)
+        return 130
+    finally:
+        if link is not None:
+            link.close()
+        recorder.close()
+        for proc in reversed(procs):
+            if proc.poll() is None:
+                proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    summary = report_from_log(log_path, out, origin, controller=args.controller,
+                              scenario="constrained" if args.no_noise else "noise")
+    _print_summary(summary)
+    print(f"wrote {log_path} ({recorder.count} messages) and the report in {out}/")
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    _signals()
+    try:
+        origin = Origin.load()
+        if args.command == "mission":
+            return cmd_mission(args, origin)
+        if args.command in ("arm", "disarm", "start", "mode"):
+            return cmd_simple(args)
+        if args.command == "param":
+            return cmd_param(args)
+        if args.command == "log":
+            return cmd_log(args, origin)
+        if args.command == "fly":
+            return cmd_fly(args, origin)
+        if args.command == "report":
+            return cmd_report(args, origin)
+        return cmd_demo(args, origin)
+    except (LinkError, ConfigError, ValueError, OSError) as exc:
+        print(f"uuv-gcs: {exc}", file=sys.stderr)
+        return 1
+    except Stop:
+        return 130
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    sys.exit(main())
