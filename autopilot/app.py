@@ -35,7 +35,7 @@ from . import telemetry
 from .configuration import CONTROLLERS, AutopilotConfig, RuntimeSettings
 from .mission_plan import mission_to_trajectory
 from .mission_protocol import MissionServer
-from .modes import Mode
+from .modes import ARDUSUB_MODES, Mode
 from .parameters import ParameterServer
 from .reference import HoldPose, VerticalLine
 from .sim_link import SimLink
@@ -391,7 +391,7 @@ class Autopilot:
         if command == mavlink.MAV_CMD_DO_SET_MODE:
             if not all(math.isfinite(x) for x in p[:3]):
                 return D, "mode: non-finite parameters"
-            return self.set_mode_request(int(p[0]), (int(p[1]) << 16) | (int(p[2]) << 24))
+            return self.set_mode_request(int(p[0]), do_set_mode_custom(int(p[1]), int(p[2])))
         if command == mavlink.MAV_CMD_MISSION_START:
             if self.mission.trajectory is None:
                 return D, "mission start: no mission uploaded"
@@ -603,6 +603,23 @@ class Autopilot:
         if not m.waypoint_seqs:
             return 0
         return m.waypoint_seqs[min(m.next_waypoint, len(m.waypoint_seqs) - 1)]
+
+
+def do_set_mode_custom(param2: int, param3: int) -> int:
+    """The custom_mode meant by MAV_CMD_DO_SET_MODE's param2/param3.
+
+    PX4 tools (MAVSDK) send the main mode in param2 and the sub mode in
+    param3; ArduPilot-style tools send the whole custom mode in param2, and
+    MAVProxy, seeing MAV_TYPE_SUBMARINE, uses ArduSub's numbers ("mode AUTO"
+    = 3).  An ArduSub number with param3 = 0 is read as ArduSub's: the one
+    clash is 3, PX4's POSCTL (sub mode 0), which a submarine ground station
+    does not send -- MAVSDK's missions use AUTO (4) / MISSION (4).
+    """
+    if param3 == 0 and param2 in ARDUSUB_MODES:
+        return param2
+    if param2 >= 1 << 16:
+        return param2  # a whole custom_mode
+    return (param2 << 16) | (param3 << 24)
 
 
 __all__ = ["Autopilot", "RuntimeSettings", "CONTROLLERS"]

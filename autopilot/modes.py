@@ -21,6 +21,12 @@ PX4_AUTO_LOITER = 3
 PX4_AUTO_MISSION = 4
 PX4_AUTO_RTL = 5
 
+#: ArduSub's custom-mode numbers (mode_mapping_sub in pymavlink).  Tools that
+#: map modes by vehicle type (MAVProxy's "mode AUTO" for a MAV_TYPE_SUBMARINE)
+#: send these; a PX4 encoding always has its main mode in bits 16-23, so
+#: values below 2^16 are unambiguously ArduSub's.
+ARDUSUB_MODES = {0: "MANUAL", 2: "HOLD", 3: "MISSION", 9: "SURFACE", 16: "HOLD", 19: "MANUAL"}
+
 
 class Mode(enum.Enum):
     """What the autopilot does with the thrusters while armed."""
@@ -41,7 +47,12 @@ class Mode(enum.Enum):
 
     @classmethod
     def from_custom(cls, custom_mode: int) -> "Mode | None":
-        """Decode a PX4-style custom_mode; None if it names no mode of ours."""
+        """Decode a PX4-style (or ArduSub-style, below 2^16) custom_mode;
+        None if it names no mode of ours."""
+        custom_mode = int(custom_mode)
+        if 0 <= custom_mode < 1 << 16:
+            name = ARDUSUB_MODES.get(custom_mode)
+            return cls[name] if name else None
         main = (int(custom_mode) >> 16) & 0xFF
         sub = (int(custom_mode) >> 24) & 0xFF
         return cls.from_px4(main, sub)
