@@ -183,6 +183,7 @@ class UdpLink:
         self._reader = DatagramReader(self.sock)
         self.peer: tuple | None = None
         self.send_errors = 0
+        self._pending: list[bytes] | None = None
 
     @property
     def address(self) -> str:
@@ -190,6 +191,9 @@ class UdpLink:
 
     # pymavlink's file interface (MAVLink.send -> write)
     def write(self, buf: bytes) -> None:
+        if self._pending is not None:
+            self._pending.append(buf)
+            return
         if self.peer is None:
             return
         try:
@@ -199,6 +203,19 @@ class UdpLink:
 
     def send(self, msg) -> None:
         self.mav.send(msg)
+
+    def send_many(self, messages) -> None:
+        """One step's messages in one datagram (MAVLink over UDP allows
+        several packets per datagram): one wake-up of the autopilot per
+        step instead of one per message."""
+        self._pending = []
+        try:
+            for msg in messages:
+                self.mav.send(msg)
+        finally:
+            frames, self._pending = self._pending, None
+        if frames:
+            self.write(b"".join(frames))
 
     def receive(self) -> tuple[list, int]:
         """(messages with ``_hil_from``, bad datagram count), never raising."""
@@ -548,8 +565,7 @@ class HilSimulator:
         self._sent_first = self._sent_last = now
 
     def _send_batch(self) -> None:
-        for msg in self._batch:
-            self.link.send(msg)
+        self.link.send_many(self._batch)
 
     # -- encoding ------------------------------------------------------------
     def encode_step(self) -> list:

@@ -560,6 +560,10 @@ class FakeLink:
     def send(self, msg):
         self.mav.send(msg)
 
+    def send_many(self, messages):
+        for msg in messages:
+            self.mav.send(msg)
+
     def receive(self):
         inbox, self.inbox = self.inbox, []
         return inbox, 0

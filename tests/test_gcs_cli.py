@@ -1,0 +1,135 @@
+"""uuv-gcs as a user runs it, against the real simulator and autopilot;
+and MAVProxy, a ground station nobody here wrote (issue #4, items 3-4)."""
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_tools.flight_record import record_from_messages
+from autopilot.reference import Helix
+
+from hil_harness import HilSession, _env, free_udp_port, program
+
+pytestmark = pytest.mark.hil
+
+
+def gcs(*args, port=None, timeout=120, check=True):
+    cmd = program("uuv-gcs", "gcs_tools")
+    if port is not None:
+        cmd += ["--connect", f"udpin:127.0.0.1:{port}"]
+    done = subprocess.run(cmd + list(args), capture_output=True, text=True, timeout=timeout, env=_env())
+    if check:
+        assert done.returncode == 0, done.stdout + done.stderr
+    return done
+
+
+@pytest.fixture(scope="module")
+def vehicle(tmp_path_factory):
+    """Simulator + autopilot, which also sends to the port uuv-gcs listens on."""
+    cli_port = free_udp_port()
+    session = HilSession(tmp_path_factory.mktemp("gcs"), autopilot_args=["--gcs", f"127.0.0.1:{cli_port}"]).start()
+    yield session, cli_port
+    session.stop()
+
+
+def test_help_explains_every_subcommand():
+    out = gcs("--help").stdout
+    for word in ("mission", "arm", "disarm", "mode", "start", "param", "log", "fly", "report", "demo"):
+        assert word in out
+    assert "--save" in gcs("mission", "helix", "--help").stdout
+
+
+def test_helix_save_writes_both_formats(tmp_path):
+    gcs("mission", "helix", "--save", str(tmp_path / "helix"))
+    plan = (tmp_path / "helix.plan").read_text()
+    wpl = (tmp_path / "helix.waypoints").read_text()
+    assert '"fileType": "Plan"' in plan
+    assert wpl.startswith("QGC WPL 110") and len(wpl.splitlines()) == 1 + 102
+
+
+@pytest.mark.parametrize("suffix", [".plan", ".waypoints"])
+def test_saved_files_round_trip_through_the_vehicle_unchanged(vehicle, tmp_path, suffix):
+    _, port = vehicle
+    gcs("mission", "helix", "--save", str(tmp_path / "helix"))
+    original = tmp_path / f"helix{suffix}"
+    out = gcs("mission", "upload", str(original), port=port).stdout
+    assert "MAV_MISSION_ACCEPTED" in out
+    back = tmp_path / f"back{suffix}"
+    gcs("mission", "download", str(back), port=port)
+    assert back.read_bytes() == original.read_bytes()
+
+
+def test_params_and_commands_from_the_command_line(vehicle):
+    _, port = vehicle
+    listing = gcs("param", "list", port=port).stdout
+    assert "SMC_K1" in listing and "parameters" in listing
+    assert "SMC_K1 = 50" in gcs("param", "get", "SMC_K1", port=port).stdout
+    refused = gcs("param", "set", "SMC_R", "2.0", port=port, check=False)
+    assert refused.returncode == 1 and "refused" in refused.stdout
+    assert "mode: MAV_RESULT_ACCEPTED" in gcs("mode", "hold", port=port).stdout
+    bad = gcs("mode", "warp", port=port, check=False)
+    assert bad.returncode == 2 and "unknown mode" in bad.stderr
+
+
+def test_no_vehicle_is_a_clear_error():
+    port = free_udp_port()
+    done = gcs("--timeout", "1", "arm", port=port, check=False)
+    assert done.returncode == 1 and "no HEARTBEAT" in done.stderr
+
+
+@pytest.mark.skipif(shutil.which("mavproxy.py") is None and not (Path(sys.executable).parent / "mavproxy.py").exists(),
+                    reason="MAVProxy not installed (pip install '.[test]')")
+def test_mavproxy_flies_the_helix(tmp_path):
+    """MAVProxy (from PyPI, driven through its console) downloads the
+    parameters, loads the helix WPL file, arms, switches to the mission mode,
+    and the vehicle tracks the helix."""
+    gcs("mission", "helix", "--save", str(tmp_path / "helix"))
+    mp_port = free_udp_port()
+    session = HilSession(tmp_path, autopilot_args=["--gcs", f"127.0.0.1:{mp_port}"]).start()
+    mavproxy = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
+    out = open(tmp_path / "mavproxy.log", "w")
+    proc = subprocess.Popen([mavproxy, f"--master=udpin:127.0.0.1:{mp_port}", f"--state-basedir={tmp_path}",
+                             "--default-modules=wp,param,mode,arm,cmdlong,misc"], stdin=subprocess.PIPE,
+                            stdout=out, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=_env())
+
+    def say(command: str, settle: float) -> None:
+        proc.stdin.write(command + "\n")
+        proc.stdin.flush()
+        time.sleep(settle)
+
+    try:
+        time.sleep(4.0)  # MAVProxy connects and starts its modules
+        say("param fetch", 4.0)
+        say(f"wp load {tmp_path / 'helix.waypoints'}", 5.0)
+        say("arm throttle", 2.0)
+        start = time.monotonic()
+        say("mode AUTO", 0.1)
+        assert session.wait_statustext("mission started", 20.0, since=start - 2.0) is not None, \
+            (tmp_path / "mavproxy.log").read_text()[-3000:]
+        assert session.wait_statustext("mission complete", 240.0, since=start) is not None
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:  # MAVProxy's threads can ignore SIGTERM
+            proc.kill()
+            proc.wait(5)
+        out.close()
+        messages = session.recorded("HIL_STATE_QUATERNION") + session.recorded("DEBUG_FLOAT_ARRAY")
+        session.stop()
+    log = (tmp_path / "mavproxy.log").read_text()
+    assert "Received" in log and "parameters" in log  # "Received N parameters"
+    assert "Loaded 102 waypoints" in log or "Sent all 102 waypoints" in log or "102" in log
+    record = record_from_messages(messages, session.origin)
+    helix = Helix()
+    end = np.argmin(np.abs(record.t - 100.0))
+    error = helix.sample(record.t[end]).p[:3] - record.p_true[end, :3]
+    last = record.t >= record.t[-1] - 50
+    desired = np.array([helix.sample(t).p[:3] for t in record.t[last]])
+    rms = float(np.sqrt(np.mean(np.sum((desired - record.p_true[last, :3]) ** 2, axis=1))))
+    print(f"MAVProxy flight: final error {np.round(error, 4)} m, RMS(last 50 s) {rms:.4f} m")
+    assert np.all(np.abs(error) < 0.1) and rms < 0.15
