@@ -9,6 +9,7 @@ received, with the MAVLink spec's timeouts and retries.
 from __future__ import annotations
 
 import math
+import socket
 import threading
 import time
 from collections import deque
@@ -20,6 +21,8 @@ from uuv_core.mavlink_link import mavlink, mavutil
 from autopilot.modes import Mode
 
 GCS_SYSTEM_ID = 255
+#: bytes of socket receive buffer asked for (the kernel may cap it)
+RECEIVE_BUFFER = 8 * 1024 * 1024
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 
 
@@ -42,6 +45,11 @@ class VehicleLink:
                  source_system: int = GCS_SYSTEM_ID, source_component: int = GCS_COMPONENT_ID):
         self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
                                                dialect="common", robust_parsing=True)
+        port = getattr(self.conn, "port", None)
+        if hasattr(port, "setsockopt"):
+            # a lockstep autopilot streams telemetry tens of times faster than
+            # real time: a deep receive buffer rides out this thread's pauses
+            port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         self.target_system, self.target_component = target_system, target_component
         self.on_message = on_message
         self._cond = threading.Condition()
