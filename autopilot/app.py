@@ -142,11 +142,12 @@ class Autopilot:
         self.next_heartbeat = 0.0
         self.next_sim_heartbeat = 0.0
         self.uid = 0x46414C434F4E0001  # "FALCON" + 1
-        self.counters = {"ticks": 0, "commands": 0, "bad_datagrams": 0}
+        self.counters = {"ticks": 0, "commands": 0, "bad_datagrams": 0, "sent_gcs": 0}
         self.running = True
 
     # ------------------------------------------------------------------ I/O
     def send_gcs(self, msg) -> None:
+        self.counters["sent_gcs"] += 1
         for link in self.gcs_links:
             try:
                 link.conn.mav.send(msg)
