@@ -156,22 +156,27 @@ def position_target_local_ned(s: Snapshot) -> object | None:
         float(vel[0]), float(vel[1]), float(vel[2]), 0.0, 0.0, 0.0, wrap(float(s.p_ref[3])), float(vel[3]))
 
 
+def _upper_triangle(P: np.ndarray, index: tuple) -> list[float]:
+    """Row-major upper triangle of the 6x6 matrix P[index][:, index] (MAVLink's
+    covariance layout); a state we do not estimate (None) has NaN variance and
+    zero covariances."""
+    out = []
+    for i in range(6):
+        for j in range(i, 6):
+            a, b = index[i], index[j]
+            if a is not None and b is not None:
+                out.append(float(P[a, b]))
+            else:
+                out.append(float("nan") if i == j else 0.0)
+    return out
+
+
 def odometry(s: Snapshot) -> object:
     """The EKF's estimate with its covariance (DESIGN.md section 5)."""
-    P = s.P
-    # pose covariance: upper triangle of the 6x6 over (x, y, z, roll, pitch, yaw)
-    idx = [0, 1, 2, None, None, 3]
-    pose_cov = []
-    for i in range(6):
-        for j in range(i, 6):
-            a, b = idx[i], idx[j]
-            pose_cov.append(float(P[a, b]) if a is not None and b is not None else (0.0 if i != j else float("nan")))
-    vidx = [4, 5, 6, None, None, 7]
-    vel_cov = []
-    for i in range(6):
-        for j in range(i, 6):
-            a, b = vidx[i], vidx[j]
-            vel_cov.append(float(P[a, b]) if a is not None and b is not None else (0.0 if i != j else float("nan")))
+    # upper triangles of the 6x6 covariances over (x, y, z, roll, pitch, yaw)
+    # and (u, v, w, p, q, r); roll and pitch are not estimated: NaN variance
+    pose_cov = _upper_triangle(s.P, (0, 1, 2, None, None, 3))
+    vel_cov = _upper_triangle(s.P, (4, 5, 6, None, None, 7))
     return mavlink.MAVLink_odometry_message(
         int(s.time_usec), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, *map(float, s.p[:3]),
         quaternion_from_yaw(float(s.p[3])), *map(float, s.v[:3]), 0.0, 0.0, float(s.v[3]), pose_cov, vel_cov,

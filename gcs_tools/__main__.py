@@ -20,9 +20,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -34,6 +32,7 @@ from uuv_core.config import ConfigError
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink_link import mavlink
 
+from .processes import free_udp_port, program
 from .progress import ProgressBar
 from .vehicle_link import LinkError, VehicleLink, helix_mission_items
 
@@ -359,30 +358,19 @@ def cmd_report(args, origin: Origin) -> int:
     return 0
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _program(name: str, module: str) -> list[str]:
-    exe = shutil.which(name)
-    return [exe] if exe else [sys.executable, "-m", module]
-
-
 def cmd_demo(args, origin: Origin) -> int:
     from .flight_report import report_from_log
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    sim_port = args.sim_port or _free_port()
-    gcs_port = args.gcs_port or _free_port()
+    sim_port = args.sim_port or free_udp_port()
+    gcs_port = args.gcs_port or free_udp_port()
     log_path = out / "demo.mcap"
     procs = []
-    sim_args = _program("uuv-sim", "sim_vehicle") + ["--port", str(sim_port), "--quiet"]
+    sim_args = program("uuv-sim", "sim_vehicle") + ["--port", str(sim_port), "--quiet"]
     if args.no_noise:
         sim_args.append("--no-noise")
-    ap_args = _program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{sim_port}",
+    ap_args = program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{sim_port}",
                                                         "--gcs", f"127.0.0.1:{gcs_port}",
                                                         "--controller", args.controller]
     recorder = Recorder(log_path, origin)

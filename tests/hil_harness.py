@@ -8,32 +8,19 @@ records the telemetry the tests assert on.
 from __future__ import annotations
 
 import os
-import shutil
-import socket
 import subprocess
-import sys
 import threading
 import time
 from collections import defaultdict
 from pathlib import Path
 
 from autopilot.modes import Mode
+from gcs_tools.processes import free_udp_port, program  # noqa: F401 -- re-exported for the tests
 from gcs_tools.vehicle_link import VehicleLink, helix_mission_items
 from uuv_core.geodesy import Origin
 
 RECORDED = {"HIL_STATE_QUATERNION", "DEBUG_FLOAT_ARRAY", "STATUSTEXT", "HEARTBEAT", "SYS_STATUS",
             "SERVO_OUTPUT_RAW", "COMMAND_ACK", "MISSION_ITEM_REACHED", "MISSION_CURRENT"}
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def program(name: str, module: str) -> list[str]:
-    exe = shutil.which(name)
-    return [exe] if exe else [sys.executable, "-m", module]
 
 
 class HilSession:
