@@ -134,6 +134,7 @@ class Autopilot:
         self.autopilot_us = float("nan")
         self.last_tick_wall: float | None = None
         self.sensors_lost = False
+        self._hold_after_restart = False
         self.gcs_seen = False
         self.last_gcs_heartbeat = None
         self.gcs_lost = False
@@ -215,8 +216,9 @@ class Autopilot:
             self.status(mavlink.MAV_SEVERITY_WARNING, "simulator restarted: estimator reset")
             self.ekf.reset()
             self.streams.reset()
-            if self.armed and self.mode is not Mode.MANUAL:
-                self.enter_mode(Mode.HOLD, reason="simulator restart", capture=False)
+            # hold where the restarted vehicle is, once this tick's
+            # measurements have told the fresh estimator (control_step)
+            self._hold_after_restart = self.armed and self.mode is not Mode.MANUAL
         if self.sensors_lost:
             self.sensors_lost = False
             self.status(mavlink.MAV_SEVERITY_NOTICE, "sensor stream back")
@@ -232,6 +234,9 @@ class Autopilot:
             self.ekf.predict(dt, self.model.thrusters.forces(self.T_applied))
         self.ekf.handle_all(measurements)
         self.estimator_us = (time.perf_counter() - start) * 1e6
+        if self._hold_after_restart:
+            self._hold_after_restart = False
+            self.enter_mode(Mode.HOLD, reason="simulator restart")
         self.counters["ticks"] += 1
         demand = self.compute_demand()
         self.T_demand = demand

@@ -74,3 +74,26 @@ def test_ground_station_loss_triggers_the_configured_action(tmp_path):
         assert hb is not None
         link.send_heartbeats = True
         assert session.wait_statustext("ground station link back", 4.0, since=lost) is not None
+
+
+def test_restarted_simulator_is_recovered_in_hold(tmp_path):
+    """Dead peer back: the autopilot resumes lockstep with a restarted
+    simulator, resets its estimator and holds the vehicle where it is."""
+    with HilSession(tmp_path) as session:
+        _start_mission(session)
+        session.sim.kill()
+        killed = time.monotonic()
+        assert session.wait_statustext("sensor stream lost", 3.0, since=killed) is not None
+        session.sim.wait(5)
+        session.start_sim()  # the same port, simulation time from 0
+        back = session.wait_statustext("sensor stream back", 10.0, since=killed)
+        assert back is not None
+        assert session.wait_statustext("simulator restarted", 5.0, since=killed) is not None
+        hb = session.link.wait(lambda m: m.get_type() == "HEARTBEAT" and Mode.from_custom(m.custom_mode) is Mode.HOLD
+                               and m.system_status == mavlink.MAV_STATE_ACTIVE, 5.0)
+        assert hb is not None and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        time.sleep(2.0)  # lockstep again: the vehicle holds its restart pose (0, -10, 0, 0)
+        truth = session.recorded("HIL_STATE_QUATERNION", since=back + 1.0)
+        assert truth, "no truth relayed after the restart"
+        n, e, d = session.origin.to_local(truth[-1].lat * 1e-7, truth[-1].lon * 1e-7, truth[-1].alt * 1e-3)
+        assert abs(n) < 0.5 and abs(e + 10.0) < 0.5 and abs(d) < 0.5
