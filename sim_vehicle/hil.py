@@ -39,9 +39,11 @@ Choices the contract leaves open, made here:
 - The peer (where batches go) is the sender of the last *accepted* message:
   a HEARTBEAT that is not a ground station's, a lockstep reply for the
   current step, or a command in real-time mode.  Garbage, stale replies and
-  messages from our own identity never move it, so a hostile datagram cannot
-  take the link over (a valid MAVLink HEARTBEAT can, by design: it is how a
-  restarted autopilot is found again).
+  messages from our own identity never move it.  A valid HEARTBEAT does (it
+  is how a restarted autopilot is found again), but anyone can send one: until
+  a peer heard only by HEARTBEAT answers a step, the last peer that answered
+  keeps getting every batch too, and whichever answers first is the peer.  A
+  stray HEARTBEAT therefore cannot cut a live autopilot off.
 - Each UDP datagram is parsed on its own (MAVLink never splits a frame across
   datagrams): an incomplete frame at the end of one datagram is dropped
   instead of swallowing the next datagrams, as a stream parser would.  A
@@ -122,7 +124,7 @@ class StepTiming:
     sending) and the wall period between steps, for the benchmarks; bounded
     memory (the last ``keep`` steps)."""
 
-    def __init__(self, keep: int = 200_000):
+    def __init__(self, keep: int = 20_000):
         self.compute = collections.deque(maxlen=keep)
         self.period = collections.deque(maxlen=keep)
         self._last_start: float | None = None
@@ -182,6 +184,9 @@ class UdpLink:
         self.mav = mavlink.MAVLink(self, srcSystem=system, srcComponent=component)
         self._reader = DatagramReader(self.sock)
         self.peer: tuple | None = None
+        #: the last peer that answered, still sent to while a new peer (heard
+        #: by HEARTBEAT only) has not answered yet
+        self.fallback: tuple | None = None
         self.send_errors = 0
         self._pending: list[bytes] | None = None
 
@@ -194,12 +199,13 @@ class UdpLink:
         if self._pending is not None:
             self._pending.append(buf)
             return
-        if self.peer is None:
-            return
-        try:
-            self.sock.sendto(buf, self.peer)
-        except OSError:
-            self.send_errors += 1
+        for peer in (self.peer, self.fallback if self.fallback != self.peer else None):
+            if peer is None:
+                continue
+            try:
+                self.sock.sendto(buf, peer)
+            except OSError:
+                self.send_errors += 1
 
     def send(self, msg) -> None:
         self.mav.send(msg)
@@ -421,24 +427,35 @@ class HilSimulator:
         self.counters.ignored += 1
         return None
 
-    def _accept_peer(self, address) -> None:
-        if address is None or address == self.link.peer:
+    def _accept_peer(self, address, answered: bool = True) -> None:
+        """Send to ``address`` from now on.  A peer heard only by HEARTBEAT
+        (``answered`` False) may be anyone on the network: until it (or the
+        previous peer) answers a step, the previous peer keeps getting the
+        steps too, so a stray HEARTBEAT cannot cut a live autopilot off."""
+        if address is None:
             return
-        previous = self.link.peer
-        self.link.peer = address
+        link = self.link
+        if answered:
+            link.fallback = None
+        elif link.peer is not None and address != link.peer and getattr(link, "fallback", None) is None:
+            link.fallback = link.peer
+        if address == link.peer:
+            return
+        previous = link.peer
+        link.peer = address
         if previous is not None:
             self._say(f"autopilot now at {_format_address(address)} (was {_format_address(previous)})")
 
     def _act(self, action, address) -> None:
         now = self.clock()
         if self.mode is Mode.WAITING:
-            self._accept_peer(address)
+            self._accept_peer(address, answered=isinstance(action, Command))
             self._contact(now)
             if self.realtime and isinstance(action, Command):
                 self._take_realtime(action, now)
             return
         if action == "contact":
-            self._accept_peer(address)
+            self._accept_peer(address, answered=False)
             return
         cmd: Command = action
         if self.mode is Mode.REALTIME:

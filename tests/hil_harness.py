@@ -24,10 +24,11 @@ RECORDED = {"HIL_STATE_QUATERNION", "DEBUG_FLOAT_ARRAY", "STATUSTEXT", "HEARTBEA
 
 
 class HilSession:
-    def __init__(self, workdir: Path, noise: bool = False, sim_args=(), autopilot_args=()):
+    def __init__(self, workdir: Path, noise: bool = False, sim_args=(), autopilot_args=(), record: bool = True):
         self.workdir = Path(workdir)
         self.sim_port, self.gcs_port = free_udp_port(), free_udp_port()
         self.noise = noise
+        self.record = record
         self.sim_args, self.autopilot_args = list(sim_args), list(autopilot_args)
         self.messages = defaultdict(list)  # type -> [(wall time, msg)]
         self._lock = threading.Lock()
@@ -58,7 +59,7 @@ class HilSession:
 
     def _record(self, msg) -> None:
         kind = msg.get_type()
-        if kind in RECORDED:
+        if kind in RECORDED and (self.record or kind == "STATUSTEXT"):
             with self._lock:
                 self.messages[kind].append((time.monotonic(), msg))
 
