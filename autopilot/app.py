@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import select
+import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -106,6 +107,9 @@ class Autopilot:
         self.ekf = config.build_estimator(self.model)
         self.sim = SimLink()
         self.sim_link = Link("sim", udp_client(*sim_address, system_id, component_id), is_sim=True)
+        # UDP takes datagrams from anyone: on the simulator socket only the
+        # simulator's are the simulator's (a stray HIL_SENSOR would be a step)
+        self.sim_address = _resolved(sim_address)
         self.gcs_links = [Link(f"gcs {h}:{p}", udp_client(h, p, system_id, component_id)) for h, p in gcs_addresses]
         self.gcs_links += [Link(f"listen {h}:{p}", udp_server(h, p, system_id, component_id)) for h, p in listen]
         self.streams = telemetry.StreamScheduler(self.settings.rates)
@@ -143,7 +147,7 @@ class Autopilot:
         self.next_heartbeat = 0.0
         self.next_sim_heartbeat = 0.0
         self.uid = 0x46414C434F4E0001  # "FALCON" + 1
-        self.counters = {"ticks": 0, "commands": 0, "bad_datagrams": 0, "sent_gcs": 0}
+        self.counters = {"ticks": 0, "commands": 0, "bad_datagrams": 0, "sent_gcs": 0, "not_from_sim": 0}
         self.running = True
 
     # ------------------------------------------------------------------ I/O
@@ -191,8 +195,18 @@ class Autopilot:
         messages, bad = receive(link.reader)
         link.bad += bad
         self.counters["bad_datagrams"] += bad
+        clients = None if link.is_sim else getattr(link.conn, "clients", None)
         for msg in messages:
             link.received += 1
+            if clients is not None and getattr(msg, "_hil_from", None) is not None:
+                # a --listen socket answers whoever talks to it: pymavlink's
+                # udpin sends to its clients, which our per-datagram reader
+                # must tell it about
+                clients.add(msg._hil_from)
+                link.conn.clients_last_alive[msg._hil_from] = time.time()
+            if link.is_sim and getattr(msg, "_hil_from", self.sim_address) != self.sim_address:
+                self.counters["not_from_sim"] += 1
+                continue
             try:
                 if link.is_sim:
                     self.on_sim_message(msg)
@@ -401,7 +415,9 @@ class Autopilot:
         if command == mavlink.MAV_CMD_MISSION_START:
             if self.mission.trajectory is None:
                 return D, "mission start: no mission uploaded"
-            if finite and (p[0] not in (0.0,) or p[1] not in (0.0, -1.0) and p[1] < len(self.mission.items) - 1):
+            if not finite:
+                return D, "mission start: non-finite parameters"
+            if p[0] != 0.0 or (p[1] not in (0.0, -1.0) and p[1] < len(self.mission.items) - 1):
                 return U, "mission start: only the whole mission (first item 0) is supported"
             self.enter_mode(Mode.MISSION, reason="mission start")
             return A, ""
@@ -527,7 +543,10 @@ class Autopilot:
             self.next_heartbeat = now + 1.0
             self.send_gcs(telemetry.heartbeat(self.snapshot()))
             if self.last_tick_wall is None or self.sensors_lost:
-                self.send_gcs(telemetry.sys_status(self.snapshot()))
+                # no control steps drive the streams: report the safe state at 1 Hz
+                snap = self.snapshot()
+                self.send_gcs(telemetry.sys_status(snap))
+                self.send_gcs(telemetry.servo_output_raw(snap))
         if now >= self.next_sim_heartbeat:
             self.next_sim_heartbeat = now + 1.0
             self.send_sim(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_GENERIC,
@@ -609,6 +628,15 @@ class Autopilot:
         if not m.waypoint_seqs:
             return 0
         return m.waypoint_seqs[min(m.next_waypoint, len(m.waypoint_seqs) - 1)]
+
+
+def _resolved(address: tuple[str, int]) -> tuple[str, int]:
+    """(IP, port) as recvfrom reports a sender (a host name resolved once)."""
+    host, port = address
+    try:
+        return socket.gethostbyname(host), int(port)
+    except OSError:
+        return host, int(port)
 
 
 def do_set_mode_custom(param2: int, param3: int) -> int:

@@ -207,3 +207,17 @@ def test_manual_mode_drives_the_thrusters_from_manual_control(session):
     finally:
         assert link.arm(False) == 0
         assert link.set_mode(Mode.HOLD) == 0
+
+
+def test_listen_socket_answers_whoever_talks_to_it(tmp_path):
+    from gcs_tools.processes import free_udp_port
+    from gcs_tools.vehicle_link import VehicleLink
+
+    port = free_udp_port()
+    session = HilSession(tmp_path, autopilot_args=["--listen", f"127.0.0.1:{port}"]).start(sim=False)
+    try:
+        with VehicleLink(f"udpout:127.0.0.1:{port}") as client:  # sends first, like MAVSDK's udpout
+            client.wait_heartbeat(5)
+            assert client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+    finally:
+        session.stop()

@@ -33,8 +33,9 @@ def test_killed_simulator_means_zero_thrust_within_a_second(tmp_path):
         critical = session.link.wait(lambda m: m.get_type() == "HEARTBEAT"
                                      and m.system_status == mavlink.MAV_STATE_CRITICAL, 2.0)
         assert critical is not None
-        servo = [m for m in session.recorded("SERVO_OUTPUT_RAW", since=lost - 0.01)]
-        assert servo and all(getattr(servo[-1], f"servo{i}_raw") == 1500 for i in range(1, 6))
+        zero = session.link.wait(lambda m: m.get_type() == "SERVO_OUTPUT_RAW"
+                                 and all(getattr(m, f"servo{i}_raw") == 1500 for i in range(1, 6)), 2.0)
+        assert zero is not None
         # ... and keeps running and serving
         time.sleep(1.0)
         assert session.autopilot.poll() is None
