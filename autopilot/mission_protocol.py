@@ -38,11 +38,17 @@ Download (vehicle -> GCS)
 
 Timeouts and retries (spec, "Timeouts and Retries"): a request for a mission
 item is re-sent after ``item_timeout`` = 250 ms without an answer, at most
-``retries`` = 5 times; then the upload is cancelled (MISSION_ACK
+``retries`` = 20 times; then the upload is cancelled (MISSION_ACK
 MAV_MISSION_OPERATION_CANCELLED to the GCS, ``on_error`` with the reason) and
-the server is idle again.  The default timeout of 1500 ms bounds the idle
-download sessions and how long a repeated final item is answered with the
-final ACK again (for a GCS whose copy of that ACK was lost).
+the server is idle again.  The spec's 5 re-requests are too few for a lossy
+link: with 30 % of the datagrams lost each way one try succeeds 49 % of the
+time, an item is lost after 6 tries with 0.51^6 = 1.8 %, and a 102-item helix
+uploads 16 % of the time; 20 re-requests (5 s, as long as PX4 re-requests an
+item) lose an item with 7e-7.  ``timeout * (retries + 1)`` (1500 ms, the
+default timeout, times 21) bounds the idle download sessions and how long a
+repeated final item is answered with the final ACK again (for a GCS whose
+copy of that ACK was lost, re-sending the item after each of its own
+timeouts).
 
 Concurrency: one upload at a time.  A new MISSION_COUNT (or
 MISSION_REQUEST_LIST, MISSION_CLEAR_ALL) from the GCS that is uploading
@@ -100,10 +106,11 @@ __all__ = [
 ]
 
 #: Spec "Timeouts and Retries": timeout for mission items (s), the default
-#: timeout (s), and the maximum number of re-sends.
+#: timeout (s); the maximum number of re-sends (the spec's 5 raised to 20 for
+#: lossy links, see the module docstring).
 ITEM_TIMEOUT = 0.25
 DEFAULT_TIMEOUT = 1.5
-MAX_RETRIES = 5
+MAX_RETRIES = 20
 #: Mission items the vehicle stores by default.
 DEFAULT_MAX_ITEMS = 2000
 
@@ -395,7 +402,7 @@ class MissionServer:
         up = self._upload
         self._upload = None
         if up is not None and result is not None:
-            self._last_result = (up.partner, seq, result, self._now() + self.timeout)
+            self._last_result = (up.partner, seq, result, self._now() + self._idle_limit())
 
     # -- message dispatch ---------------------------------------------------
     _HANDLED = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
@@ -529,7 +536,7 @@ class MissionServer:
             self._error(reason or f"mission refused (MAV_MISSION_RESULT {result})")
         self._ack(partner, result)
         if seq >= 0:
-            self._last_result = (partner, seq, result, self._now() + self.timeout)
+            self._last_result = (partner, seq, result, self._now() + self._idle_limit())
 
     # -- download -----------------------------------------------------------------
     def _on_request_list(self, partner, mtype: int) -> None:

@@ -5,6 +5,13 @@ A background thread receives everything (and hands every message to an
 optional ``on_message`` callback, e.g. the MCAP logger) and sends the
 ground station's HEARTBEAT at 1 Hz; the protocol methods wait on what it
 received, with the MAVLink spec's timeouts and retries.
+
+The retry counts are sized for a lossy radio link (tests/test_lossy_links.py:
+30 % of the datagrams lost each way, so an exchange succeeds 49 % of the
+time): ``retries`` consecutive failed tries of one exchange end it, 0.51 **
+(retries + 1) = 6e-4 for 10 retries.  Each exchange first drops from the inbox
+the answers that earlier exchanges left there (late or duplicated datagrams),
+so that a stale answer is never taken for the new one.
 """
 from __future__ import annotations
 
@@ -24,6 +31,9 @@ GCS_SYSTEM_ID = 255
 #: bytes of socket receive buffer asked for (the kernel may cap it)
 RECEIVE_BUFFER = 8 * 1024 * 1024
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+#: the mission protocol's item timeout (s): how long a download waits for each item
+MISSION_ITEM_TIMEOUT = 0.25
+_UPLOAD_ANSWERS = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
 
 
 class LinkError(RuntimeError):
@@ -140,12 +150,13 @@ class VehicleLink:
         return msg
 
     # -- commands ----------------------------------------------------------
-    def command(self, command: int, *params: float, timeout: float = 1.0, retries: int = 3) -> int:
+    def command(self, command: int, *params: float, timeout: float = 1.0, retries: int = 10) -> int:
         """COMMAND_LONG, resent with an increasing confirmation until its COMMAND_ACK; the MAV_RESULT."""
         p = list(params) + [0.0] * (7 - len(params))
+        self.drain_where(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command)
         for confirmation in range(retries + 1):
             self.send(mavlink.MAVLink_command_long_message(self.target_system, self.target_component, command,
-                                                           confirmation, *p))
+                                                           min(confirmation, 255), *p))
             ack = self.wait_type("COMMAND_ACK", timeout, where=lambda m: m.command == command)
             if ack is not None:
                 return ack.result
@@ -167,44 +178,61 @@ class VehicleLink:
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
         return ParamValue(name.rstrip("\x00"), msg.param_value, msg.param_type, msg.param_index, msg.param_count)
 
-    def param_list(self, timeout: float = 5.0, retries: int = 3) -> dict[str, ParamValue]:
+    def param_list(self, timeout: float = 60.0, retries: int = 10, quiet: float = 0.5) -> dict[str, ParamValue]:
+        """Every parameter: PARAM_REQUEST_LIST, then, each time the stream has
+        been ``quiet`` for that long, the missing indices re-requested one by
+        one with PARAM_REQUEST_READ (the spec's recovery) -- or, while nothing
+        at all has arrived, PARAM_REQUEST_LIST again.  Fails after ``retries``
+        such rounds in a row without a new parameter, or after ``timeout``."""
         self.drain_type("PARAM_VALUE")
-        self.send(mavlink.MAVLink_param_request_list_message(self.target_system, self.target_component))
+        request = mavlink.MAVLink_param_request_list_message(self.target_system, self.target_component)
+        self.send(request)
         params: dict[int, ParamValue] = {}
         count = None
         deadline = time.monotonic() + timeout
-        attempts = 0
-        while True:
-            msg = self.wait_type("PARAM_VALUE", 0.5)
+        fruitless = 0
+        progress = False
+        while time.monotonic() < deadline:
+            msg = self.wait_type("PARAM_VALUE", quiet)
             if msg is not None:
                 p = self._param(msg)
                 count = p.count
-                if 0 <= p.index < p.count:
+                if 0 <= p.index < p.count and p.index not in params:
                     params[p.index] = p
-                if count is not None and len(params) >= count:
+                    progress = True
+                if len(params) >= count:
                     break
                 continue
-            if count is not None and attempts < retries:
-                # re-request what is missing, one by one (the spec's recovery)
-                attempts += 1
-                for index in range(count):
-                    if index not in params:
-                        self.send(mavlink.MAVLink_param_request_read_message(self.target_system, self.target_component,
-                                                                             b"", index))
-                continue
-            if time.monotonic() > deadline:
+            fruitless = 0 if progress else fruitless + 1
+            progress = False
+            if fruitless > retries:
                 break
+            if count is None:
+                self.send(request)  # the request or the whole answer was lost
+                continue
+            for index in range(count):
+                if index not in params:
+                    self.send(mavlink.MAVLink_param_request_read_message(self.target_system, self.target_component,
+                                                                         b"", index))
         if count is None or len(params) < count:
             raise LinkError(f"parameter list incomplete: {len(params)} of {count}")
         return {p.name: p for p in params.values()}
 
     def drain_type(self, kind: str) -> None:
+        self.drain_where(lambda m: m.get_type() == kind)
+
+    def drain_where(self, predicate: Callable) -> None:
+        """Drop the messages satisfying predicate from the inbox."""
         with self._cond:
-            keep = [m for m in self._inbox if m.get_type() != kind]
+            keep = [m for m in self._inbox if not predicate(m)]
             self._inbox.clear()
             self._inbox.extend(keep)
 
-    def param_get(self, name: str, timeout: float = 1.0, retries: int = 3) -> ParamValue:
+    def _drain_param(self, name: str) -> None:
+        self.drain_where(lambda m: m.get_type() == "PARAM_VALUE" and self._param(m).name == name)
+
+    def param_get(self, name: str, timeout: float = 1.0, retries: int = 10) -> ParamValue:
+        self._drain_param(name)
         for _ in range(retries + 1):
             self.send(mavlink.MAVLink_param_request_read_message(self.target_system, self.target_component,
                                                                  name.encode(), -1))
@@ -214,10 +242,11 @@ class VehicleLink:
         raise LinkError(f"no PARAM_VALUE for {name}")
 
     def param_set(self, name: str, value: float, param_type: int | None = None, timeout: float = 1.0,
-                  retries: int = 3) -> ParamValue:
+                  retries: int = 10) -> ParamValue:
         """PARAM_SET; the vehicle's PARAM_VALUE answer (the old value if it refused)."""
         if param_type is None:
             param_type = self.param_get(name).type
+        self._drain_param(name)
         for _ in range(retries + 1):
             self.send(mavlink.MAVLink_param_set_message(self.target_system, self.target_component, name.encode(),
                                                         float(value), param_type))
@@ -227,14 +256,21 @@ class VehicleLink:
         raise LinkError(f"no PARAM_VALUE answering PARAM_SET {name}")
 
     # -- missions ----------------------------------------------------------
-    def upload_mission(self, items: list, timeout: float = 1.5, retries: int = 5,
+    def upload_mission(self, items: list, timeout: float = 1.5, retries: int = 10,
                        mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> int:
         """Send MISSION_ITEM_INT messages (seq 0..n-1) through the mission
-        protocol; the final MISSION_ACK's result (MAV_MISSION_ACCEPTED = 0)."""
-        self.drain_type("MISSION_ACK")
+        protocol; the final MISSION_ACK's result (MAV_MISSION_ACCEPTED = 0).
+
+        The vehicle drives the transfer (it re-requests a lost item); after
+        ``timeout`` without a request or the ACK the last message sent goes
+        again: MISSION_COUNT if no item was asked for yet (a second one would
+        restart the transfer), else the last item sent -- the final one, whose
+        ACK was lost, gets the ACK again."""
+        self.drain_where(lambda m: m.get_type() in _UPLOAD_ANSWERS)
         count_msg = mavlink.MAVLink_mission_count_message(self.target_system, self.target_component, len(items),
                                                           mission_type)
-        self.send(count_msg)
+        last = count_msg
+        self.send(last)
         tries = 0
         while True:
             msg = self.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
@@ -243,7 +279,7 @@ class VehicleLink:
                 tries += 1
                 if tries > retries:
                     raise LinkError("mission upload: the vehicle stopped answering")
-                self.send(count_msg)
+                self.send(last)
                 continue
             tries = 0
             if msg.get_type() == "MISSION_ACK":
@@ -253,24 +289,32 @@ class VehicleLink:
             item = items[msg.seq]
             if msg.get_type() == "MISSION_REQUEST":
                 item = _item_as_float(item)
+            last = item
             self.send(item)
 
-    def download_mission(self, timeout: float = 1.5, retries: int = 5,
-                         mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> list:
+    def download_mission(self, timeout: float = 1.5, retries: int = 10,
+                         mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
+                         item_timeout: float = MISSION_ITEM_TIMEOUT, item_retries: int = 20) -> list:
+        """MISSION_REQUEST_LIST (re-sent after ``timeout``), then each item with
+        MISSION_REQUEST_INT (re-sent after the spec's ``item_timeout``, at most
+        ``item_retries`` times: 5 s per item, as long as PX4 re-requests an
+        item of an upload); the MISSION_ITEM_INT messages, in order."""
+        self.drain_where(lambda m: m.get_type() in ("MISSION_COUNT", "MISSION_ITEM_INT"))
         for _ in range(retries + 1):
             self.send(mavlink.MAVLink_mission_request_list_message(self.target_system, self.target_component,
                                                                    mission_type))
-            count = self.wait_type("MISSION_COUNT", timeout)
+            count = self.wait_type("MISSION_COUNT", timeout,
+                                   where=lambda m: getattr(m, "mission_type", 0) == mission_type)
             if count is not None:
                 break
         else:
             raise LinkError("mission download: no MISSION_COUNT")
         items = []
         for seq in range(count.count):
-            for _ in range(retries + 1):
+            for _ in range(item_retries + 1):
                 self.send(mavlink.MAVLink_mission_request_int_message(self.target_system, self.target_component,
                                                                       seq, mission_type))
-                item = self.wait_type("MISSION_ITEM_INT", timeout, where=lambda m, s=seq: m.seq == s)
+                item = self.wait_type("MISSION_ITEM_INT", item_timeout, where=lambda m, s=seq: m.seq == s)
                 if item is not None:
                     items.append(item)
                     break
@@ -280,7 +324,8 @@ class VehicleLink:
                                                       mavlink.MAV_MISSION_ACCEPTED, mission_type))
         return items
 
-    def clear_mission(self, timeout: float = 1.5, retries: int = 3) -> int:
+    def clear_mission(self, timeout: float = 1.5, retries: int = 10) -> int:
+        self.drain_type("MISSION_ACK")
         for _ in range(retries + 1):
             self.send(mavlink.MAVLink_mission_clear_all_message(self.target_system, self.target_component,
                                                                 mavlink.MAV_MISSION_TYPE_MISSION))

@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 
 from autopilot.guidance import helix_waypoints
 from autopilot.mission_plan import mission_to_trajectory
-from autopilot.mission_protocol import (DEFAULT_MAX_ITEMS, ITEM_TIMEOUT, MAX_RETRIES, MissionItem, MissionServer,
-                                        check_item)
+from autopilot.mission_protocol import (DEFAULT_MAX_ITEMS, DEFAULT_TIMEOUT, ITEM_TIMEOUT, MAX_RETRIES, MissionItem,
+                                        MissionServer, check_item)
 from autopilot.reference import Helix
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink_link import mavlink as M
@@ -321,7 +321,8 @@ def test_lost_final_ack_is_repeated():
     assert ack.type == M.MAV_MISSION_ACCEPTED and len(v.uploads) == 1
     v.give(item_msg(items[1]))  # older duplicates: ignored
     assert v.take() == []
-    v.advance(2.0)  # after the default timeout an item out of any upload is an error
+    # after the GCS's retries (timeout * (retries + 1)) an item out of any upload is an error
+    v.advance(DEFAULT_TIMEOUT * (MAX_RETRIES + 1) + 0.5)
     v.give(item_msg(items[2]))
     assert v.take()[0].type == M.MAV_MISSION_ERROR
 
@@ -408,7 +409,7 @@ def test_lost_item_is_re_requested_then_upload_gives_up():
     for _ in range(MAX_RETRIES - 1):
         v.advance(ITEM_TIMEOUT)
         assert [m.seq for m in v.take()] == [1]
-    v.advance(ITEM_TIMEOUT)  # the 5 retries are used up: cancel, back to idle
+    v.advance(ITEM_TIMEOUT)  # the retries are used up: cancel, back to idle
     (ack,) = v.take()
     assert ack.get_type() == "MISSION_ACK" and ack.type == M.MAV_MISSION_OPERATION_CANCELLED
     assert not v.server.busy and v.server.items == before and "timed out" in v.errors[-1]
