@@ -42,6 +42,8 @@ from .reference import HoldPose, VerticalLine
 from .sim_link import SimLink
 
 MAV_RESULT = mavlink
+#: wall seconds within which a COMMAND_LONG retransmission is answered, not re-executed
+COMMAND_REPEAT_WINDOW = 5.0
 
 
 #: telemetry stream name -> MAVLink message id (for SET_MESSAGE_INTERVAL / REQUEST_MESSAGE)
@@ -147,6 +149,7 @@ class Autopilot:
         self.next_heartbeat = 0.0
         self.next_sim_heartbeat = 0.0
         self.uid = 0x46414C434F4E0001  # "FALCON" + 1
+        self._last_command = None
         self.counters = {"ticks": 0, "commands": 0, "bad_datagrams": 0, "sent_gcs": 0, "not_from_sim": 0}
         self.running = True
 
@@ -393,7 +396,18 @@ class Autopilot:
             p += [msg.param5, msg.param6, msg.param7]
         else:
             p += [msg.x, msg.y, msg.z]
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.command, tuple(p))
+        last = self._last_command
+        now = self.clock()
+        if (getattr(msg, "confirmation", 0) > 0 and last is not None and last[0] == key
+                and now - last[2] < COMMAND_REPEAT_WINDOW):
+            # a retransmission (confirmation > 0) of the command just executed:
+            # answer it again, do not do it twice (a lost COMMAND_ACK must not
+            # restart a mission)
+            self.ack(msg, msg.command, last[1])
+            return
         result, text = self.execute(msg.command, p)
+        self._last_command = (key, result, now)
         self.ack(msg, msg.command, result)
         if text:
             self.status(mavlink.MAV_SEVERITY_WARNING if result != mavlink.MAV_RESULT_ACCEPTED

@@ -221,3 +221,21 @@ def test_listen_socket_answers_whoever_talks_to_it(tmp_path):
             assert client.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
     finally:
         session.stop()
+
+
+def test_a_retransmitted_command_is_acknowledged_not_repeated(session):
+    """COMMAND_LONG resent with confirmation > 0 (its ACK was lost): the same
+    answer again, executed once (one 'mode ...' STATUSTEXT, not two)."""
+    link = session.link
+    assert link.set_mode(Mode.HOLD) == 0
+    since = time.monotonic()
+    main, sub = Mode.MANUAL.value
+    for confirmation in (0, 1):
+        link.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, confirmation,
+                                                       mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
+                                                       0, 0, 0, 0))
+        ack = link.wait_type("COMMAND_ACK", 2, where=lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE)
+        assert ack is not None and ack.result == 0
+    time.sleep(0.3)
+    assert sum("mode manual" in t for t in session.statustexts(since)) == 1
+    assert link.set_mode(Mode.HOLD) == 0
