@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import subprocess
 import sys
 import tempfile
 import time
@@ -55,6 +56,27 @@ def lockstep(workdir: Path) -> dict:
             "sim": _timing(log, "compute per step"), "period": _timing(log, "step period"), **part}
 
 
+def lockstep_without_receiver(workdir: Path) -> tuple[float, float]:
+    """Simulator + autopilot only: telemetry is sent (to a port nobody reads),
+    so no third process competes for the two cores.  (step period p50, p99)."""
+    from gcs_tools.processes import free_udp_port, program
+
+    sim_port, gcs_port = free_udp_port(), free_udp_port()
+    log = workdir / "sim-alone.log"
+    with open(log, "w") as out:
+        sim = subprocess.Popen(program("uuv-sim", "sim_vehicle") + ["--port", str(sim_port), "--duration", "100",
+                                                                     "--quiet"], stdout=out, stderr=subprocess.STDOUT)
+        ap = subprocess.Popen(program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{sim_port}", "--gcs",
+                                                                       f"127.0.0.1:{gcs_port}"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        try:
+            sim.wait(120)
+        finally:
+            ap.terminate()
+            ap.wait(10)
+    return _timing(log.read_text(), "step period")
+
+
 def realtime(workdir: Path, seconds: float) -> tuple[float, float]:
     session = HilSession(workdir, noise=True, sim_args=["--realtime", "--speed", "1"],
                          autopilot_args=["--realtime"]).start()
@@ -72,6 +94,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         print("flying the helix in lockstep ...", file=sys.stderr)
         r = lockstep(Path(tmp))
+        print("lockstep without a ground station process ...", file=sys.stderr)
+        alone = lockstep_without_receiver(Path(tmp))
         print(f"real time for {args.realtime_seconds:.0f} s ...", file=sys.stderr)
         jitter = realtime(Path(tmp), args.realtime_seconds)
     period = r["wall"] / max(r["steps"], 1) * 1e6
@@ -89,6 +113,8 @@ def main(argv=None) -> int:
         print(f"| {name} | {value:.0f} | {100 * value / period:.0f} % |")
     print(f"| **step period** | **{period:.0f}** | 100 % |")
     print(f"\nSimulator step period in lockstep: p50 {r['period'][0]:.0f} us, p99 {r['period'][1]:.0f} us")
+    print(f"\n## Lockstep, simulator + autopilot only (telemetry sent, no ground-station process on the cores)\n")
+    print(f"- step period p50 {alone[0]:.0f} us, p99 {alone[1]:.0f} us: **{20000 / alone[0]:.0f}x real time** (at p50)")
     print(f"\n## Real-time mode (speed 1, dt 20 ms): step period p50 {jitter[0]:.0f} us, p99 {jitter[1]:.0f} us "
           f"(jitter p99 - p50 = {jitter[1] - jitter[0]:.0f} us)")
     return 0
