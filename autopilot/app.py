@@ -41,7 +41,6 @@ from .parameters import ParameterServer
 from .reference import HoldPose, VerticalLine
 from .sim_link import SimLink
 
-MAV_RESULT = mavlink
 #: wall seconds within which a COMMAND_LONG retransmission is answered, not re-executed
 COMMAND_REPEAT_WINDOW = 5.0
 

@@ -31,7 +31,7 @@ At rest this reads [0, 0, -g], the convention of PX4's HIL_SENSOR
 Pressure.  The depth sensor's noise is applied in depth; the matching
 absolute pressure for MAVLink's HIL_SENSOR.abs_pressure (hPa) is the
 hydrostatic p = p_atm + rho g z of the *measured* depth, so depth and pressure
-always agree (:func:`depth_to_pressure`, :func:`pressure_to_depth`).  Readings
+always agree (:mod:`uuv_core.underwater`, the constants the autopilot decodes with).  Readings
 above the surface (z < 0, only ever from noise) are not clamped.
 
 Timing.  Sensor ``i`` with rate f fires at the nominal times k / f,
@@ -61,6 +61,7 @@ import numpy as np
 
 from uuv_core.config import Section
 from uuv_core.falcon import wrap_angle
+from uuv_core.underwater import depth_to_pressure_hpa
 
 #: The measurement kinds, in the order in which a suite samples them.
 KINDS: tuple[str, ...] = ("position", "depth", "heading", "velocity", "yaw_rate", "accel")
@@ -163,18 +164,6 @@ def noise_from_config(section: Section) -> NoiseModel:
 
 
 # -- depth <-> pressure -------------------------------------------------------
-def depth_to_pressure(depth: float, water_density: float, gravity: float,
-                      atmospheric_pressure: float) -> float:
-    """Hydrostatic absolute pressure (Pa) at ``depth`` (m, positive down)."""
-    return atmospheric_pressure + water_density * gravity * depth
-
-
-def pressure_to_depth(pressure: float, water_density: float, gravity: float,
-                      atmospheric_pressure: float) -> float:
-    """Inverse of :func:`depth_to_pressure`."""
-    return (pressure - atmospheric_pressure) / (water_density * gravity)
-
-
 # -- sensors ------------------------------------------------------------------
 class Sensor(ABC):
     """A sensor with a rate and a noise model; subclasses say what it measures."""
@@ -250,26 +239,14 @@ class DepthSensor(Sensor):
     kind = "depth"
     size = 1
 
-    def __init__(self, rate_hz: float, noise: NoiseModel, water_density: float = 1025.0,
-                 gravity: float = 9.81, atmospheric_pressure: float = 101325.0):
-        super().__init__(rate_hz, noise)
-        self.water_density = float(water_density)
-        self.gravity = float(gravity)
-        self.atmospheric_pressure = float(atmospheric_pressure)
-
     def truth(self, p, v, v_dot):
         return p[2:3]
 
-    def pressure_pa(self, depth: float) -> float:
-        """Absolute pressure (Pa) at ``depth`` (m): p_atm + rho g z."""
-        return depth_to_pressure(depth, self.water_density, self.gravity, self.atmospheric_pressure)
-
-    def pressure_hpa(self, depth: float) -> float:
-        """Absolute pressure (hPa, MAVLink HIL_SENSOR.abs_pressure) at ``depth`` (m)."""
-        return self.pressure_pa(depth) / 100.0
-
-    def depth_from_pressure_pa(self, pressure: float) -> float:
-        return pressure_to_depth(pressure, self.water_density, self.gravity, self.atmospheric_pressure)
+    @staticmethod
+    def pressure_hpa(depth: float) -> float:
+        """Absolute pressure (hPa, MAVLink HIL_SENSOR.abs_pressure) at ``depth``
+        (m): p_atm + rho g z with the constants both ends of the link share."""
+        return depth_to_pressure_hpa(depth)
 
 
 class HeadingSensor(Sensor):
@@ -334,10 +311,7 @@ def sensor_from_config(kind: str, section: Section) -> Sensor:
     rate = section.number("rate_hz", gt=0.0, le=10000.0)
     noise = noise_from_config(section)
     if kind == "depth":
-        return DepthSensor(rate, noise,
-                           water_density=section.number("water_density", gt=0.0),
-                           gravity=section.number("gravity", gt=0.0),
-                           atmospheric_pressure=section.number("atmospheric_pressure", ge=0.0))
+        return DepthSensor(rate, noise)
     if kind == "accel":
         return Accelerometer(rate, noise, gravity=section.number("gravity", gt=0.0))
     return _SENSOR_CLASSES[kind](rate, noise)

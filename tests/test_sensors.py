@@ -9,7 +9,8 @@ import pytest
 
 from uuv_core.config import ConfigError, Section
 from sim_vehicle.sensors import (KINDS, GaussianNoise, Measurement, NoNoise, SensorSuite,
-                                 UniformNoise, depth_to_pressure, pressure_to_depth)
+                                 UniformNoise)
+from uuv_core.underwater import pressure_hpa_to_depth
 
 P_TRUE = np.array([3.0, -4.0, 12.5, 0.7])
 V_TRUE = np.array([1.0, 0.2, 0.5, 0.1])
@@ -153,11 +154,9 @@ def test_unwrapped_true_heading_is_wrapped():
 def test_pressure_consistent_with_depth():
     d = suite().depth_sensor
     assert d is not None
-    assert d.pressure_pa(0.0) == 101325.0
-    assert d.pressure_pa(10.0) == pytest.approx(101325.0 + 1025.0 * 9.81 * 10.0)
-    assert d.pressure_hpa(10.0) == pytest.approx(d.pressure_pa(10.0) / 100.0)
-    assert d.depth_from_pressure_pa(d.pressure_pa(37.2)) == pytest.approx(37.2)
-    assert pressure_to_depth(depth_to_pressure(5.0, 1000.0, 9.8, 1e5), 1000.0, 9.8, 1e5) == pytest.approx(5.0)
+    assert d.pressure_hpa(0.0) == pytest.approx(1013.25)
+    assert d.pressure_hpa(10.0) == pytest.approx((101325.0 + 1025.0 * 9.81 * 10.0) / 100.0)
+    assert pressure_hpa_to_depth(d.pressure_hpa(37.2)) == pytest.approx(37.2)
 
 
 def test_config_validation():
