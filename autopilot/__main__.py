@@ -30,6 +30,7 @@ import sys  # noqa: E402
 from uuv_core.config import ConfigError, Section
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink_link import parse_address
+from uuv_core.signing import Signing, SigningSettings
 
 from .app import Autopilot
 from .configuration import CONTROLLERS, AutopilotConfig
@@ -48,6 +49,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--controller", choices=CONTROLLERS, help="override the configured controller")
     parser.add_argument("--realtime", action="store_true", help="tell the simulator we are not in lockstep (flag only)")
     parser.add_argument("--duration", type=float, help="exit after this many wall seconds")
+    parser.add_argument("--signing-key", metavar="FILE",
+                        help="sign and verify MAVLink 2 on the links of [signing] links (ground stations and "
+                        "simulator) with the key in FILE (64 hex digits, mode 0600; uuv-gcs signing keygen FILE); "
+                        "unsigned or badly signed commands, parameter writes and mission changes are then "
+                        "refused and counted.  Default: [signing] key_file, empty = off")
     return parser.parse_args(argv)
 
 
@@ -66,9 +72,13 @@ def main(argv=None) -> int:
         sim = parse_address(args.sim or link.string("sim"))
         gcs = [parse_address(a) for a in (args.gcs or link.strings("gcs"))]
         listen = [parse_address(a) for a in args.listen]
+        signing = None
+        if section.has("signing") or args.signing_key:
+            settings = SigningSettings.from_config(section.section("signing"), ("gcs", "sim"))
+            signing = Signing.from_settings(settings.with_key(args.signing_key), "autopilot", base)
         autopilot = Autopilot(config, origin, sim, gcs, listen, system_id=link.integer("system_id", ge=1, le=255),
                               component_id=link.integer("component_id", ge=1, le=255), lockstep=not args.realtime,
-                              spin_wait=link.number("spin_wait", ge=0.0, le=0.02))
+                              spin_wait=link.number("spin_wait", ge=0.0, le=0.02), signing=signing)
     except (ConfigError, ValueError) as exc:
         print(f"uuv-autopilot: {exc}", file=sys.stderr)
         return 2
@@ -80,7 +90,12 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, stop)
     print(f"[autopilot] {config.controller} on sim {sim[0]}:{sim[1]}, ground stations "
           + ", ".join(f"{h}:{p}" for h, p in gcs), flush=True)
+    if signing is not None:
+        print(f"[autopilot] MAVLink 2 signing on {', '.join(signing.signed_links)} links, key {signing.fingerprint}, "
+              f"timestamps kept in {signing.store.path}", flush=True)
     autopilot.run(args.duration)
+    if signing is not None:
+        autopilot.counters["signing_refused"] = signing.totals()
     print(f"[autopilot] stopped: {autopilot.counters}", flush=True)
     return 0
 

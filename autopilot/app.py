@@ -72,10 +72,14 @@ class Link:
     received: int = 0
     bad: int = 0
     reader: DatagramReader | None = None
+    #: MAVLink 2 signing of this link (uuv_core.signing.LinkSigning), or None
+    signing: object | None = None
 
     def __post_init__(self):
         self.conn.first_byte = False  # no MAVLink-version auto-switching on hostile input
-        self.reader = DatagramReader(self.conn.port)
+        if self.signing is not None:
+            self.signing.install(self.conn.mav)  # what this link sends is signed
+        self.reader = DatagramReader(self.conn.port, self.signing)
 
 
 @dataclass
@@ -93,7 +97,7 @@ class Autopilot:
     def __init__(self, config: AutopilotConfig, origin: Origin, sim_address: tuple[str, int],
                  gcs_addresses: list[tuple[str, int]], listen: list[tuple[str, int]] = (),
                  system_id: int = 1, component_id: int = 1, clock=time.monotonic, out=sys.stdout,
-                 lockstep: bool = True, spin_wait: float = 0.0):
+                 lockstep: bool = True, spin_wait: float = 0.0, signing=None):
         self.config = config
         self.origin = origin
         self.system_id, self.component_id = system_id, component_id
@@ -107,12 +111,21 @@ class Autopilot:
         self.model = config.model()
         self.ekf = config.build_estimator(self.model)
         self.sim = SimLink()
-        self.sim_link = Link("sim", udp_client(*sim_address, system_id, component_id), is_sim=True)
+        #: MAVLink 2 signing (uuv_core.signing.Signing) or None
+        self.signing = signing
+
+        def signed(kind: str, name: str):
+            return signing.link(name) if signing is not None and signing.signs(kind) else None
+
+        self.sim_link = Link("sim", udp_client(*sim_address, system_id, component_id), is_sim=True,
+                             signing=signed("sim", "sim"))
         # UDP takes datagrams from anyone: on the simulator socket only the
         # simulator's are the simulator's (a stray HIL_SENSOR would be a step)
         self.sim_address = _resolved(sim_address)
-        self.gcs_links = [Link(f"gcs {h}:{p}", udp_client(h, p, system_id, component_id)) for h, p in gcs_addresses]
-        self.gcs_links += [Link(f"listen {h}:{p}", udp_server(h, p, system_id, component_id)) for h, p in listen]
+        self.gcs_links = [Link(f"gcs {h}:{p}", udp_client(h, p, system_id, component_id),
+                               signing=signed("gcs", f"gcs {h}:{p}")) for h, p in gcs_addresses]
+        self.gcs_links += [Link(f"listen {h}:{p}", udp_server(h, p, system_id, component_id),
+                                signing=signed("gcs", f"listen {h}:{p}")) for h, p in listen]
         self.streams = telemetry.StreamScheduler(self.settings.rates)
         self.params = ParameterServer.for_autopilot(config.section.to_dict(), self.send_gcs, on_set=self._param_set,
                                                     reject=self._param_rejected, config_path=config.section.path,
@@ -366,6 +379,12 @@ class Autopilot:
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.send_gcs(mavlink.MAVLink_timesync_message(int(self.sim_time * 1e9), msg.ts1))
+        elif kind == "SETUP_SIGNING":
+            # the spec lets a vehicle take its key from SETUP_SIGNING on a
+            # secure link; none of ours is known to be, so the key comes from
+            # the key file only (and is never echoed or logged)
+            if msg.target_system in (0, self.system_id):
+                self.status(mavlink.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: key comes from key file")
         elif kind == "MANUAL_CONTROL":
             if msg.target in (0, self.system_id):
                 self.on_manual_control(msg)
@@ -567,6 +586,24 @@ class Autopilot:
         self.check_failsafes(now)
         self.missions.tick()
         self.params.tick()
+        if self.signing is not None:
+            self.signing_tasks(now)
+
+    def signing_tasks(self, now: float) -> None:
+        """Timestamps on the clock and reserved on disk; refused packets
+        reported (STATUSTEXT to the ground stations, at most one report per
+        [signing] report_interval)."""
+        self.signing.tick()
+        warning = self.signing.store_warning()
+        if warning is not None:
+            self.status(mavlink.MAV_SEVERITY_WARNING, "signing timestamp not stored")
+            print(f"[autopilot] {warning}", file=self.out, flush=True)
+        for link, counts, kinds in self.signing.report(now):
+            self.counters["signing_refused"] = sum(self.signing.totals().values())
+            text = (f"signing refused: {counts['unsigned']} unsigned, {counts['bad signature']} badsig, "
+                    f"{counts['replayed']} replay")
+            self.send_gcs(telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, text))
+            print(f"[autopilot] {link.name}: {text} ({', '.join(kinds)})", file=self.out, flush=True)
 
     def check_failsafes(self, now: float) -> None:
         if (self.last_tick_wall is not None and not self.sensors_lost

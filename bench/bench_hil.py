@@ -33,6 +33,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from autopilot.telemetry import CTRL_LAYOUT  # noqa: E402
 from gcs_tools.flight_record import _name  # noqa: E402
 from hil_harness import HilSession  # noqa: E402
+from uuv_core.signing import generate_key, write_key  # noqa: E402
 
 
 def _timing(log: str, label: str) -> tuple[float, float]:
@@ -56,18 +57,21 @@ def lockstep(workdir: Path) -> dict:
             "sim": _timing(log, "compute per step"), "period": _timing(log, "step period"), **part}
 
 
-def lockstep_without_receiver(workdir: Path) -> tuple[float, float]:
+def lockstep_without_receiver(workdir: Path, signing_key: Path | None = None) -> tuple[float, float]:
     """Simulator + autopilot only: telemetry is sent (to a port nobody reads),
-    so no third process competes for the two cores.  (step period p50, p99)."""
+    so no third process competes for the two cores.  (step period p50, p99).
+    With ``signing_key`` every frame both ways is signed and verified."""
     from gcs_tools.processes import free_udp_port, program
 
     sim_port, gcs_port = free_udp_port(), free_udp_port()
     log = workdir / "sim-alone.log"
+    signing = ["--signing-key", str(signing_key)] if signing_key else []
     with open(log, "w") as out:
         sim = subprocess.Popen(program("uuv-sim", "sim_vehicle") + ["--port", str(sim_port), "--duration", "100",
-                                                                     "--quiet"], stdout=out, stderr=subprocess.STDOUT)
+                                                                     "--quiet"] + signing,
+                               stdout=out, stderr=subprocess.STDOUT)
         ap = subprocess.Popen(program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{sim_port}", "--gcs",
-                                                                       f"127.0.0.1:{gcs_port}"],
+                                                                       f"127.0.0.1:{gcs_port}"] + signing,
                               stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
         try:
             sim.wait(120)
@@ -96,6 +100,10 @@ def main(argv=None) -> int:
         r = lockstep(Path(tmp))
         print("lockstep without a ground station process ...", file=sys.stderr)
         alone = lockstep_without_receiver(Path(tmp))
+        print("lockstep, alone, signed and unsigned side by side ...", file=sys.stderr)
+        key = write_key(Path(tmp) / "bench.key", generate_key())
+        pairs = [(lockstep_without_receiver(Path(tmp)), lockstep_without_receiver(Path(tmp), key))
+                 for _ in range(2)]
         print(f"real time for {args.realtime_seconds:.0f} s ...", file=sys.stderr)
         jitter = realtime(Path(tmp), args.realtime_seconds)
     period = r["wall"] / max(r["steps"], 1) * 1e6
@@ -115,6 +123,11 @@ def main(argv=None) -> int:
     print(f"\nSimulator step period in lockstep: p50 {r['period'][0]:.0f} us, p99 {r['period'][1]:.0f} us")
     print(f"\n## Lockstep, simulator + autopilot only (telemetry sent, no ground-station process on the cores)\n")
     print(f"- step period p50 {alone[0]:.0f} us, p99 {alone[1]:.0f} us: **{20000 / alone[0]:.0f}x real time** (at p50)")
+    print("\n## MAVLink 2 signing on both ends of the simulator link and the telemetry (alone, as above)\n")
+    print("| run | unsigned p50 (us) | signed p50 (us) | signed / unsigned |")
+    print("|---|---|---|---|")
+    for i, (plain, signed) in enumerate(pairs, 1):
+        print(f"| {i} | {plain[0]:.0f} | {signed[0]:.0f} | {signed[0] / plain[0]:.2f} |")
     print(f"\n## Real-time mode (speed 1, dt 20 ms): step period p50 {jitter[0]:.0f} us, p99 {jitter[1]:.0f} us "
           f"(jitter p99 - p50 = {jitter[1] - jitter[0]:.0f} us)")
     return 0

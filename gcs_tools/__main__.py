@@ -13,7 +13,8 @@ sends, as QGroundControl does; --connect takes any pymavlink URL.
   uuv-gcs log OUT.mcap                  record everything received until Ctrl-C
   uuv-gcs fly [--mission FILE]          upload (or keep the current mission), arm, start, record, summarise
   uuv-gcs report LOG.mcap --out DIR     the paper's tables and figures from a flight log
-  uuv-gcs demo                          start uuv-sim and uuv-autopilot, fly the helix, log, report
+  uuv-gcs demo [--sign]                 start uuv-sim and uuv-autopilot, fly the helix, log, report
+  uuv-gcs signing keygen FILE           a MAVLink 2 signing key (then --signing-key FILE everywhere)
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ from autopilot.telemetry import CTRL_LAYOUT
 from uuv_core.config import ConfigError
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink_link import mavlink
+from uuv_core.signing import Signing, generate_key, key_fingerprint, key_from_passphrase, load_key, write_key
 
 from .processes import free_udp_port, program
 from .progress import ProgressBar
@@ -61,7 +63,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--connect", default="udpin:127.0.0.1:14550",
                         help="pymavlink URL of the vehicle link (default: listen on 127.0.0.1:14550)")
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle (default 10)")
+    parser.add_argument("--signing-key", metavar="FILE", type=Path,
+                        help="sign what is sent and refuse unsigned or badly signed telemetry, with the key in FILE "
+                        "(the vehicle's: see 'signing keygen'); default: unsigned")
+    parser.add_argument("--signing-timestamp", metavar="FILE", type=Path,
+                        help="where the signing timestamp is kept across runs (default: FILE.gcs.timestamp next to "
+                        "the key)")
     sub = parser.add_subparsers(dest="command", required=True)
+
+    signing = sub.add_parser("signing", help="MAVLink 2 signing keys")
+    ssub = signing.add_subparsers(dest="signing_command", required=True)
+    keygen = ssub.add_parser("keygen", help="write a new random key (or MAVProxy's key for a passphrase) to FILE, "
+                             "mode 0600; give the same FILE to uuv-sim, uuv-autopilot and uuv-gcs --signing-key")
+    keygen.add_argument("file", type=Path)
+    keygen.add_argument("--passphrase", help="derive the key as MAVProxy's 'signing setup PASSPHRASE' does "
+                        "(SHA-256), so MAVProxy can join the signed links")
+    ssub.add_parser("fingerprint", help="print the fingerprint of --signing-key (to compare keys without showing them)")
 
     mission = sub.add_parser("mission", help="missions: helix, upload, download, clear")
     msub = mission.add_subparsers(dest="mission_command", required=True)
@@ -114,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--controller", default="fbstt", choices=("fbstt", "bstt", "mpc"))
     demo.add_argument("--sim-port", type=int, default=0, help="simulator port (default: a free one)")
     demo.add_argument("--gcs-port", type=int, default=0, help="ground-station port (default: a free one)")
+    demo.add_argument("--sign", action="store_true", help="MAVLink 2 signing on every link, with --signing-key or "
+                      "a key made in OUT/signing.key")
     return parser
 
 
@@ -139,10 +158,38 @@ def _helix_items(args, origin: Origin):
 
 
 # -- commands -----------------------------------------------------------------
+def open_link(args, on_message=None, url: str | None = None) -> VehicleLink:
+    """The vehicle link of the command line (signed with --signing-key)."""
+    return VehicleLink(url or args.connect, on_message=on_message, signing=_signing(args))
+
+
+def _signing(args) -> Signing | None:
+    if args.signing_key is None:
+        return None
+    return Signing.from_key_file(args.signing_key, "gcs", args.signing_timestamp, links=("vehicle",))
+
+
 def connect(args, on_message=None) -> VehicleLink:
-    link = VehicleLink(args.connect, on_message=on_message)
+    link = open_link(args, on_message)
     link.wait_heartbeat(args.timeout)
     return link
+
+
+def cmd_signing(args) -> int:
+    if args.signing_command == "keygen":
+        key = key_from_passphrase(args.passphrase) if args.passphrase else generate_key()
+        try:
+            write_key(args.file, key)
+        except FileExistsError:
+            print(f"uuv-gcs: {args.file} exists; a key is never overwritten", file=sys.stderr)
+            return 1
+        print(f"wrote {args.file} (mode 0600), key fingerprint {key_fingerprint(key)}")
+        return 0
+    if args.signing_key is None:
+        print("uuv-gcs: signing fingerprint needs --signing-key FILE", file=sys.stderr)
+        return 2
+    print(key_fingerprint(load_key(args.signing_key)))
+    return 0
 
 
 def _result(code: int, names=RESULT_NAMES) -> str:
@@ -259,7 +306,7 @@ class Recorder:
 
 def cmd_log(args, origin: Origin) -> int:
     recorder = Recorder(args.out, origin)
-    link = VehicleLink(args.connect, on_message=recorder)
+    link = open_link(args, recorder)
     start = time.monotonic()
     try:
         print(f"logging to {args.out} (Ctrl-C to stop)", file=sys.stderr)
@@ -331,7 +378,7 @@ def cmd_fly(args, origin: Origin) -> int:
 
     items = read_mission_file(args.mission) if args.mission else (helix_mission_items(origin) if args.helix else None)
     recorder = Recorder(args.log, origin)
-    link = VehicleLink(args.connect, on_message=recorder)
+    link = open_link(args, recorder)
     try:
         link.wait_heartbeat(args.timeout)
         fly(link, recorder, items, args.mission_timeout)
@@ -373,6 +420,14 @@ def cmd_demo(args, origin: Origin) -> int:
     ap_args = program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{sim_port}",
                                                         "--gcs", f"127.0.0.1:{gcs_port}",
                                                         "--controller", args.controller]
+    if args.sign:
+        # all three links signed with one key, made here once and kept
+        if args.signing_key is None:
+            args.signing_key = out / "signing.key"
+            if not args.signing_key.exists():
+                write_key(args.signing_key, generate_key())
+        sim_args += ["--signing-key", str(args.signing_key)]
+        ap_args += ["--signing-key", str(args.signing_key)]
     recorder = Recorder(log_path, origin)
     link = None
     try:
@@ -381,7 +436,7 @@ def cmd_demo(args, origin: Origin) -> int:
             procs.append(subprocess.Popen(ap_args, stdout=ap_log, stderr=subprocess.STDOUT))
             print(f"uuv-sim on 127.0.0.1:{sim_port}, uuv-autopilot ({args.controller}) -> ground station "
                   f"127.0.0.1:{gcs_port}", file=sys.stderr)
-            link = VehicleLink(f"udpin:127.0.0.1:{gcs_port}", on_message=recorder)
+            link = open_link(args, recorder, url=f"udpin:127.0.0.1:{gcs_port}")
             link.wait_heartbeat(30.0)
             fly(link, recorder, helix_mission_items(origin), timeout=900.0)
     except Stop:
@@ -410,6 +465,8 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     _signals()
     try:
+        if args.command == "signing":
+            return cmd_signing(args)
         origin = Origin.load()
         if args.command == "mission":
             return cmd_mission(args, origin)

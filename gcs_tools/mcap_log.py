@@ -554,6 +554,10 @@ class McapLogger:
         receive_ns = int(receive_time_ns)
         sysid, compid = int(msg.get_srcSystem()), int(msg.get_srcComponent())
         rec = _encode_fields(msg, spec.kinds)
+        if cls is mavlink.MAVLink_setup_signing_message:
+            # a signing key is never written to a log (the MAVLink spec's key
+            # management rules): the message is kept, its secret zeroed
+            rec["secret_key"] = [0] * 32
         vehicle_us = None
         rec["_seq"] = int(msg.get_seq())
         rec["_sysid"] = sysid

@@ -33,6 +33,12 @@ RECEIVE_BUFFER = 8 * 1024 * 1024
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 #: the mission protocol's item timeout (s): how long a download waits for each item
 MISSION_ITEM_TIMEOUT = 0.25
+#: wall s after which a silent peer of a listening (udpin) link is forgotten:
+#: pymavlink sends to every peer it has heard, and on Linux a send to a dead
+#: one (a restarted autopilot's old port) makes the next send fail with
+#: ECONNREFUSED, which would starve the live peer; the vehicle's 1 Hz
+#: HEARTBEAT keeps a live one well inside this
+PEER_TIMEOUT = 3.0
 _UPLOAD_ANSWERS = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
 
 
@@ -52,9 +58,16 @@ class ParamValue:
 class VehicleLink:
     def __init__(self, url: str = "udpin:127.0.0.1:14550", target_system: int = 1, target_component: int = 1,
                  on_message: Callable | None = None, heartbeat: bool = True,
-                 source_system: int = GCS_SYSTEM_ID, source_component: int = GCS_COMPONENT_ID):
+                 source_system: int = GCS_SYSTEM_ID, source_component: int = GCS_COMPONENT_ID,
+                 signing=None):
         self.conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
-                                               dialect="common", robust_parsing=True)
+                                               dialect="common", robust_parsing=True, udp_timeout=PEER_TIMEOUT)
+        #: MAVLink 2 signing (uuv_core.signing.Signing) or None: when on, what
+        #: is sent is signed and unsigned or badly signed telemetry is refused
+        self.signing = signing
+        self.link_signing = signing.link(url) if signing is not None else None
+        if self.link_signing is not None:
+            self.link_signing.install(self.conn.mav)
         port = getattr(self.conn, "port", None)
         if hasattr(port, "setsockopt"):
             # a lockstep autopilot streams telemetry tens of times faster than
@@ -77,6 +90,9 @@ class VehicleLink:
         next_hb = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
+            if self.signing is not None:
+                with self._send_lock:
+                    self.signing.tick()
             if self.send_heartbeats and now >= next_hb:  # (udpin drops sends until a peer is heard)
                 next_hb = now + 1.0
                 self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,

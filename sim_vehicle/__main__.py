@@ -107,6 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="initial pose: NED m, depth z >= 0, heading rad (default: [initial] pose)")
     parser.add_argument("--duration", type=_positive, default=None, metavar="S",
                         help="stop after S seconds of simulation time (default: run until stopped)")
+    parser.add_argument("--signing-key", metavar="FILE", default=None,
+                        help="sign and verify MAVLink 2 on the link with the key in FILE (64 hex digits, mode "
+                        "0600; the autopilot's key); unsigned or badly signed actuator commands are then refused "
+                        "and counted (default: [signing] key_file, empty = off)")
     parser.add_argument("--quiet", action="store_true",
                         help="no periodic status line (events and the final counters are still printed)")
     return parser
@@ -120,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
 
     # imported here so that --help is quick
     from .configuration import SimConfig
+    from uuv_core.signing import Signing, SigningSettings, describe
+
     from .hil import HilSimulator, UdpLink
 
     try:
@@ -132,8 +138,14 @@ def main(argv: list[str] | None = None) -> int:
         realtime = args.realtime or args.speed is not None
         speed = args.speed if args.speed is not None else 1.0
         pose = None if args.initial_pose is None else np.array(args.initial_pose, dtype=float)
+        signing = None
+        if config.section.has("signing") or args.signing_key:
+            signing_settings = SigningSettings.from_config(config.section.section("signing"), ("sim",))
+            base = config.section.path.parent if config.section.path else None
+            signing = Signing.from_settings(signing_settings.with_key(args.signing_key), "sim", base)
         try:
-            link = UdpLink(host, port, settings.system_id, settings.component_id, settings.spin_wait)
+            link = UdpLink(host, port, settings.system_id, settings.component_id, settings.spin_wait,
+                           signing=signing)
         except OSError as exc:
             print(f"uuv-sim: cannot bind {host}:{port}: {exc}", file=sys.stderr, flush=True)
             return 2
@@ -153,11 +165,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"uuv-sim: Falcon at {np.array2string(sim.vehicle.p, precision=3)}, "
           f"{'real time x%g' % speed if realtime else 'lockstep'}, dt {settings.dt:g} s, noise {noise}, "
           f"origin {sim.origin.latitude:.6f}, {sim.origin.longitude:.6f}", flush=True)
+    if signing is not None:
+        print(f"uuv-sim: MAVLink 2 signing on, key {signing.fingerprint}, timestamps kept in {signing.store.path}",
+              flush=True)
     try:
         sim.run()
     finally:
         link.close()
         print(f"uuv-sim: {sim.summary()}", flush=True)
+        if signing is not None:
+            print(f"uuv-sim: signing refused: {describe(signing.totals())}", flush=True)
     return 0
 
 

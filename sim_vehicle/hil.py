@@ -71,6 +71,7 @@ import numpy as np
 
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink_link import DatagramReader, mavlink, receive, udp_server
+from uuv_core.signing import describe
 from uuv_core.thrusters import saturate
 from uuv_core.underwater import GRAVITY, depth_to_pressure_hpa, heading_to_mag
 
@@ -171,7 +172,8 @@ class UdpLink:
     """The simulator's socket: bound to host:port (loopback by default), sends
     to the current peer only, parses each datagram on its own."""
 
-    def __init__(self, host: str, port: int, system: int, component: int, spin_wait: float = 0.0):
+    def __init__(self, host: str, port: int, system: int, component: int, spin_wait: float = 0.0,
+                 signing=None, say: Callable[[str], None] | None = None):
         self.host, self.port = host, port
         self.spin_wait = spin_wait
         # pymavlink's udpin sets SO_REUSEADDR, with which Linux lets a second
@@ -182,7 +184,14 @@ class UdpLink:
         self._conn.first_byte = False  # no protocol auto-switching on hostile input
         self.sock: socket.socket = self._conn.port
         self.mav = mavlink.MAVLink(self, srcSystem=system, srcComponent=component)
-        self._reader = DatagramReader(self.sock)
+        #: MAVLink 2 signing (uuv_core.signing.Signing) or None; when on, an
+        #: unsigned or badly signed actuator command is refused and counted
+        self.signing = signing
+        self._say = say or (lambda line: print(line, flush=True))
+        self.link_signing = signing.link("autopilot") if signing is not None else None
+        if self.link_signing is not None:
+            self.link_signing.install(self.mav)
+        self._reader = DatagramReader(self.sock, self.link_signing)
         self.peer: tuple | None = None
         #: the last peer that answered, still sent to while a new peer (heard
         #: by HEARTBEAT only) has not answered yet
@@ -225,7 +234,17 @@ class UdpLink:
 
     def receive(self) -> tuple[list, int]:
         """(messages with ``_hil_from``, bad datagram count), never raising."""
+        if self.signing is not None:
+            self._signing_tasks()
         return receive(self._reader)
+
+    def _signing_tasks(self) -> None:
+        self.signing.tick()
+        warning = self.signing.store_warning()
+        if warning is not None:
+            self._say(warning)
+        for link, counts, kinds in self.signing.report(time.monotonic()):
+            self._say(f"signing refused: {describe(counts)} ({', '.join(kinds)})")
 
     def wait(self, timeout: float) -> None:
         """Block until a datagram is readable or ``timeout`` (s) has passed."""

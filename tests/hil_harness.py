@@ -18,18 +18,25 @@ from autopilot.modes import Mode
 from gcs_tools.processes import free_udp_port, program  # noqa: F401 -- re-exported for the tests
 from gcs_tools.vehicle_link import VehicleLink, helix_mission_items
 from uuv_core.geodesy import Origin
+from uuv_core.signing import Signing
 
 RECORDED = {"HIL_STATE_QUATERNION", "DEBUG_FLOAT_ARRAY", "STATUSTEXT", "HEARTBEAT", "SYS_STATUS",
             "SERVO_OUTPUT_RAW", "COMMAND_ACK", "MISSION_ITEM_REACHED", "MISSION_CURRENT"}
 
 
 class HilSession:
-    def __init__(self, workdir: Path, noise: bool = False, sim_args=(), autopilot_args=(), record: bool = True):
+    def __init__(self, workdir: Path, noise: bool = False, sim_args=(), autopilot_args=(), record: bool = True,
+                 signing_key: Path | None = None):
         self.workdir = Path(workdir)
+        #: a MAVLink 2 signing key file for all three ends (None: unsigned)
+        self.signing_key = signing_key
         self.sim_port, self.gcs_port = free_udp_port(), free_udp_port()
         self.noise = noise
         self.record = record
         self.sim_args, self.autopilot_args = list(sim_args), list(autopilot_args)
+        if signing_key is not None:
+            self.sim_args += ["--signing-key", str(signing_key)]
+            self.autopilot_args += ["--signing-key", str(signing_key)]
         self.messages = defaultdict(list)  # type -> [(wall time, msg)]
         self._lock = threading.Lock()
         self.sim = self.autopilot = self.link = None
@@ -53,7 +60,8 @@ class HilSession:
         if sim:
             self.start_sim()
         self.start_autopilot()
-        self.link = VehicleLink(f"udpin:127.0.0.1:{self.gcs_port}", on_message=self._record)
+        signing = None if self.signing_key is None else Signing.from_key_file(self.signing_key, "gcs", links=("vehicle",))
+        self.link = VehicleLink(f"udpin:127.0.0.1:{self.gcs_port}", on_message=self._record, signing=signing)
         self.link.wait_heartbeat(20.0)
         return self
 

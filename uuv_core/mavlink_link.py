@@ -34,17 +34,24 @@ class DatagramReader:
     incomplete frame at the end of one bad datagram would swallow the good
     datagrams after it; a datagram is a frame boundary on UDP, and here it is
     treated as one.
+
+    ``signing`` (a :class:`uuv_core.signing.LinkSigning`, optional) checks
+    every frame's signature; its state (the key, the streams' last
+    timestamps) outlives the parser, which is replaced after a bad datagram,
+    so garbage on the wire cannot reset the replay protection.
     """
 
-    def __init__(self, sock: socket.socket):
+    def __init__(self, sock: socket.socket, signing=None):
         self.sock = sock
+        self.signing = signing
         self._queue: collections.deque = collections.deque()
         self._parser = self._new_parser()
 
-    @staticmethod
-    def _new_parser():
+    def _new_parser(self):
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
+        if self.signing is not None:
+            self.signing.install(parser)
         return parser
 
     def recv_msg(self):

@@ -1,0 +1,431 @@
+"""MAVLink 2 signing (issue #5, "Security"): keys, refusals, replays, the
+timestamp across restarts, and the key kept out of every log.
+
+The unit tests drive uuv_core.signing with real sockets and pymavlink's
+signing; the integration tests start uuv-sim and uuv-autopilot signed, as a
+user does, and attack them from loopback with unsigned, wrongly signed and
+replayed packets."""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import stat
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs_tools.mcap_log import McapLogger, read_log
+from uuv_core.config import ConfigError
+from uuv_core.mavlink_link import DatagramReader, mavlink, mavutil
+from uuv_core.signing import (BAD_SIGNATURE, REPLAYED, TICKS_PER_SECOND, UNSIGNED, Signing, TimestampStore,
+                              generate_key, key_fingerprint, key_from_passphrase, load_key, wall_timestamp, write_key)
+
+from hil_harness import HilSession, program, free_udp_port, _env
+
+GCS = (255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
+
+
+# -- helpers -----------------------------------------------------------------
+def _signer(key: bytes, tmp_path: Path, name: str, system=GCS[0], component=GCS[1], link_id=None):
+    """A pymavlink encoder signing with ``key`` (its own timestamp file)."""
+    signing = Signing(key, TimestampStore(tmp_path / f"{name}.timestamp", 10 * TICKS_PER_SECOND))
+    for _ in range(link_id or 0):
+        signing.link("unused")
+    mav = mavlink.MAVLink(None, system, component)
+    link = signing.link(name)
+    link.install(mav)
+    return mav, link
+
+
+def _frame_timestamp(buf: bytes) -> int:
+    return int.from_bytes(bytes(buf[-12:-6]), "little")
+
+
+class _Receiver:
+    """A bound socket read with the project's DatagramReader, signing on."""
+
+    def __init__(self, key: bytes, tmp_path: Path, allow=("RADIO_STATUS",)):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.signing = Signing(key, TimestampStore(tmp_path / "rx.timestamp", 10 * TICKS_PER_SECOND),
+                               allow_unsigned=allow)
+        self.link = self.signing.link("rx")
+        self.reader = DatagramReader(self.sock, self.link)
+        self.out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send(self, buf: bytes) -> list[str]:
+        """What the reader makes of one datagram: message types, BAD_DATA included."""
+        self.out.sendto(bytes(buf), self.sock.getsockname())
+        deadline = time.monotonic() + 1.0
+        got = []
+        while time.monotonic() < deadline:
+            msg = self.reader.recv_msg()
+            if msg is not None:
+                got.append(msg.get_type())
+                while (msg := self.reader.recv_msg()) is not None:
+                    got.append(msg.get_type())
+                return got
+            time.sleep(0.001)
+        return got
+
+    def close(self):
+        self.sock.close()
+        self.out.close()
+
+
+def _param_set(value: float, name: bytes = b"MPC_HORIZON"):
+    return mavlink.MAVLink_param_set_message(1, 1, name, value, mavlink.MAV_PARAM_TYPE_REAL32)
+
+
+# -- the key file ------------------------------------------------------------
+def test_key_file_round_trip_and_refusals_that_never_show_the_key(tmp_path):
+    key = generate_key()
+    path = write_key(tmp_path / "falcon.key", key)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert load_key(path) == key
+    with pytest.raises(FileExistsError):
+        write_key(path, generate_key())  # a key is never overwritten
+
+    os.chmod(path, 0o644)
+    with pytest.raises(ConfigError, match="others may read it") as exc:
+        load_key(path)
+    assert key.hex() not in str(exc.value)
+    os.chmod(path, 0o600)
+
+    cases = {"short": "ab" * 31, "not hex": "zz" * 32, "zeros": "00" * 32}
+    for name, text in cases.items():
+        bad = tmp_path / name
+        bad.write_text(text)
+        os.chmod(bad, 0o600)
+        with pytest.raises(ConfigError) as exc:
+            load_key(bad)
+        assert text not in str(exc.value) and str(bad) in str(exc.value)
+    with pytest.raises(ConfigError, match="no such file"):
+        load_key(tmp_path / "missing.key")
+    # the fingerprint tells keys apart and is not the key or its plain hash
+    assert key_fingerprint(key) != key_fingerprint(generate_key())
+    assert key_fingerprint(key) not in key.hex()
+
+
+def test_a_passphrase_gives_mavproxys_key():
+    from MAVProxy.modules.mavproxy_signing import SigningModule
+
+    assert key_from_passphrase("falcon sea trial") == SigningModule.passphrase_to_key(None, "falcon sea trial")
+
+
+# -- what is accepted and what is refused ---------------------------------------
+def test_signed_accepted_unsigned_badly_signed_and_replayed_refused_and_counted(tmp_path):
+    key = generate_key()
+    rx = _Receiver(key, tmp_path)
+    good, _ = _signer(key, tmp_path, "good")
+    wrong, _ = _signer(generate_key(), tmp_path, "wrong")
+    plain = mavlink.MAVLink(None, *GCS)
+    try:
+        first = _param_set(1.0).pack(good)
+        assert rx.send(first) == ["PARAM_SET"]
+        assert rx.send(_param_set(2.0).pack(plain)) == ["BAD_DATA"]
+        assert rx.send(_param_set(3.0).pack(wrong)) == ["BAD_DATA"]
+        assert rx.send(first) == ["BAD_DATA"]  # the same bytes again
+        assert rx.send(_param_set(4.0).pack(good)) == ["PARAM_SET"]  # the stream goes on
+        assert rx.link.counts() == {UNSIGNED: 1, BAD_SIGNATURE: 1, REPLAYED: 1}
+        assert rx.link.rejected[(UNSIGNED, "PARAM_SET")] == 1
+
+        # RADIO_STATUS (injected by radio modems) may come unsigned, but a
+        # badly signed one is still refused
+        radio = mavlink.MAVLink_radio_status_message(200, 190, 100, 5, 5, 0, 0)
+        assert rx.send(radio.pack(plain)) == ["RADIO_STATUS"]
+        assert rx.send(radio.pack(wrong)) == ["BAD_DATA"]
+        assert rx.link.counts()[BAD_SIGNATURE] == 2
+    finally:
+        rx.close()
+
+
+def test_a_forged_late_timestamp_does_not_lock_out_the_genuine_stream(tmp_path):
+    """pymavlink records a stream's timestamp before checking the signature;
+    without the guard one forgery would make every later genuine frame old."""
+    key = generate_key()
+    rx = _Receiver(key, tmp_path)
+    good, _ = _signer(key, tmp_path, "good")
+    try:
+        assert rx.send(_param_set(1.0).pack(good)) == ["PARAM_SET"]
+        forged = bytearray(_param_set(9.0).pack(good))
+        late = _frame_timestamp(forged) + 3600 * TICKS_PER_SECOND
+        forged[-12:-6] = late.to_bytes(6, "little")
+        assert rx.send(forged) == ["BAD_DATA"]
+        assert rx.send(_param_set(2.0).pack(good)) == ["PARAM_SET"]
+        assert rx.link.counts()[BAD_SIGNATURE] == 1
+    finally:
+        rx.close()
+
+
+def test_garbage_between_does_not_reset_replay_protection(tmp_path):
+    """The reader replaces its parser after a bad datagram; the streams'
+    timestamps must survive that, or garbage then a replay would pass."""
+    key = generate_key()
+    rx = _Receiver(key, tmp_path)
+    good, _ = _signer(key, tmp_path, "good")
+    try:
+        frame = _param_set(1.0).pack(good)
+        assert rx.send(frame) == ["PARAM_SET"]
+        assert rx.send(frame[:20]) == ["BAD_DATA"]  # a truncated frame: parser replaced
+        assert rx.send(frame) == ["BAD_DATA"]
+        assert rx.link.counts()[REPLAYED] == 1
+    finally:
+        rx.close()
+
+
+def _recrc(frame: bytearray, crc_extra: int) -> None:
+    """Recompute a MAVLink 2 frame's CRC (so that only the signature can catch a change)."""
+    length = frame[1]
+    crc = mavutil.mavlink.x25crc(bytes(frame[1:10 + length]))
+    crc.accumulate(bytes([crc_extra]))
+    frame[10 + length:12 + length] = crc.crc.to_bytes(2, "little")
+
+
+@settings(max_examples=300, deadline=None)
+@given(position=st.integers(min_value=0), flip=st.integers(min_value=1, max_value=255),
+       value=st.floats(allow_nan=False, allow_infinity=False, width=32))
+def test_no_tampered_frame_with_a_valid_crc_is_ever_accepted(tmp_path_factory, position, flip, value):
+    tmp_path = tmp_path_factory.mktemp("tamper")
+    key = generate_key()
+    rx = _Receiver(key, tmp_path)
+    good, _ = _signer(key, tmp_path, "good")
+    try:
+        msg = _param_set(value)
+        frame = bytearray(msg.pack(good))
+        # any byte after the start marker and length: header, payload, link
+        # id, timestamp or signature (the CRC itself is recomputed)
+        length = frame[1]
+        editable = [i for i in range(2, len(frame)) if not 10 + length <= i < 12 + length]
+        i = editable[position % len(editable)]
+        frame[i] ^= flip
+        if frame[2] & mavlink.MAVLINK_IFLAG_SIGNED == 0 or frame[2] & ~mavlink.MAVLINK_IFLAG_SIGNED:
+            return  # not a signed frame any more: covered by the unsigned case
+        if 7 <= i <= 9:
+            return  # another message id: another CRC extra, so not this test's frame
+        _recrc(frame, msg.crc_extra)
+        assert "PARAM_SET" not in rx.send(frame)
+        assert rx.link.total_rejected == 1
+    finally:
+        rx.close()
+
+
+# -- the timestamp -------------------------------------------------------------
+def test_timestamp_store_starts_past_every_timestamp_used_even_without_a_clean_exit(tmp_path):
+    path = tmp_path / "ts"
+    store = TimestampStore(path, 10 * TICKS_PER_SECOND)
+    first = store.start()
+    assert first >= wall_timestamp() - TICKS_PER_SECOND
+    used = first
+    for _ in range(50):  # a link far ahead of the clock (e.g. a fast peer's timestamps)
+        used += 7 * TICKS_PER_SECOND
+        store.advance(used)
+    # "killed" here: no close, nothing else written; the next start is past it
+    assert TimestampStore(path, 10 * TICKS_PER_SECOND).start() > used
+    assert store.writes < 60  # one write per half reservation, not one per frame
+
+    path.write_text("12 monkeys\n")
+    with pytest.raises(ConfigError, match="not a 48-bit timestamp"):
+        TimestampStore(path, 10).start()
+
+
+def test_outgoing_timestamps_follow_the_clock_and_incoming_ones(tmp_path):
+    key = generate_key()
+    signing = Signing(key, TimestampStore(tmp_path / "ts", 10 * TICKS_PER_SECOND))
+    mav = mavlink.MAVLink(None, 1, 1)
+    link = signing.link("x")
+    link.install(mav)
+    a = _frame_timestamp(_param_set(1.0).pack(mav))
+    time.sleep(0.05)
+    signing.tick()
+    b = _frame_timestamp(_param_set(1.0).pack(mav))
+    assert b - a >= 0.04 * TICKS_PER_SECOND  # the clock moved it on, not just +1
+    assert signing.store.reserved > b
+
+
+# -- the log never holds the key ------------------------------------------------
+def test_a_logged_setup_signing_keeps_the_message_but_not_the_key(tmp_path):
+    key = generate_key()
+    path = tmp_path / "log.mcap"
+    logger = McapLogger(path)
+    mav = mavlink.MAVLink(None, 255, 190)
+    msg = mavlink.MAVLink_setup_signing_message(1, 1, list(key), 123)
+    msg = mav.decode(bytearray(msg.pack(mav)))
+    assert logger.write(msg)
+    logger.close()
+    raw = path.read_bytes()
+    assert key not in raw and key.hex().encode() not in raw
+    logged = list(read_log(path).mavlink("SETUP_SIGNING"))
+    assert len(logged) == 1 and logged[0].initial_timestamp == 123
+    assert list(logged[0].secret_key) == [0] * 32
+
+
+# -- the programs, signed ----------------------------------------------------------
+@pytest.fixture
+def key_file(tmp_path) -> Path:
+    return write_key(tmp_path / "falcon.key", generate_key())
+
+
+def _autopilot_gcs_address(session: HilSession):
+    """Where the autopilot's ground-station socket is (the session link's peer)."""
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:
+        clients = list(session.link.conn.clients)  # pymavlink's udpin: who has talked to it
+        if clients:
+            return clients[0]
+        time.sleep(0.05)
+    raise AssertionError("never heard the autopilot")
+
+
+def _param(session: HilSession, name: str) -> float:
+    return session.link.param_get(name).value
+
+
+@pytest.mark.hil
+def test_signed_vehicle_refuses_unsigned_and_wrongly_signed_commands_params_and_missions(tmp_path, key_file):
+    with HilSession(tmp_path, signing_key=key_file) as session:
+        link = session.link
+        session.arm_when_ready()  # the signed sim link carries sensors; a signed command arms
+        assert link.arm(False) == 0
+        horizon = _param(session, "MPC_HORIZON")
+        mission_before = link.download_mission()
+        target = _autopilot_gcs_address(session)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        plain = mavlink.MAVLink(None, *GCS)
+        wrong, _ = _signer(generate_key(), tmp_path, "intruder")
+        attacks = [
+            mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
+            _param_set(horizon + 5),
+            mavlink.MAVLink_mission_clear_all_message(1, 1, mavlink.MAV_MISSION_TYPE_MISSION),
+            mavlink.MAVLink_mission_count_message(1, 1, 1, mavlink.MAV_MISSION_TYPE_MISSION),
+        ]
+        since = time.monotonic()
+        for mav in (plain, wrong):
+            for msg in attacks:
+                sock.sendto(msg.pack(mav), target)
+        sock.close()
+        reported = session.wait_statustext("signing refused", 8.0, since=since)
+        assert reported is not None
+        text = [t for t in session.statustexts(since) if "signing refused" in t][-1]
+        counts = dict((k, int(v)) for v, k in re.findall(r"(\d+) (unsigned|badsig|replay)", text))
+        assert counts["unsigned"] >= len(attacks) and counts["badsig"] >= len(attacks)
+        # nothing happened: disarmed, parameter and mission as they were
+        assert _param(session, "MPC_HORIZON") == horizon
+        assert link.download_mission() == mission_before
+        hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 3.0)
+        assert hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert "PARAM_SET" in Path(session.ap_out.name).read_text()  # the log says which kinds
+
+
+@pytest.mark.hil
+def test_a_replayed_signed_parameter_write_is_refused(tmp_path, key_file):
+    key = load_key(key_file)
+    with HilSession(tmp_path, signing_key=key_file) as session:
+        link = session.link
+        target = _autopilot_gcs_address(session)
+        horizon = _param(session, "MPC_HORIZON")
+        # a signed write from another ground station (its own stream), captured
+        other, _ = _signer(key, tmp_path, "other-gcs", system=254)
+        captured = _param_set(horizon + 3).pack(other)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.sendto(captured, target)
+        assert link.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_value == horizon + 3, 3.0)
+        assert link.param_set("MPC_HORIZON", horizon).value == horizon  # put back by the operator
+        since = time.monotonic()
+        for _ in range(3):
+            sock.sendto(captured, target)  # the attacker replays what was captured
+        sock.close()
+        assert session.wait_statustext("3 replay", 8.0, since=since) is not None
+        assert _param(session, "MPC_HORIZON") == horizon
+
+
+@pytest.mark.hil
+def test_the_signed_simulator_refuses_an_unsigned_autopilot(tmp_path, key_file):
+    """Only the simulator has the key: the autopilot's unsigned HEARTBEATs and
+    actuator commands are refused, so the simulator never takes it for its
+    autopilot, never steps, and the vehicle cannot be armed or driven."""
+    with HilSession(tmp_path, sim_args=["--signing-key", str(key_file)]) as session:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and "signing refused" not in session.sim_log():
+            time.sleep(0.1)
+        log = session.sim_log()
+        assert "signing refused: " in log and "HEARTBEAT" in log, log
+        assert "autopilot at" not in log  # no contact, no lockstep
+        assert session.link.arm(True) != 0  # no sensors ever reached the autopilot
+        assert not session.recorded("DEBUG_FLOAT_ARRAY")
+
+
+@pytest.mark.hil
+def test_signing_timestamp_survives_a_sigkill_and_the_key_appears_in_no_log(tmp_path, key_file):
+    key = load_key(key_file)
+    stamps = []  # (wall, timestamp) of every signed frame from the autopilot
+
+    def spy(msg):
+        buf = msg.get_msgbuf()
+        if msg.get_srcComponent() == 1 and msg.get_signed():
+            stamps.append((time.monotonic(), _frame_timestamp(buf)))
+
+    mcap = tmp_path / "signed.mcap"
+    gcs2 = free_udp_port()
+    with HilSession(tmp_path, signing_key=key_file, autopilot_args=["--gcs", f"127.0.0.1:{gcs2}"]) as session:
+        logger = subprocess.Popen(program("uuv-gcs", "gcs_tools") + ["--connect", f"udpin:127.0.0.1:{gcs2}",
+                                                                     "--signing-key", str(key_file), "log", str(mcap)],
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=_env())
+        assert b"logging to" in logger.stdout.readline()  # (printed once its link is open)
+        previous = session.link.on_message
+        session.link.on_message = lambda m: (spy(m), previous(m))
+        session.arm_when_ready()
+        time.sleep(1.0)
+        session.autopilot.kill()
+        session.autopilot.wait(5)
+        killed = time.monotonic()
+        before = max(s for _, s in stamps)
+        store = tmp_path / "falcon.key.autopilot.timestamp"
+        assert int(store.read_text()) > before  # the reservation was ahead of what was used
+        # a clock set back an hour would not save a program without the store:
+        # forward-date the store and check the restarted program starts from it
+        ahead = wall_timestamp() + 3600 * TICKS_PER_SECOND
+        store.write_text(f"{ahead}\n")
+        session.link.drain()
+        session.start_autopilot()
+        assert session.link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 10.0)
+        after = [s for t, s in stamps if t > killed]
+        assert after and min(after) >= ahead > before
+        # and the restarted autopilot is served by the (still running) sim and GCS
+        restarted = time.monotonic()
+        assert session.link.param_get("MPC_HORIZON") is not None
+        deadline = restarted + 10
+        while time.monotonic() < deadline and not session.recorded("DEBUG_FLOAT_ARRAY", since=restarted):
+            time.sleep(0.05)
+        assert session.recorded("DEBUG_FLOAT_ARRAY", since=restarted), "the simulator refused the restarted autopilot"
+        logger.send_signal(signal.SIGINT)
+        log_out = b"logging to\n" + logger.communicate(timeout=10)[0]
+    secrets = [key, key.hex().encode(), key.hex().upper().encode()]
+    files = [mcap, *tmp_path.glob("*.log"), *tmp_path.glob("*.timestamp")]
+    for path in files:
+        raw = path.read_bytes()
+        assert not any(s in raw for s in secrets), f"key found in {path.name}"
+    assert not any(s in log_out for s in secrets)
+    assert read_log(mcap).message_count > 100, (log_out, read_log(mcap).channels)  # the signed telemetry was logged
+
+
+def test_a_timestamp_that_cannot_be_stored_is_reported_and_the_link_goes_on(tmp_path):
+    key = generate_key()
+    store_path = tmp_path / "ts"
+    signing = Signing(key, TimestampStore(store_path, 10))
+    mav = mavlink.MAVLink(None, 1, 1)
+    signing.link("x").install(mav)
+    store_path.unlink()
+    store_path.mkdir()  # now the rename onto it fails (even for root)
+    signing.tick()
+    warning = signing.store_warning()
+    assert warning is not None and "cannot store it" in warning and key.hex() not in warning
+    assert signing.store_warning() is None  # said once
+    assert _param_set(1.0).pack(mav)  # still signing
