@@ -13,7 +13,7 @@ sends, as QGroundControl does; --connect takes any pymavlink URL.
   uuv-gcs log OUT.mcap                  record everything received until Ctrl-C
   uuv-gcs fly [--mission FILE]          upload (or keep the current mission), arm, start, record, summarise
   uuv-gcs report LOG.mcap --out DIR     the paper's tables and figures from a flight log
-  uuv-gcs demo [--sign]                 start uuv-sim and uuv-autopilot, fly the helix, log, report
+  uuv-gcs demo [--signed]               start uuv-sim and uuv-autopilot, fly the helix, log, report
   uuv-gcs signing keygen FILE           a MAVLink 2 signing key (then --signing-key FILE everywhere)
 """
 from __future__ import annotations
@@ -57,7 +57,8 @@ def _signals() -> None:
 
 # -- argument parsing ---------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="uuv-gcs", description=__doc__.split("\n\n")[0],
+    # no abbreviations: "--sign" must not be taken for --signing-key
+    parser = argparse.ArgumentParser(prog="uuv-gcs", description=__doc__.split("\n\n")[0], allow_abbrev=False,
                                      epilog=__doc__.split("\n\n", 2)[2],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--connect", default="udpin:127.0.0.1:14550",
@@ -131,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--controller", default="fbstt", choices=("fbstt", "bstt", "mpc"))
     demo.add_argument("--sim-port", type=int, default=0, help="simulator port (default: a free one)")
     demo.add_argument("--gcs-port", type=int, default=0, help="ground-station port (default: a free one)")
-    demo.add_argument("--sign", action="store_true", help="MAVLink 2 signing on every link, with --signing-key or "
+    demo.add_argument("--signed", action="store_true", help="MAVLink 2 signing on every link, with --signing-key or "
                       "a key made in OUT/signing.key")
     return parser
 
@@ -420,7 +421,7 @@ def cmd_demo(args, origin: Origin) -> int:
     ap_args = program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{sim_port}",
                                                         "--gcs", f"127.0.0.1:{gcs_port}",
                                                         "--controller", args.controller]
-    if args.sign:
+    if args.signed:
         # all three links signed with one key, made here once and kept
         if args.signing_key is None:
             args.signing_key = out / "signing.key"

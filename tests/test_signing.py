@@ -429,3 +429,29 @@ def test_a_timestamp_that_cannot_be_stored_is_reported_and_the_link_goes_on(tmp_
     assert warning is not None and "cannot store it" in warning and key.hex() not in warning
     assert signing.store_warning() is None  # said once
     assert _param_set(1.0).pack(mav)  # still signing
+
+
+@pytest.mark.hil
+def test_the_demo_flies_signed_end_to_end(tmp_path):
+    """`uuv-gcs demo --signed`: one key on all three links; the helix is flown,
+    logged and reported as unsigned, nothing is refused, the key is in no
+    output."""
+    import json
+
+    out = tmp_path / "demo"
+    done = subprocess.run(program("uuv-gcs", "gcs_tools") + ["demo", "--signed", "--no-noise", "--out", str(out)],
+                          capture_output=True, timeout=600, env=_env())
+    assert done.returncode == 0, done.stdout.decode() + done.stderr.decode()
+    key = load_key(out / "signing.key")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] > 4900 and summary["rms_error_last_50s"] < 0.15
+    assert summary["peak_abs_thrust_demand"] <= 1.0
+    sim_log, ap_log = (out / "sim.log").read_text(), (out / "autopilot.log").read_text()
+    assert "signing on" in sim_log and "signing on" in ap_log
+    assert "signing refused: 0 unsigned, 0 bad signature, 0 replayed" in sim_log
+    assert "'signing_refused': {'unsigned': 0, 'bad signature': 0, 'replayed': 0}" in ap_log
+    for path in [*out.iterdir(), None]:
+        raw = done.stdout + done.stderr if path is None else path.read_bytes()
+        if path is not None and path.name == "signing.key":
+            continue
+        assert key not in raw and key.hex().encode() not in raw, path
