@@ -50,8 +50,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--realtime", action="store_true", help="tell the simulator we are not in lockstep (flag only)")
     parser.add_argument("--duration", type=float, help="exit after this many wall seconds")
     parser.add_argument("--signing-key", metavar="FILE",
-                        help="sign and verify MAVLink 2 on the links of [signing] links (ground stations and "
-                        "simulator) with the key in FILE (64 hex digits, mode 0600; uuv-gcs signing keygen FILE); "
+                        help="sign and check MAVLink 2 on the links named by [signing] links (ground stations "
+                        "and simulator) with the key in FILE (64 hex digits, mode 0600; uuv-gcs signing keygen FILE); "
                         "unsigned or badly signed commands, parameter writes and mission changes are then "
                         "refused and counted.  Default: [signing] key_file, empty = off")
     return parser.parse_args(argv)

@@ -591,15 +591,14 @@ class Autopilot:
 
     def signing_tasks(self, now: float) -> None:
         """Timestamps on the clock and reserved on disk; refused packets
-        reported (STATUSTEXT to the ground stations, at most one report per
-        [signing] report_interval)."""
+        reported (STATUSTEXT to the ground stations with the link's totals
+        since start, at most one report per [signing] report_interval)."""
         self.signing.tick()
         warning = self.signing.store_warning()
         if warning is not None:
             self.status(mavlink.MAV_SEVERITY_WARNING, "signing timestamp not stored")
             print(f"[autopilot] {warning}", file=self.out, flush=True)
         for link, counts, kinds in self.signing.report(now):
-            self.counters["signing_refused"] = sum(self.signing.totals().values())
             text = (f"signing refused: {counts['unsigned']} unsigned, {counts['bad signature']} badsig, "
                     f"{counts['replayed']} replay")
             self.send_gcs(telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, text))

@@ -455,3 +455,31 @@ def test_the_demo_flies_signed_end_to_end(tmp_path):
         if path is not None and path.name == "signing.key":
             continue
         assert key not in raw and key.hex().encode() not in raw, path
+
+
+def test_signing_settings_are_validated_with_errors_that_name_the_key():
+    from uuv_core.config import Section
+    from uuv_core.signing import SigningSettings
+
+    good = {"key_file": "", "timestamp_file": "", "links": ["gcs"], "allow_unsigned": ["RADIO_STATUS"],
+            "reserve": 10.0, "report_interval": 5.0}
+    assert SigningSettings.from_config(Section.from_dict(good, "t.toml"), ("gcs", "sim")).links == ("gcs",)
+    bad = [({"links": ["radio"]}, "links"), ({"allow_unsigned": ["NOT_A_MESSAGE"]}, "allow_unsigned"),
+           ({"allow_unsigned": "RADIO_STATUS"}, "allow_unsigned"), ({"reserve": float("nan")}, "reserve"),
+           ({"report_interval": 0}, "report_interval")]
+    for change, key in bad:
+        with pytest.raises(ConfigError, match=f"t.toml: {key}"):
+            SigningSettings.from_config(Section.from_dict({**good, **change}, "t.toml"), ("gcs", "sim"))
+
+
+@pytest.mark.parametrize("name,module", [("uuv-autopilot", "autopilot"), ("uuv-sim", "sim_vehicle")])
+def test_a_bad_key_file_stops_the_program_with_a_clear_error(tmp_path, name, module):
+    loose = tmp_path / "loose.key"
+    key = generate_key()
+    loose.write_text(key.hex())
+    os.chmod(loose, 0o644)
+    for path, message in ((tmp_path / "missing.key", "no such file"), (loose, "others may read it")):
+        done = subprocess.run(program(name, module) + ["--signing-key", str(path), "--duration", "1"],
+                              capture_output=True, text=True, timeout=60, env=_env())
+        assert done.returncode == 2 and message in done.stderr, done.stderr
+        assert key.hex() not in done.stdout + done.stderr
