@@ -483,3 +483,56 @@ def test_a_bad_key_file_stops_the_program_with_a_clear_error(tmp_path, name, mod
                               capture_output=True, text=True, timeout=60, env=_env())
         assert done.returncode == 2 and message in done.stderr, done.stderr
         assert key.hex() not in done.stdout + done.stderr
+
+
+def _mavproxy() -> str | None:
+    import shutil
+    import sys
+
+    path = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
+    return path if Path(path).exists() else None
+
+
+@pytest.mark.hil
+@pytest.mark.skipif(_mavproxy() is None, reason="MAVProxy not installed (pip install '.[test]')")
+def test_mavproxy_with_the_passphrase_joins_the_signed_vehicle(tmp_path):
+    """The key `uuv-gcs signing keygen --passphrase` writes is MAVProxy's:
+    unsigned, MAVProxy's parameter write is refused; after `signing key
+    PASSPHRASE` the same write is accepted."""
+    passphrase = "falcon-sea-trial"
+    key_path = tmp_path / "falcon.key"
+    done = subprocess.run(program("uuv-gcs", "gcs_tools") + ["signing", "keygen", str(key_path),
+                                                             "--passphrase", passphrase],
+                          capture_output=True, text=True, timeout=60, env=_env())
+    assert done.returncode == 0 and passphrase not in done.stdout
+    mp_port = free_udp_port()
+    with HilSession(tmp_path, signing_key=key_path, autopilot_args=["--gcs", f"127.0.0.1:{mp_port}"]) as session:
+        out = open(tmp_path / "mavproxy.log", "w")
+        proc = subprocess.Popen([_mavproxy(), f"--master=udpin:127.0.0.1:{mp_port}", f"--state-basedir={tmp_path}",
+                                 "--default-modules=param,signing"], stdin=subprocess.PIPE,
+                                stdout=out, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=_env())
+
+        def say(command: str, settle: float) -> None:
+            proc.stdin.write(command + "\n")
+            proc.stdin.flush()
+            time.sleep(settle)
+
+        try:
+            horizon = session.link.param_get("MPC_HORIZON").value
+            time.sleep(4.0)  # MAVProxy connects and starts its modules
+            since = time.monotonic()
+            say(f"param set MPC_HORIZON {horizon + 1:.0f}", 3.0)
+            assert session.link.param_get("MPC_HORIZON").value == horizon
+            assert session.wait_statustext("signing refused", 8.0, since=since) is not None
+            say(f"signing key {passphrase}", 1.0)
+            say(f"param set MPC_HORIZON {horizon + 2:.0f}", 3.0)
+            assert session.link.param_get("MPC_HORIZON").value == horizon + 2, \
+                (tmp_path / "mavproxy.log").read_text()[-2000:]
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+            out.close()
