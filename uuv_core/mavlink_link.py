@@ -3,7 +3,8 @@
 - :func:`udp_server` binds a local port and answers whoever talks to it
   (pymavlink's ``udpin``: replies go to the last sender);
 - :func:`udp_client` sends to a fixed peer from an ephemeral port
-  (``udpout``) and receives the peer's replies on it;
+  (``udpout``) on the address that routes to it (loopback for a loopback
+  peer) and receives the peer's replies on it;
 - :func:`receive` drains what has arrived, never raising on malformed input:
   pymavlink's robust parser turns bad bytes into ``BAD_DATA`` messages, which
   are counted and dropped.
@@ -122,8 +123,25 @@ def udp_server(host: str, port: int, system: int, component: int):
 
 
 def udp_client(host: str, port: int, system: int, component: int):
-    """A socket that sends to host:port (and gets its replies)."""
-    return _connection(f"udpout:{host}:{port}", system, component)
+    """A socket that sends to host:port (and gets its replies).
+
+    Bound before its first send to the local address the kernel routes
+    host:port from (127.0.0.1 for a loopback peer): an unbound UDP socket's
+    first send binds it to 0.0.0.0, where anyone on any network could talk to
+    it."""
+    conn = _connection(f"udpout:{host}:{port}", system, component)
+    try:
+        conn.port.bind((_source_address(host, port), 0))
+    except OSError:
+        pass  # no route now: the first send binds it, as before
+    return conn
+
+
+def _source_address(host: str, port: int) -> str:
+    """The local address a datagram to host:port leaves from (no packet is sent)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.connect((host, port))
+        return probe.getsockname()[0]
 
 
 def receive(conn, limit: int = 1000):
