@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import select
 import socket
+import struct
 import sys
 import time
 from dataclasses import dataclass, field
@@ -43,6 +44,8 @@ from .sim_link import SimLink
 
 #: wall seconds within which a COMMAND_LONG retransmission is answered, not re-executed
 COMMAND_REPEAT_WINDOW = 5.0
+#: the largest MAVLink message id (SET_MESSAGE_INTERVAL and REQUEST_MESSAGE param1)
+MAX_MESSAGE_ID = 16777215
 
 
 #: telemetry stream name -> MAVLink message id (for SET_MESSAGE_INTERVAL / REQUEST_MESSAGE)
@@ -414,7 +417,9 @@ class Autopilot:
             p += [msg.param5, msg.param6, msg.param7]
         else:
             p += [msg.x, msg.y, msg.z]
-        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.command, tuple(p))
+        # NaN != NaN: compare the parameters' bit patterns, so that a
+        # retransmission with NaN in its unused parameters is recognised too
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.command, struct.pack("<7d", *p))
         last = self._last_command
         now = self.clock()
         if (getattr(msg, "confirmation", 0) > 0 and last is not None and last[0] == key
@@ -441,9 +446,10 @@ class Autopilot:
                 return D, "arm: param1 must be 0 or 1"
             return self.arm(p[0] == 1.0)
         if command == mavlink.MAV_CMD_DO_SET_MODE:
-            if not all(math.isfinite(x) for x in p[:3]):
-                return D, "mode: non-finite parameters"
-            return self.set_mode_request(int(p[0]), do_set_mode_custom(int(p[1]), int(p[2])))
+            base, main, sub = _whole(p[0], 0, 255), _whole(p[1], 0, 2**32 - 1), _whole(p[2], 0, 255)
+            if base is None or main is None or sub is None:
+                return D, "mode: parameters must be whole mode numbers"
+            return self.set_mode_request(base, do_set_mode_custom(main, sub))
         if command == mavlink.MAV_CMD_MISSION_START:
             if self.mission.trajectory is None:
                 return D, "mission start: no mission uploaded"
@@ -504,9 +510,11 @@ class Autopilot:
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
     def set_message_interval(self, msg_id: float, interval_us: float) -> tuple[int, str]:
-        if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
-            return mavlink.MAV_RESULT_DENIED, "message interval: non-finite parameters"
-        name = ID_STREAMS.get(int(msg_id))
+        whole_id = _whole(msg_id, 0, MAX_MESSAGE_ID)
+        if whole_id is None or not math.isfinite(interval_us):
+            return mavlink.MAV_RESULT_DENIED, "message interval: bad message id or interval"
+        msg_id = whole_id
+        name = ID_STREAMS.get(msg_id)
         if name is None:
             return mavlink.MAV_RESULT_UNSUPPORTED, f"message interval: message {int(msg_id)} is not streamed"
         if interval_us == -1:
@@ -520,9 +528,10 @@ class Autopilot:
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
     def request_message(self, msg_id: float) -> tuple[int, str]:
-        if not math.isfinite(msg_id):
-            return mavlink.MAV_RESULT_DENIED, "request message: non-finite id"
-        msg_id = int(msg_id)
+        whole_id = _whole(msg_id, 0, MAX_MESSAGE_ID)
+        if whole_id is None:
+            return mavlink.MAV_RESULT_DENIED, "request message: bad message id"
+        msg_id = whole_id
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self.send_gcs(telemetry.autopilot_version(self.uid))
         elif msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
@@ -686,6 +695,15 @@ def _resolved(address: tuple[str, int]) -> tuple[str, int]:
         return socket.gethostbyname(host), int(port)
     except OSError:
         return host, int(port)
+
+
+def _whole(value: float, lo: int, hi: int) -> int | None:
+    """A command parameter that carries an integer (a mode number, a message
+    id) as that integer; None if it is not a whole number within [lo, hi]."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value == math.floor(value)
+            and lo <= value <= hi):
+        return None
+    return int(value)
 
 
 def do_set_mode_custom(param2: int, param3: int) -> int:
