@@ -437,6 +437,12 @@ class Autopilot:
                         else mavlink.MAV_SEVERITY_INFO, text)
 
     def execute(self, command: int, p: list) -> tuple[int, str]:
+        """(MAV_RESULT, reason) of one command, as common.xml defines the results:
+        UNSUPPORTED for an unknown command; DENIED for invalid parameters
+        (non-finite, not a whole number where one is meant, out of range, or a
+        value this vehicle does not support); TEMPORARILY_REJECTED when waiting
+        fixes it (arming before the estimator converged); FAILED when
+        something else must be done first (no mission uploaded, not armed)."""
         A, D, T, U, F = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED,
                          mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_UNSUPPORTED,
                          mavlink.MAV_RESULT_FAILED)
@@ -452,16 +458,16 @@ class Autopilot:
             return self.set_mode_request(base, do_set_mode_custom(main, sub))
         if command == mavlink.MAV_CMD_MISSION_START:
             if self.mission.trajectory is None:
-                return D, "mission start: no mission uploaded"
+                return F, "mission start: no mission uploaded"
             if not finite:
                 return D, "mission start: non-finite parameters"
             if p[0] != 0.0 or (p[1] not in (0.0, -1.0) and p[1] < len(self.mission.items) - 1):
-                return U, "mission start: only the whole mission (first item 0) is supported"
+                return D, "mission start: only the whole mission (first item 0) is supported"
             self.enter_mode(Mode.MISSION, reason="mission start")
             return A, ""
         if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             if not self.armed:
-                return D, "surface: not armed"
+                return F, "surface: not armed"
             self.enter_mode(Mode.SURFACE, reason="return to launch")
             return A, ""
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -499,12 +505,12 @@ class Autopilot:
 
     def set_mode_request(self, base_mode: int, custom_mode: int) -> tuple[int, str]:
         if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return mavlink.MAV_RESULT_UNSUPPORTED, "mode: only custom modes (PX4 numbering) are supported"
+            return mavlink.MAV_RESULT_DENIED, "mode: only custom modes (PX4 numbering) are supported"
         mode = Mode.from_custom(custom_mode)
         if mode is None:
-            return mavlink.MAV_RESULT_UNSUPPORTED, f"mode: unknown custom mode {custom_mode:#x}"
+            return mavlink.MAV_RESULT_DENIED, f"mode: unknown custom mode {custom_mode:#x}"
         if mode is Mode.MISSION and self.mission.trajectory is None:
-            return mavlink.MAV_RESULT_DENIED, "mission mode: no mission uploaded"
+            return mavlink.MAV_RESULT_FAILED, "mission mode: no mission uploaded"
         if mode is not self.mode:
             self.enter_mode(mode)
         return mavlink.MAV_RESULT_ACCEPTED, ""
@@ -516,7 +522,7 @@ class Autopilot:
         msg_id = whole_id
         name = ID_STREAMS.get(msg_id)
         if name is None:
-            return mavlink.MAV_RESULT_UNSUPPORTED, f"message interval: message {int(msg_id)} is not streamed"
+            return mavlink.MAV_RESULT_DENIED, f"message interval: message {msg_id} is not streamed"
         if interval_us == -1:
             self.streams.set_interval(name, None)
         elif interval_us == 0:
@@ -543,7 +549,7 @@ class Autopilot:
         elif msg_id in ID_STREAMS:
             self.send_stream(ID_STREAMS[msg_id], self.snapshot())
         else:
-            return mavlink.MAV_RESULT_UNSUPPORTED, ""
+            return mavlink.MAV_RESULT_DENIED, f"request message: message {msg_id} is not available"
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
     # ----------------------------------------------------------- parameters

@@ -119,9 +119,9 @@ def test_every_command_is_acknowledged(session):
     assert link.command(31999) == mavlink.MAV_RESULT_UNSUPPORTED  # unknown
     assert link.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500) == mavlink.MAV_RESULT_UNSUPPORTED
     assert link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 500_000) == 0
-    assert link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 500_000) == mavlink.MAV_RESULT_UNSUPPORTED
+    assert link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 500_000) == mavlink.MAV_RESULT_DENIED
     assert link.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 0) == 0
-    assert link.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 9, 9) == mavlink.MAV_RESULT_UNSUPPORTED  # no such mode
+    assert link.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 9, 9) == mavlink.MAV_RESULT_DENIED  # no such mode
     assert link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 7) == mavlink.MAV_RESULT_DENIED
     assert link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, math.nan) == mavlink.MAV_RESULT_DENIED
     # COMMAND_INT is answered as well
