@@ -135,7 +135,7 @@ class Autopilot:
                                                     system_id=system_id, component_id=component_id,
                                                     burst=self.settings.param_stream_per_tick)
         self.missions = MissionServer(self.send_gcs, self.clock, self._mission_uploaded, system_id, component_id,
-                                      max_items=self.settings.max_mission_items)
+                                      max_items=self.settings.max_mission_items, on_error=self._mission_refused)
         self.mission = MissionState()
         # vehicle state
         self.armed = False
@@ -565,6 +565,11 @@ class Autopilot:
         self.status(mavlink.MAV_SEVERITY_WARNING, f"{name} refused: {reason}"[:50])
 
     # -------------------------------------------------------------- missions
+    def _mission_refused(self, reason: str) -> None:
+        """The mission server's refusals (a bad item, no space, another upload
+        in progress, a timeout, a rejected whole mission) with their reasons."""
+        self.status(mavlink.MAV_SEVERITY_WARNING, reason)
+
     def _mission_uploaded(self, items) -> tuple[int, str]:
         if not items:
             if self.mode is Mode.MISSION and self.armed:
@@ -576,8 +581,7 @@ class Autopilot:
                                                      self.settings.default_vertical_speed,
                                                      initial_heading=float(self.ekf.p[3]))
         except ValueError as exc:
-            self.status(mavlink.MAV_SEVERITY_WARNING, f"mission rejected: {exc}"[:50])
-            return mavlink.MAV_MISSION_ERROR, str(exc)
+            return mavlink.MAV_MISSION_ERROR, f"mission rejected: {exc}"  # said by _mission_refused
         if self.mode is Mode.MISSION and self.armed and self.mission.t0 is not None:
             self.enter_mode(Mode.HOLD, reason="new mission uploaded")
         self.mission = MissionState(list(items), trajectory, list(seqs), np.asarray(trajectory.waypoint_times))
