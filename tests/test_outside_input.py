@@ -671,3 +671,71 @@ def test_ten_thousand_items_and_one_more(bench):
     assert ap.mission is kept and len(ap.missions.items) == 10_000 and texts(replies)
     print(f"\n10,000 items uploaded in {took:.2f} s ({ap.mission.trajectory.duration:.0f} s of mission); "
           f"10,001 refused: NO_SPACE")
+
+
+# ------------------------------------------------------------------------------------------------
+# the other ground-station messages: SET_MODE, MANUAL_CONTROL, TIMESYNC
+# ------------------------------------------------------------------------------------------------
+INT16 = st.one_of(st.integers(-1000, 1000), st.integers(-32768, 32767), st.sampled_from([-32768, 32767, 0, 500]))
+
+
+@st.composite
+def other_messages(draw):
+    kind = draw(st.sampled_from(["SET_MODE", "MANUAL_CONTROL", "TIMESYNC"]))
+    target = _target(draw)[0]
+    if kind == "SET_MODE":
+        custom = draw(st.one_of(st.sampled_from([m.custom_mode for m in Mode] + sorted(ARDUSUB_MODES)),
+                                st.integers(0, 2 ** 32 - 1)))
+        return M.MAVLink_set_mode_message(target, draw(st.sampled_from([1, 0, 129, 255])), custom)
+    if kind == "MANUAL_CONTROL":
+        return M.MAVLink_manual_control_message(target, *(draw(INT16) for _ in range(4)), draw(st.integers(0, 65535)))
+    tc1 = draw(st.sampled_from([0, 1, 2 ** 63 - 1]))  # 0: a request
+    return M.MAVLink_timesync_message(tc1, draw(st.integers(-2 ** 63, 2 ** 63 - 1)))
+
+
+def test_other_messages_change_only_what_they_may(bench):
+    """SET_MODE (no answer in the protocol: the HEARTBEAT shows the mode),
+    MANUAL_CONTROL (taken only within [-1000, 1000] and for us) and TIMESYNC
+    (a request, tc1 = 0, answered with its ts1; a reply ignored)."""
+    ap = bench.ap
+    seen = Counter()
+
+    @settings(max_examples=400, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(msg=other_messages(), armed=st.booleans(), mode=st.sampled_from([Mode.HOLD, Mode.MANUAL, Mode.SURFACE]),
+           has_mission=st.booleans())
+    def check(msg, armed, mode, has_mission):
+        _prepare(bench, armed, mode, has_mission)
+        ap.manual_input, ap.manual_input_wall = np.zeros(4), None
+        sent = M.MAVLink(None).decode(bytearray(bench.pack(msg)))
+        pre = snapshot(ap)
+        replies = bench.send(msg)
+        post = snapshot(ap)
+        kind = sent.get_type()
+        if kind == "SET_MODE":
+            new = Mode.from_custom(sent.custom_mode) if sent.target_system in (0, US[0]) and sent.base_mode & 1 \
+                else None
+            if new is Mode.MISSION and not has_mission:
+                new = None
+            seen[f"SET_MODE {'taken' if new else 'ignored'}"] += 1
+            assert [m for m in replies if m.get_type() == "COMMAND_ACK"] == []
+            if new is None or new is mode:
+                assert post == pre
+            else:  # the new mode, with its own reference and controller
+                assert post["mode"] is new
+                assert {k: v for k, v in post.items() if k not in ("mode", "controller", "trajectory")} == \
+                    {k: v for k, v in pre.items() if k not in ("mode", "controller", "trajectory")}
+        elif kind == "MANUAL_CONTROL":
+            axes = [sent.x, sent.y, sent.z, sent.r]
+            taken = sent.target in (0, US[0]) and all(-1000 <= v <= 1000 for v in axes)
+            seen[f"MANUAL_CONTROL {'taken' if taken else 'ignored'}"] += 1
+            assert replies == [] and post == pre
+            assert (ap.manual_input_wall is not None) == taken
+            assert np.all(np.isfinite(ap.manual_input)) and np.all(np.abs(ap.manual_input) <= 1.0)
+        else:
+            answers = [m for m in replies if m.get_type() == "TIMESYNC"]
+            seen[f"TIMESYNC {'request' if sent.tc1 == 0 else 'reply'}"] += 1
+            assert post == pre
+            assert [a.ts1 for a in answers] == ([sent.ts1] if sent.tc1 == 0 else [])
+
+    check()
+    print(f"\nother messages: {sum(seen.values())} examples: " + ", ".join(f"{k} {v}" for k, v in sorted(seen.items())))
