@@ -32,7 +32,8 @@ from hil_harness import HilSession, _env, free_udp_port, program
 pytestmark = pytest.mark.hil
 
 VEHICLE = (1, 1)
-MID_FLIGHT = 1.5  # wall s after the mission started: the 100 s helix takes several at lockstep speed
+MID_FLIGHT = 1.5  # wall s after the mission started
+HELIX_S = 200.0  # s of helix: > 3 wall s at 60x real time, so the signals come mid-flight however fast the loop
 SIGNAL_SPACING = 0.2  # wall s between the three loggers' signals
 #: a message the listener got this long before SIGINT/SIGTERM must be in the closed file
 SIGNAL_SLACK_S = 0.1
@@ -101,7 +102,7 @@ def flight(tmp_path_factory):
                                                       for lg in loggers.values()):
             time.sleep(0.1)  # every logger is up and writing chunks
         link = session.link
-        assert link.upload_mission(helix_mission_items(session.origin)) == 0
+        assert link.upload_mission(helix_mission_items(session.origin, duration=HELIX_S)) == 0
         session.arm_when_ready()
         start = time.monotonic()
         assert link.set_mode(Mode.MISSION) == 0
