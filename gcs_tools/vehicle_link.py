@@ -23,7 +23,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
-from uuv_core.mavlink_link import mavlink, mavutil
+from uuv_core.mavlink_link import bind_to_route, mavlink, mavutil
 
 from autopilot.modes import Mode
 
@@ -69,6 +69,8 @@ class VehicleLink:
         if self.link_signing is not None:
             self.link_signing.install(self.conn.mav)
         port = getattr(self.conn, "port", None)
+        if url.startswith("udpout:") and getattr(self.conn, "destination_addr", None):
+            bind_to_route(port, *self.conn.destination_addr)  # not 0.0.0.0 (see udp_client)
         if hasattr(port, "setsockopt"):
             # a lockstep autopilot streams telemetry tens of times faster than
             # real time: a deep receive buffer rides out this thread's pauses

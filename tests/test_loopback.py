@@ -99,6 +99,19 @@ def test_a_client_socket_is_bound_to_loopback_before_it_sends():
         conn.close()
 
 
+def test_a_ground_station_sending_first_is_bound_to_loopback_too():
+    """``uuv-gcs --connect udpout:127.0.0.1:PORT`` (VehicleLink) sends its
+    HEARTBEAT first, like the autopilot's links."""
+    from gcs_tools.vehicle_link import VehicleLink
+
+    link = VehicleLink("udpout:127.0.0.1:9")
+    try:
+        link.wait_type("HEARTBEAT", 0.3)  # its own heartbeat has gone out by now
+        assert link.conn.port.getsockname()[0] == "127.0.0.1"
+    finally:
+        link.close()
+
+
 def _addresses(value):
     if isinstance(value, str):
         match = ADDRESS.match(value.strip())

@@ -20,7 +20,8 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its wire versi
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-__all__ = ["mavlink", "mavutil", "udp_server", "udp_client", "receive", "parse_address", "DatagramReader"]
+__all__ = ["mavlink", "mavutil", "udp_server", "udp_client", "receive", "parse_address", "DatagramReader",
+           "bind_to_route"]
 
 #: larger datagrams are refused unparsed (a MAVLink 2 frame is at most 280 bytes)
 MAX_DATAGRAM = 16384
@@ -130,11 +131,18 @@ def udp_client(host: str, port: int, system: int, component: int):
     first send binds it to 0.0.0.0, where anyone on any network could talk to
     it."""
     conn = _connection(f"udpout:{host}:{port}", system, component)
+    bind_to_route(conn.port, host, port)
+    return conn
+
+
+def bind_to_route(sock: socket.socket, host: str, port: int) -> None:
+    """Bind an unbound sending socket to the local address that routes to
+    host:port (see :func:`udp_client`); left to the first send when there is
+    no route yet."""
     try:
-        conn.port.bind((_source_address(host, port), 0))
+        sock.bind((_source_address(host, port), 0))
     except OSError:
         pass  # no route now: the first send binds it, as before
-    return conn
 
 
 def _source_address(host: str, port: int) -> str:
