@@ -10,7 +10,10 @@ station links:
   the command handler here (arm, modes, mission start, message intervals,
   requests), every command answered with a COMMAND_ACK;
 - wall-clock tasks: HEARTBEAT at 1 Hz, failsafes (sensor silence, ground
-  station heartbeat loss), mission-protocol timeouts, parameter streaming.
+  station heartbeat loss), mission-protocol timeouts, parameter streaming;
+- out of the loop (autopilot/engagement.py: sensor silence, a freewheel
+  step, a restarted simulator): zero thrust, no controller, the reference
+  paused; re-engaged on a fresh estimate with a fresh controller.
 
 Bad input never reaches the thrusters: messages are validated where they
 enter, and the last line before HIL_ACTUATOR_CONTROLS saturates the thrust
@@ -35,6 +38,8 @@ from uuv_core.thrusters import saturate
 
 from . import telemetry
 from .configuration import CONTROLLERS, AutopilotConfig, RuntimeSettings
+from .engagement import (PREDICTED_PEAK_LIMIT, REALIGN_TIMEOUT, Engagement, Interruption, Realignment,
+                         predicted_peak, realigned, rest_point)
 from .mission_plan import mission_to_trajectory
 from .mission_protocol import MissionServer
 from .modes import ARDUSUB_MODES, Mode
@@ -155,7 +160,8 @@ class Autopilot:
         self.autopilot_us = float("nan")
         self.last_tick_wall: float | None = None
         self.sensors_lost = False
-        self._hold_after_restart = False
+        self.engagement = Engagement(config.dt)
+        self.realignment: Realignment | None = None  # a mission waiting to resume (autopilot/engagement.py)
         self.gcs_seen = False
         self.last_gcs_heartbeat = None
         self.gcs_lost = False
@@ -248,27 +254,35 @@ class Autopilot:
             self.status(mavlink.MAV_SEVERITY_WARNING, "simulator restarted: estimator reset")
             self.ekf.reset()
             self.streams.reset()
-            # hold where the restarted vehicle is, once this tick's
-            # measurements have told the fresh estimator (control_step)
-            self._hold_after_restart = self.armed and self.mode is not Mode.MANUAL
+            # a new vehicle: out of the loop until the fresh estimator has
+            # converged, then hold where it is (re_engage)
+            self.interrupt("simulator restarted", restart=True)
         if self.sensors_lost:
             self.sensors_lost = False
             self.status(mavlink.MAV_SEVERITY_NOTICE, "sensor stream back")
         dt = tick.time_usec * 1e-6 - self.sim_time if self.last_tick_wall is not None and not tick.restarted else 0.0
         self.last_tick_wall = now
-        self.control_step(tick.time_usec, dt, tick.measurements)
+        self.control_step(tick.time_usec, dt, tick.measurements, tick.freewheel)
 
-    def control_step(self, time_usec: int, dt: float, measurements) -> None:
+    def control_step(self, time_usec: int, dt: float, measurements, freewheel: bool = False) -> None:
+        """One step; ``freewheel``: the simulator reached it at zero thrust
+        without us (docs/hil_protocol.md), so the thrust over the interval
+        was zero whatever we had sent, and we are out of the loop."""
         start = time.perf_counter()
         self.time_usec = time_usec
         self.sim_time = time_usec * 1e-6
+        if freewheel:
+            self.T_applied = np.zeros(5)  # what the simulator applied over the interval
         if dt > 0:
             self.ekf.predict(dt, self.model.thrusters.forces(self.T_applied))
         self.ekf.handle_all(measurements)
         self.estimator_us = (time.perf_counter() - start) * 1e6
-        if self._hold_after_restart:
-            self._hold_after_restart = False
-            self.enter_mode(Mode.HOLD, reason="simulator restart")
+        if freewheel and self.interrupt("simulator freewheeling"):
+            self.status(mavlink.MAV_SEVERITY_WARNING, "simulator freewheeled: thrust zero")
+        if self.engagement.interrupted:
+            self.supervise_engagement(dt, freewheel)
+        elif self.realignment is not None:
+            self.pause_reference(max(0.0, dt))
         self.counters["ticks"] += 1
         demand = self.compute_demand()
         self.T_demand = demand
@@ -279,10 +293,116 @@ class Autopilot:
         self.send_sim(actuator)
         self.stream_telemetry()
 
+    # ------------------------------------------------- out of the loop and back
+    def _accepted(self) -> dict[str, int]:
+        counters = self.ekf.counters
+        return {name: int(counters[name]["accepted"]) for name in self.ekf.settings.converged_sensors}
+
+    def interrupt(self, reason: str, restart: bool = False) -> bool:
+        """Out of the loop from this step (autopilot/engagement.py); True if
+        a new episode starts.  A realignment in progress is dropped: the
+        re-engagement decides afresh."""
+        self.T_applied = np.zeros(5)
+        self.realignment = None
+        return self.engagement.interrupt(reason, self.clock(), self.sim_time, self._accepted(), restart)
+
+    def pause_reference(self, seconds: float) -> None:
+        """Stop the reference clock for ``seconds`` of simulation time.
+
+        Out of the loop (and while a mission realigns) the reference waits
+        where it stopped: the mission resumes where it was interrupted rather
+        than where the reference would have run off to meanwhile -- which the
+        vehicle, slowed by the zero-thrust freewheel, could only chase at
+        full thrust.  PX4 and ArduPilot likewise resume an interrupted
+        mission at the interrupted item, never skipping ahead."""
+        self.t_ref0 += seconds
+        if self.mission.t0 is not None:
+            self.mission.t0 += seconds
+
+    def supervise_engagement(self, dt: float, freewheel: bool) -> None:
+        """A step while out of the loop: pause the reference by it, or re-engage."""
+        pause, engage = self.engagement.step(dt, freewheel, self._accepted(), self.ekf.converged)
+        self.pause_reference(pause)
+        if engage:
+            self.re_engage(self.engagement.end())
+            if self.realignment is not None:
+                self.pause_reference(max(0.0, dt) - pause)  # a realigning step does not run the mission
+
+    def re_engage(self, it: Interruption) -> None:
+        """Back in the loop with a fresh estimate: a fresh controller (as at a
+        mission start: the integral sliding surface starts on s = 0, no
+        adaptive term).  A mission goes on at once if flying it ahead on the
+        model stays clear of the thrust limit, is realigned first otherwise
+        (autopilot/engagement.py), and is given up for a hold after more than
+        FS_RESUME_T out of the loop."""
+        out = f"{it.paused:.1f} s"
+        controlled = self.armed and self.mode is not Mode.MANUAL
+        if it.restart:
+            if controlled:
+                # a new vehicle: the old reference means nothing to it
+                self.enter_mode(Mode.HOLD, reason="simulator restart")
+            self.status(mavlink.MAV_SEVERITY_NOTICE, "estimator converged: control back")
+            return
+        if not controlled:
+            self.status(mavlink.MAV_SEVERITY_NOTICE, f"in the loop again after {out}")
+            return
+        mission = self.mode is Mode.MISSION and self.mission.t0 is not None
+        if mission and it.paused > self.settings.resume_limit:
+            # a long outage is an event for the operator, not a glitch: hold
+            # where the vehicle is, as PX4 and ArduSub leave a vehicle in its
+            # failsafe mode until the operator re-engages the mission
+            self.enter_mode(Mode.HOLD, reason=f"{out} out of the loop")
+            self.status(mavlink.MAV_SEVERITY_WARNING, f"mission paused {out}: holding")
+            return
+        self.controller = self.build_controller()
+        if mission and self.config.controller != "mpc":
+            t_ref = self.sim_time - self.t_ref0
+            peak = predicted_peak(self.build_controller(), self.model, self.ekf.p, self.ekf.v, self.trajectory,
+                                  t_ref, self.config.dt)
+            if not peak <= PREDICTED_PEAK_LIMIT:
+                # resuming from this state would take the thrusters to their
+                # limit: stop and face the path first, the reference paused
+                psi_d = float(self.trajectory.sample(t_ref).p[3])
+                x, y, z = rest_point(self.ekf.p, self.ekf.v, self.config.sliding_mode.lam)
+                self.realignment = Realignment((x, y, z, psi_d), self.sim_time)
+                self.status(mavlink.MAV_SEVERITY_NOTICE, f"control back after {out}: realigning")
+                return
+        # a glitch the mission rides out: carry on from where the reference stopped
+        what = "mission" if mission else self.mode.label
+        self.status(mavlink.MAV_SEVERITY_NOTICE, f"control back after {out}: {what} resumed")
+
+    def realign_demand(self, p: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+        """The demand while a mission realigns (None: realigned, or given up
+        for a hold -- the caller goes on with the mode's own reference)."""
+        r = self.realignment
+        if realigned(v, float(p[3]), r.hold[3]):
+            self.realignment = None
+            self.controller = self.build_controller()  # from rest, on heading: a mission start
+            self.status(mavlink.MAV_SEVERITY_NOTICE,
+                        f"realigned in {self.sim_time - r.since_sim:.1f} s: mission resumed")
+            return None
+        if self.sim_time - r.since_sim > REALIGN_TIMEOUT:
+            self.realignment = None
+            self.enter_mode(Mode.HOLD, reason="realignment timed out")
+            self.status(mavlink.MAV_SEVERITY_WARNING, "mission paused: not realigned, holding")
+            return None
+        start = time.perf_counter()
+        out = self.controller.update(self.sim_time - r.since_sim, p, v, HoldPose(r.hold))
+        self.controller_us = (time.perf_counter() - start) * 1e6
+        self.v_c = out.v_c
+        self.p_ref = out.reference.p
+        self.v_ref_world = out.reference.p_dot
+        return np.where(np.isfinite(out.T_bar), out.T_bar, 0.0)
+
     def compute_demand(self) -> np.ndarray:
         self.controller_us = float("nan")
         if not self.armed or self.sensors_lost:
             self.p_ref = None
+            return np.zeros(5)
+        if self.engagement.interrupted:
+            # zero thrust, no controller step (its integrators would wind up
+            # against a vehicle it does not drive); show the paused reference
+            self.p_ref = self.paused_reference()
             return np.zeros(5)
         p, v = self.ekf.p, self.ekf.v
         if self.mode is Mode.MANUAL:
@@ -292,6 +412,10 @@ class Autopilot:
             self.start_mission_clock()
         if self.controller is None or self.trajectory is None:
             self.enter_mode(Mode.HOLD, reason="no reference")
+        if self.realignment is not None:
+            demand = self.realign_demand(p, v)
+            if demand is not None:
+                return demand
         t_ref = self.sim_time - self.t_ref0
         start = time.perf_counter()
         out = self.controller.update(t_ref, p, v, self.trajectory)
@@ -302,6 +426,11 @@ class Autopilot:
         if self.mode is Mode.MISSION:
             self.mission_progress(t_ref)
         return np.where(np.isfinite(out.T_bar), out.T_bar, 0.0)
+
+    def paused_reference(self):
+        if self.trajectory is None or self.mode is Mode.MANUAL or (self.mode is Mode.MISSION and self.mission.t0 is None):
+            return None
+        return self.trajectory.sample(self.sim_time - self.t_ref0).p
 
     def manual_demand(self) -> np.ndarray:
         wall = self.clock()
@@ -316,6 +445,7 @@ class Autopilot:
     def enter_mode(self, mode: Mode, reason: str = "", capture: bool = True) -> None:
         previous = self.mode
         self.mode = mode
+        self.realignment = None  # a new reference: nothing left to resume
         p = self.ekf.p
         if mode is Mode.HOLD:
             hold = tuple(float(x) for x in (self.p_ref if (not capture and self.p_ref is not None) else p))
@@ -499,6 +629,8 @@ class Autopilot:
             return "no sensor data"
         if not self.ekf.converged:
             return "estimator not converged"
+        if self.engagement.interrupted:
+            return "simulator not in lockstep with us"
         if self.mode is Mode.MISSION and self.mission.trajectory is None:
             return "mission mode without a mission"
         return ""
@@ -630,6 +762,7 @@ class Autopilot:
             self.T_applied = np.zeros(5)
             self.T_demand = np.zeros(5)
             self.status(mavlink.MAV_SEVERITY_CRITICAL, "sensor stream lost: thrust zero")
+            self.interrupt("sensor stream lost")
             self.send_gcs(telemetry.heartbeat(self.snapshot()))
             self.send_gcs(telemetry.sys_status(self.snapshot()))
             self.send_gcs(telemetry.servo_output_raw(self.snapshot()))
@@ -647,7 +780,7 @@ class Autopilot:
 
     # ------------------------------------------------------------ telemetry
     def system_status(self) -> int:
-        if self.sensors_lost:
+        if self.sensors_lost or (self.armed and self.engagement.interrupted):
             return mavlink.MAV_STATE_CRITICAL
         if self.last_tick_wall is None:
             return mavlink.MAV_STATE_BOOT

@@ -33,6 +33,7 @@ class RuntimeSettings:
     sensor_timeout: float
     gcs_timeout: float
     gcs_action: str
+    resume_limit: float
     default_speed: float
     default_vertical_speed: float
     max_mission_items: int
@@ -51,6 +52,7 @@ class RuntimeSettings:
             sensor_timeout=fs.number("sensor_timeout", gt=0.0),
             gcs_timeout=fs.number("gcs_timeout", gt=0.0),
             gcs_action=fs.string("gcs_action", choices=GCS_ACTIONS),
+            resume_limit=fs.number("resume_limit", ge=0.0),
             default_speed=mission.number("default_speed", gt=0.0),
             default_vertical_speed=mission.number("default_vertical_speed", gt=0.0),
             max_mission_items=mission.integer("max_items", ge=2),

@@ -515,6 +515,8 @@ _CONFIG_SPECS = (
           "Ground-station failsafe: no GCS HEARTBEAT for longer than this triggers FS_GCS_ACT"),
     _Spec("FS_GCS_ACT", "failsafe.gcs_action", 0, 2, "",
           "Action on ground-station loss: 0 continue the mission, 1 hold position, 2 surface", INT32, GCS_ACTIONS),
+    _Spec("FS_RESUME_T", "failsafe.resume_limit", 0.0, 600.0, "s",
+          "Out of the loop (simulator freewheel, sensor loss) at most this long: the mission resumes; longer: hold"),
     _Spec("MIS_SPEED", "mission.default_speed", 0.01, 3.0, "m/s",
           "Default horizontal (ground) speed of a mission without MAV_CMD_DO_CHANGE_SPEED"),
     _Spec("MIS_VSPEED", "mission.default_vertical_speed", 0.01, 1.0, "m/s",

@@ -10,7 +10,10 @@ when the HIL_SENSOR closes it.  Each ``time_usec`` is processed once: a
 repeated HIL_SENSOR (the simulator resends after losing our reply) is flagged
 ``duplicate`` so the caller resends its last actuator message instead of
 running the step again; time going backwards by more than a second means the
-simulator restarted.
+simulator restarted.  A HIL_SENSOR with ``HIL_SENSOR_UPDATED_RESET`` (bit 31)
+in ``fields_updated`` is a freewheel step (docs/hil_protocol.md): the
+simulator reached it at zero thrust without waiting for us, so the tick says
+so (``freewheel``) and the program keeps the controller out of the loop.
 """
 from __future__ import annotations
 
@@ -27,6 +30,8 @@ from uuv_core.underwater import mag_to_heading, pressure_hpa_to_depth
 GYRO_Z = 1 << 5
 MAG_XY = (1 << 6) | (1 << 7)
 ABS_PRESSURE = 1 << 9
+#: HIL_SENSOR_UPDATED_RESET: set by uuv-sim on a freewheel step
+FREEWHEEL = mavlink.HIL_SENSOR_UPDATED_RESET
 #: a jump back in sensor time larger than this is a restarted simulator
 RESTART_JUMP_US = 1_000_000
 
@@ -46,6 +51,8 @@ class SensorTick:
     measurements: list[Measurement] = field(default_factory=list)
     duplicate: bool = False
     restarted: bool = False
+    #: the simulator reached this step at zero thrust without us (FREEWHEEL bit)
+    freewheel: bool = False
 
 
 @dataclass
@@ -69,6 +76,7 @@ class SimLink:
         self.ticks = 0
         self.duplicates = 0
         self.restarts = 0
+        self.freewheel_ticks = 0
         self.rejected = 0
         self.last_actuator = None
 
@@ -125,9 +133,11 @@ class SimLink:
             measurements.append(Measurement("heading", t, np.array([mag_to_heading(msg.xmag, msg.ymag)])))
         if updated & GYRO_Z and _finite(msg.zgyro):
             measurements.append(Measurement("yaw_rate", t, np.array([msg.zgyro])))
+        freewheel = bool(updated & FREEWHEEL)
+        self.freewheel_ticks += freewheel
         self.last_time_usec = time_usec
         self.ticks += 1
-        return SensorTick(time_usec, measurements, restarted=restarted)
+        return SensorTick(time_usec, measurements, restarted=restarted, freewheel=freewheel)
 
     # -- autopilot -> simulator ------------------------------------------
     def actuator_message(self, time_usec: int, T_bar_applied: np.ndarray, armed: bool, lockstep: bool):

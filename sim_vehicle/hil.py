@@ -52,6 +52,16 @@ Choices the contract leaves open, made here:
   no ``fields_updated`` bit; the gyro's x and y (exactly zero: roll and pitch
   are fixed) are flagged with z.  ``pressure_alt`` = origin altitude - measured
   depth, ``diff_pressure`` = ``temperature`` = 0, none of them flagged.
+- Freewheel steps are marked on the wire: the HIL_SENSOR of a step the
+  simulator produced without the autopilot -- integrated at zero thrust
+  because no reply came (FREEWHEEL), or in real time because the latest
+  command was older than ``autopilot_timeout`` -- carries
+  ``HIL_SENSOR_UPDATED_RESET`` (bit 31) in ``fields_updated``
+  (:data:`FREEWHEEL_BIT`; docs/hil_protocol.md says why that bit).  The
+  autopilot cannot tell such steps from lockstep ones otherwise: a stalled
+  autopilot reads the queued freewheel batches from its socket one ``dt``
+  apart, exactly like lockstep steps.  A resent batch is the same bytes, flag
+  included.
 - HIL_STATE_QUATERNION ``xacc..zacc`` = true specific force (mG),
   ``ind_airspeed`` = ``true_airspeed`` = speed through the water |[u, v, w]|
   (cm/s; there is no current).  Integer fields are clipped to their ranges.
@@ -81,6 +91,9 @@ ACCEL_BITS = 0b111
 GYRO_BITS = 0b111 << 3
 MAG_BITS = 0b111 << 6
 ABS_PRESSURE_BIT = 1 << 9
+#: HIL_SENSOR.fields_updated bit 31 (HIL_SENSOR_UPDATED_RESET) on a freewheel
+#: step: the state moved on without the autopilot in the loop (module docstring)
+FREEWHEEL_BIT = mavlink.HIL_SENSOR_UPDATED_RESET
 #: PWM mapping (ArduSub style): T_bar = (pwm - 1500) / 400, clipped
 PWM_NEUTRAL = 1500.0
 PWM_HALF_RANGE = 400.0
@@ -113,11 +126,13 @@ class Counters:
     errors: int = 0  #: messages whose handling raised (ignored)
     ignored: int = 0  #: valid messages of no concern to the simulator
     freewheels: int = 0  #: episodes of autopilot silence (zero thrust)
+    freewheel_steps: int = 0  #: steps integrated at zero thrust for that silence (marked on the wire)
 
     def line(self) -> str:
         return (f"steps {self.steps}, replies {self.replies}, resends {self.resends}, "
                 f"stale {self.stale}, bad {self.bad}, errors {self.errors}, "
-                f"ignored {self.ignored}, freewheels {self.freewheels}")
+                f"ignored {self.ignored}, freewheels {self.freewheels}, "
+                f"freewheel_steps {self.freewheel_steps}")
 
 
 class StepTiming:
@@ -556,13 +571,15 @@ class HilSimulator:
                 self._sent_last = now
                 return
         if self.mode is Mode.FREEWHEEL and now >= self._due:
-            self._advance(np.zeros(NUM_THRUSTERS))
+            self._advance(np.zeros(NUM_THRUSTERS), freewheel=True)
             self._schedule(now, self.dt)
             horizon = now - self.settings.autopilot_timeout
             while self._recent and self._recent[0][1] < horizon:
                 self._recent.popleft()
         elif self.mode is Mode.REALTIME and now >= self._due:
-            self._advance(self._realtime_command(now))
+            command = self._realtime_command(now)
+            # zero thrust for want of a fresh command is a freewheel step too
+            self._advance(command, freewheel=not self._fresh_command(now))
             self._schedule(now, self.dt / self.speed)
 
     def _schedule(self, now: float, period: float) -> None:
@@ -570,8 +587,11 @@ class HilSimulator:
         if now - self._due > MAX_LAG:
             self._due = now + period
 
+    def _fresh_command(self, now: float) -> bool:
+        return self._latest is not None and now - self._latest[1] <= self.settings.autopilot_timeout
+
     def _realtime_command(self, now: float) -> np.ndarray:
-        if self._latest is not None and now - self._latest[1] <= self.settings.autopilot_timeout:
+        if self._fresh_command(now):
             return self._latest[0]
         since = self._latest[1] if self._latest is not None else self._last_alive
         if not self._silent and now - since > self.settings.autopilot_timeout:
@@ -581,22 +601,26 @@ class HilSimulator:
                       f"(t = {self.t:.2f} s)")
         return np.zeros(NUM_THRUSTERS)
 
-    def _advance(self, T_bar: np.ndarray) -> None:
-        """Integrate one dt with T_bar held and send the next step's batch."""
+    def _advance(self, T_bar: np.ndarray, freewheel: bool = False) -> None:
+        """Integrate one dt with T_bar held and send the next step's batch;
+        ``freewheel``: T_bar is not the autopilot's (zero thrust for its
+        silence), which the batch says (FREEWHEEL_BIT)."""
         start = time.perf_counter()
         self.vehicle.step(saturate(T_bar), self.dt)
         self.k += 1
         self.counters.steps += 1
+        if freewheel:
+            self.counters.freewheel_steps += 1
         now = self.clock()
-        self._send_new_batch(now)
+        self._send_new_batch(now, freewheel)
         self.timing.step(start, time.perf_counter())
         if self.mode is Mode.FREEWHEEL:
             self._recent.append((self.time_usec, now))
         if self.duration is not None and self.t >= self.duration - 1e-9:
             self.finished = True
 
-    def _send_new_batch(self, now: float) -> None:
-        self._batch = self.encode_step()
+    def _send_new_batch(self, now: float, freewheel: bool = False) -> None:
+        self._batch = self.encode_step(freewheel)
         self._send_batch()
         self._sent_first = self._sent_last = now
 
@@ -604,8 +628,9 @@ class HilSimulator:
         self.link.send_many(self._batch)
 
     # -- encoding ------------------------------------------------------------
-    def encode_step(self) -> list:
-        """Sample the sensors at t_k and return the step's messages, in order."""
+    def encode_step(self, freewheel: bool = False) -> list:
+        """Sample the sensors at t_k and return the step's messages, in order;
+        ``freewheel``: the step was reached without the autopilot (FREEWHEEL_BIT)."""
         usec = self.time_usec
         p, v, v_dot = self.vehicle.p, self.vehicle.v, self.vehicle.v_dot
         fresh = {m.kind: m for m in self.sensors.sample(self.t, p, v, v_dot)}
@@ -626,7 +651,7 @@ class HilSimulator:
                 float(m.value[0]), float(m.value[1]), float(m.value[2]),
                 NAN, NAN, NAN, [NAN] * 21, cov, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 0))
         out.append(self._truth_message(usec, p, v, v_dot))
-        out.append(self._sensor_message(usec, fresh))
+        out.append(self._sensor_message(usec, fresh, freewheel))
         return out
 
     def _truth_message(self, usec: int, p: np.ndarray, v: np.ndarray, v_dot: np.ndarray):
@@ -646,8 +671,8 @@ class HilSimulator:
             _clip_int(speed, 0, 65535), _clip_int(speed, 0, 65535),
             *(_clip_int(a / _STANDARD_G * 1000.0, *i16) for a in f))
 
-    def _sensor_message(self, usec: int, fresh: dict):
-        bits = 0
+    def _sensor_message(self, usec: int, fresh: dict, freewheel: bool = False):
+        bits = FREEWHEEL_BIT if freewheel else 0
         if "accel" in fresh:
             self._held["accel"] = np.array(fresh["accel"].value, dtype=float)
             bits |= ACCEL_BITS

@@ -34,7 +34,9 @@ time: the relay stops by itself after ``lifetime`` seconds, and :meth:`close`
 (or leaving the ``with`` block) stops it, dropping whatever is still held.
 :attr:`stats` counts per direction what was received, dropped, duplicated,
 delayed, reordered and sent; :meth:`pause` stalls the link (everything held,
-then released in order).
+then released in order); :meth:`blackout` cuts it (everything that arrives
+in the window is dropped, both ways, counted in ``dropped`` and
+``blacked_out``).
 
 ``isolated=True`` runs the same loop in a child process instead of a thread
 (this file run as a script, commands and counters as JSON lines on its
@@ -81,6 +83,7 @@ class DirectionStats:
     reordered: int = 0  #: held back and overtaken by the next datagram
     sent: int = 0  #: copies that left the relay
     foreign: int = 0  #: datagrams from an unexpected address (not forwarded)
+    blacked_out: int = 0  #: dropped because they arrived during a blackout (also in ``dropped``)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -149,6 +152,8 @@ class _Core:
         self.send_errors = 0
         self.longest_gap = 0.0  # the longest time (s) between two turns of the loop
         self.paused_until = 0.0
+        self.blackout_until = 0.0
+        self.blackouts: list[tuple[float, float]] = []  # (start, end) monotonic, as ordered
         self.end = time.monotonic() + lifetime
         self._queue: list = []  # heap of (due, order, direction, datagram)
         self._order = 0
@@ -159,7 +164,12 @@ class _Core:
 
     def report(self) -> dict:
         return {"stats": {name: d.stats.as_dict() for name, d in self.dirs.items()}, "client": self.client,
-                "send_errors": self.send_errors, "longest_gap": self.longest_gap}
+                "send_errors": self.send_errors, "longest_gap": self.longest_gap, "blackouts": self.blackouts}
+
+    def start_blackout(self, seconds: float) -> None:
+        now = time.monotonic()
+        self.blackout_until = now + float(seconds)
+        self.blackouts.append((now, self.blackout_until))
 
     def run(self, stopped, control=None, on_control=None) -> None:
         """Loop until ``stopped()`` or the lifetime; ``control``: one more readable
@@ -213,7 +223,11 @@ class _Core:
     def _arrive(self, d: _Direction, data: bytes) -> None:
         now = time.monotonic()
         d.stats.received += 1
-        dropped, duplicated, reordered, delay1, delay2 = d.fates()
+        dropped, duplicated, reordered, delay1, delay2 = d.fates()  # drawn anyway: fates stay per-n
+        if now < self.blackout_until:
+            d.stats.dropped += 1
+            d.stats.blacked_out += 1
+            return
         if dropped:
             d.stats.dropped += 1
             return
@@ -283,6 +297,8 @@ def _serve(config: dict) -> None:
             command = json.loads(line)
             if command["cmd"] == "pause":
                 core.paused_until = time.monotonic() + float(command["seconds"])
+            elif command["cmd"] == "blackout":
+                core.start_blackout(command["seconds"])
             elif command["cmd"] == "report":
                 say(core.report())
             elif command["cmd"] == "stop":
@@ -400,6 +416,15 @@ class LossyRelay:
             self._command({"cmd": "pause", "seconds": float(seconds)}, answer=False)
         else:
             self._core.paused_until = time.monotonic() + float(seconds)
+
+    def blackout(self, seconds: float) -> None:
+        """Cut the link (both ways) for the next ``seconds``: every datagram
+        that arrives meanwhile is dropped; what is already in flight (held
+        for its delay) still goes out.  A dead link, not a stalled one."""
+        if self.isolated:
+            self._command({"cmd": "blackout", "seconds": float(seconds)}, answer=False)
+        else:
+            self._core.start_blackout(seconds)
 
     def close(self) -> None:
         """Stop the relay (what it still holds is dropped); the counters stay readable."""

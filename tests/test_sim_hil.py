@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from sim_vehicle.configuration import HilSettings, SimConfig
-from sim_vehicle.hil import HilSimulator, Mode, pwm_to_thrust
+from sim_vehicle.hil import FREEWHEEL_BIT, HilSimulator, Mode, pwm_to_thrust
 from uuv_core.config import ConfigError, Section
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink_link import mavlink
@@ -358,9 +358,15 @@ def test_dead_autopilot_freewheels_then_lockstep_resumes(start_sim):
     assert wall - silent_since < 1.5
     assert "holding zero thrust, freewheeling in real time" in line
 
-    stream = [m for m in client.drain(1.0) if m.get_type() == "HIL_STATE_QUATERNION"]
+    assert not sensor_of(batch).fields_updated & FREEWHEEL_BIT  # a lockstep step
+    drained = client.drain(1.0)
+    stream = [m for m in drained if m.get_type() == "HIL_STATE_QUATERNION"]
     stream = [m for m in stream if m.wall > wall + 0.05]
     assert len(stream) > 10
+    # every step reached without us says so on the wire (HIL_SENSOR_UPDATED_RESET)
+    freewheeled = [m for m in drained if m.get_type() == "HIL_SENSOR" and m.time_usec > sensor_of(batch).time_usec]
+    assert len(freewheeled) > 10 and all(m.fields_updated & FREEWHEEL_BIT for m in freewheeled)
+    assert all(m.fields_updated & 0x3FF == 0x3FF for m in freewheeled)  # the sensors' own bits as ever
     rate = (stream[-1].time_usec - stream[0].time_usec) * 1e-6 / (stream[-1].wall - stream[0].wall)
     assert 0.5 < rate < 1.6, rate  # about real time
     assert stream[-1].vx < stream[0].vx < vx_start  # zero thrust: surge decays
@@ -374,9 +380,15 @@ def test_dead_autopilot_freewheels_then_lockstep_resumes(start_sim):
     assert sim.find("lockstep resumed"), sim.output()
     # lockstep again: without replies the time stands still (resends only)
     client.drain(0.1)
-    held = [m.time_usec for m in client.drain(0.3) if m.get_type() == "HIL_SENSOR"]
-    assert held and len(set(held)) == 1, held
+    held = [m for m in client.drain(0.3) if m.get_type() == "HIL_SENSOR"]
+    assert held and len({m.time_usec for m in held}) == 1, [m.time_usec for m in held]
+    # (the step waited on may be the last freewheel step or the one our reply
+    # for it drove, as the replies raced it); the steps our replies drive are
+    # not marked
     batch = fly(client, client.batch(), 10)
+    assert not sensor_of(batch).fields_updated & FREEWHEEL_BIT
+    assert sim.stop() == 0
+    assert summary_counter(sim, "freewheel_steps") >= len(freewheeled)
 
 
 # -- real time ------------------------------------------------------------------
@@ -390,6 +402,14 @@ def test_realtime_speed_factor(start_sim):
     assert 1.4 < rate < 2.6, rate
     times = [m.time_usec for m in sensors]
     assert all(b - a == DT_US for a, b in zip(times, times[1:]))
+    # no command yet: every step is at zero thrust without an autopilot, marked so
+    assert all(m.fields_updated & FREEWHEEL_BIT for m in sensors)
+    # commands flowing: the steps they drive are not marked
+    for _ in range(30):
+        client.reply(sensors[-1].time_usec, (0.0,) * 5)
+        steps = [m for m in client.drain(0.05) if m.get_type() == "HIL_SENSOR"]
+        sensors = steps or sensors
+    assert not sensors[-1].fields_updated & FREEWHEEL_BIT
 
 
 def test_rc_override_pwm_drives_the_vehicle_in_realtime(start_sim):
