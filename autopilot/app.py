@@ -313,8 +313,10 @@ class Autopilot:
         where it stopped: the mission resumes where it was interrupted rather
         than where the reference would have run off to meanwhile -- which the
         vehicle, slowed by the zero-thrust freewheel, could only chase at
-        full thrust.  PX4 and ArduPilot likewise resume an interrupted
-        mission at the interrupted item, never skipping ahead."""
+        full thrust.  It is what a PX4 or ArduSub user knows of a paused
+        mission: PX4 pauses a mission by switching to Hold and resumes it at
+        the current item when switched back; ArduPilot's missions resume
+        (MIS_RESTART = 0, the default) rather than restart or skip ahead."""
         self.t_ref0 += seconds
         if self.mission.t0 is not None:
             self.mission.t0 += seconds

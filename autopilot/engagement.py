@@ -49,10 +49,12 @@ controller holds the vehicle where it comes to rest, turned to the paused
 reference's heading, until it has stopped and faces the path
 (:func:`realigned`); the mission then resumes from rest and on heading --
 the situation of a mission start, for which the controller is designed (the
-paper's start: at rest, on heading, 10 m off).  In-process, the paper's
-noise, freewheels of 0.1-4 s at 10-90 s into the helix (24 cases): peak
-demand <= 0.88 and RMS over the last 50 s <= 0.16 m in all, against up to
-~1.7 and ~5.5 m when the mission is simply resumed.  The MPC is not flown ahead
+paper's start: at rest, on heading, 10 m off).  Measured in process
+(bench/bench_recovery.py: the program's step, the paper's noise, freewheels
+of 0.1-4 s at 10-90 s into the helix, 24 cases): peak demand <= 0.84 and
+RMS over the last 50 s <= 0.15 m in all; the mission simply resumed
+instead (paused reference, fresh controller) gave ~1.7 and ~5.5 m from a
+0.4 s freewheel 20 s in.  The MPC is not flown ahead
 (its QP per step makes that cost seconds, and it keeps |T_bar| <= 1 by
 construction): it resumes at once.
 
@@ -75,8 +77,12 @@ from uuv_core.thrusters import saturate
 PREDICTION_HORIZON = 8.0
 #: largest predicted demanded |T_bar| for resuming at once.  The prediction
 #: has no noise and starts from the estimate: flown with the paper's noise,
-#: the peak came out up to 0.07 above the predicted one (in-process sweep
-#: above), so 0.85 keeps the flown one below ~0.92 < 1
+#: the peak came out up to 0.07 above the predicted one, and near the edge
+#: the two part ways (a resumption predicted at 0.93 ended saturated at 1.7
+#: 10 s into the helix), so a margin, not the limit: 0.85 keeps the flown
+#: peak below ~0.92.  The steady helix needs ~0.75, so on the path every
+#: resumption seen passes; a start from rest 10 m off needs 0.86 -- a
+#: realigned resumption is not asked to pass (it is the designed-for start)
 PREDICTED_PEAK_LIMIT = 0.85
 #: realigned: speed |[u, v, w]| (m/s), |r| (rad/s) and heading error (rad)
 #: below these.  Stopped within the DVL's resolution of a hover (its noise is

@@ -9,9 +9,15 @@ period it does what the HIL programs do over MAVLink, in the same order:
 4. the autopilot's actuator stage saturates it, the simulator applies it
    (and saturates again) and integrates the physics over the period;
 5. the EKF predicts over the period with the applied generalised force.
+
+:class:`AutopilotLoop` does the same one level up, with the autopilot
+*program*'s step (mission, modes, failsafes, re-engagement after a
+freewheel) in place of the bare estimator and controller.
 """
 from __future__ import annotations
 
+import io
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -20,14 +26,20 @@ import numpy as np
 
 from autopilot.configuration import AutopilotConfig
 from autopilot.guidance import WaypointTrajectory, helix_waypoints
+from autopilot.mission_protocol import MissionItem
+from autopilot.modes import Mode
 from autopilot.reference import Helix, Trajectory
 from sim_vehicle.configuration import SimConfig
 from uuv_core.config import Section
+from uuv_core.geodesy import Origin
+from uuv_core.mavlink_link import mavlink
 from uuv_core.thrusters import saturate
 
 from .run_record import RunRecord
 
 SCENARIOS = ("constrained", "noise")
+#: AutopilotLoop's step (s, us): the simulator's and the autopilot's default dt
+DT, DT_US = 0.02, 20_000
 #: where the raw pose measurements go in RunRecord.p_measured
 _POSE_COLUMNS = {"position": slice(0, 2), "depth": slice(2, 3), "heading": slice(3, 4)}
 
@@ -113,3 +125,109 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     return RunRecord(controller_name, scenario, t_log, p_true, p_desired, p_est, p_meas, v_c, v_true,
                      T_dem, T_app, step_time, extra)
 
+
+class AutopilotLoop:
+    """The autopilot *program*'s control step (autopilot.app.Autopilot, with
+    its mission, modes, failsafes and re-engagement) driven by the simulator
+    library, as the lockstep link would: one sensor batch per step, the
+    reply applied over the next dt -- or, on a freewheel step, zero thrust
+    and the step marked, as uuv-sim does (docs/hil_protocol.md).  Nothing is
+    sent: the reply is read back from the autopilot, its STATUSTEXTs are
+    collected in ``texts``.  (Its sockets are opened, unused, towards the
+    discard port.)  ``log``: per step (mission time, true pose, demanded
+    thrust, out of the loop or realigning)."""
+
+    def __init__(self, noise: bool = False, seed: int = 7):
+        from autopilot.app import Autopilot  # the program, not the library: only this harness needs it
+
+        self.ap = Autopilot(AutopilotConfig.load(), Origin.load(), ("127.0.0.1", 9), [("127.0.0.1", 9)],
+                            out=io.StringIO())
+        self.texts: list[str] = []
+        self.ap.send_sim = lambda msg: None
+        self.ap.send_gcs = self._gcs
+        sim = SimConfig.load("sim.toml")
+        self.vehicle = sim.build_vehicle()
+        self.sensors = sim.build_sensors(noise=noise, seed=seed)
+        self.k = 0
+        self.log: list[tuple] = []  # (mission time, true pose, demanded thrust, out of the loop)
+        self.step()  # step 0: the simulator's first batch
+
+    def _gcs(self, msg) -> None:
+        if msg.get_type() == "STATUSTEXT":
+            self.texts.append(msg.text if isinstance(msg.text, str) else msg.text.decode())
+
+    def close(self) -> None:
+        for link in [self.ap.sim_link, *self.ap.gcs_links]:
+            link.conn.close()
+
+    def step(self, freewheel: bool = False) -> None:
+        """Deliver step k (``freewheel``: reached at zero thrust without the
+        autopilot); the autopilot's reply is what the next step applies."""
+        ap, v = self.ap, self.vehicle
+        fresh = self.sensors.sample(self.k * DT, v.p, v.v, v.v_dot)
+        ap.last_tick_wall = ap.clock()
+        ap.control_step(self.k * DT_US, DT if self.k else 0.0, fresh, freewheel)
+        self.reply = ap.T_applied.copy()
+        self.log.append((ap.snapshot().mission_time, v.p.copy(), ap.T_demand.copy(),
+                         ap.engagement.interrupted or ap.realignment is not None))
+
+    def advance(self, T_bar) -> None:
+        self.vehicle.step(np.asarray(T_bar, dtype=float), DT)
+        self.k += 1
+
+    def run(self, steps: int) -> None:
+        """Lockstep: each step integrated with the reply to the one before."""
+        for _ in range(steps):
+            self.advance(self.reply)
+            self.step()
+
+    def freewheel(self, steps: int) -> None:
+        """The simulator went on without us for ``steps`` steps (our replies
+        lost or late): zero thrust, each step marked.  Our (zero) reply to the
+        last one is what the simulator resumes lockstep with."""
+        for _ in range(steps):
+            self.advance(np.zeros(5))
+            self.step(freewheel=True)
+
+    def freewheel_during_helix(self, at: float, steps: int) -> tuple[float, int]:
+        """Fly the helix to mission time ``at``, then freewheel ``steps``
+        steps: (mission time when the freewheel began, its first log row)."""
+        self.start_helix()
+        self.run(int(at / DT))
+        paused_at, k0 = self.mission_time(), len(self.log)
+        self.freewheel(steps)
+        return paused_at, k0
+
+    def peak_demand(self, since: int = 0) -> float:
+        """The largest demanded |T_bar| in the log from row ``since`` on."""
+        return max(float(np.max(np.abs(T))) for _, _, T, _ in self.log[since:])
+
+    def start_helix(self) -> None:
+        ap = self.ap
+        from gcs_tools.vehicle_link import helix_mission_items  # what a ground station uploads
+
+        items = [MissionItem.from_message(m) for m in helix_mission_items(ap.origin)]
+        assert ap._mission_uploaded(items)[0] == mavlink.MAV_MISSION_ACCEPTED
+        self.run(25)
+        assert ap.arm(True)[0] == mavlink.MAV_RESULT_ACCEPTED
+        ap.enter_mode(Mode.MISSION)
+
+    def mission_time(self) -> float:
+        return self.ap.snapshot().mission_time
+
+    def until_mission_complete(self, limit_s: float = 200.0) -> None:
+        for _ in range(int(limit_s / DT)):
+            if self.ap.mission.complete:
+                return
+            self.run(1)
+        raise AssertionError(f"the mission did not complete; {self.texts[-8:]}")
+
+    def tracking(self) -> float:
+        """RMS 3-D error of the truth against the analytic helix over the
+        last 50 s of the mission (steps in the loop only)."""
+        helix = Helix()
+        rows = [(t, p, T) for t, p, T, out in self.log if math.isfinite(t) and not out]
+        t = np.array([r[0] for r in rows])
+        e = np.array([helix.sample(ti).p[:3] - r[1][:3] for ti, r in zip(t, rows)])
+        last = t >= t[-1] - 50.0
+        return float(np.sqrt(np.mean(np.sum(e[last] ** 2, axis=1))))

@@ -3,10 +3,12 @@
 ``HilSession`` launches ``uuv-sim`` and ``uuv-autopilot`` (the installed
 console scripts, or ``python -m`` when they are not on PATH) on free ports,
 opens a ground-station link (pymavlink, listening like QGroundControl) and
-records the telemetry the tests assert on.
+records the telemetry the tests assert on; ``RelayedSession`` puts
+tests/lossy_relay.py relays between the autopilot and its peers.
 """
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import threading
@@ -14,11 +16,18 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
+
 from autopilot.modes import Mode
+from autopilot.reference import Helix
+from autopilot.telemetry import CTRL_LAYOUT
+from gcs_tools.flight_record import record_from_messages
 from gcs_tools.processes import free_udp_port, program  # noqa: F401 -- re-exported for the tests
 from gcs_tools.vehicle_link import VehicleLink, helix_mission_items
 from uuv_core.geodesy import Origin
 from uuv_core.signing import Signing
+
+from lossy_relay import LossyRelay
 
 RECORDED = {"HIL_STATE_QUATERNION", "DEBUG_FLOAT_ARRAY", "STATUSTEXT", "HEARTBEAT", "SYS_STATUS",
             "SERVO_OUTPUT_RAW", "COMMAND_ACK", "MISSION_ITEM_REACHED", "MISSION_CURRENT"}
@@ -115,6 +124,27 @@ class HilSession:
             time.sleep(0.02)
         return None
 
+    def mission_time(self) -> float:
+        """The mission time of the latest CTRL array received (NaN before any)."""
+        with self._lock:
+            ctrl = self.messages["DEBUG_FLOAT_ARRAY"]
+            return float(ctrl[-1][1].data[CTRL_LAYOUT["mission_time"].start]) if ctrl else math.nan
+
+    def wait_mission_time(self, t: float, timeout: float) -> float:
+        """Wait until the mission has reached mission time ``t``; the mission time seen."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            now = self.mission_time()
+            if now >= t:
+                return now
+            time.sleep(0.002)
+        raise AssertionError(f"mission time {t} s not reached within {timeout} s (at {self.mission_time()})")
+
+    def flight_record(self, scenario: str = "hil"):
+        """The mission flown so far as a RunRecord (truth and CTRL joined)."""
+        return record_from_messages(self.recorded("HIL_STATE_QUATERNION") + self.recorded("DEBUG_FLOAT_ARRAY"),
+                                    self.origin, "fbstt", scenario)
+
     # -- a whole mission -----------------------------------------------------
     def arm_when_ready(self, timeout: float = 20.0) -> None:
         deadline = time.monotonic() + timeout
@@ -134,6 +164,54 @@ class HilSession:
         assert self.wait_statustext("mission complete", timeout, since=start) is not None, \
             f"mission did not complete; sim log:\n{self.sim_log()[-2000:]}"
         return time.monotonic() - start
+
+
+class RelayedSession(HilSession):
+    """A HilSession whose autopilot reaches the simulator and/or its ground
+    stations through relays (make them with :meth:`relay_sim` and
+    :meth:`relay_gcs` before :meth:`start`)."""
+
+    def __init__(self, workdir, **kwargs):
+        super().__init__(workdir, **kwargs)
+        self.sim_relay: LossyRelay | None = None
+        self.gcs_relays: list[LossyRelay] = []
+
+    def relay_sim(self, **impairments) -> LossyRelay:
+        """The autopilot -> relay -> simulator path."""
+        self.sim_relay = LossyRelay(0, ("127.0.0.1", self.sim_port), **impairments)
+        return self.sim_relay
+
+    def relay_gcs(self, port: int | None = None, **impairments) -> LossyRelay:
+        """The autopilot -> relay -> ground station (listening on ``port``,
+        default the session's own VehicleLink) path."""
+        relay = LossyRelay(0, ("127.0.0.1", port or self.gcs_port), **impairments)
+        self.gcs_relays.append(relay)
+        return relay
+
+    def start_autopilot(self) -> None:
+        sim = self.sim_relay.address if self.sim_relay else f"127.0.0.1:{self.sim_port}"
+        gcs = [r.address for r in self.gcs_relays] or [f"127.0.0.1:{self.gcs_port}"]
+        args = program("uuv-autopilot", "autopilot") + ["--sim", sim]
+        for address in gcs:
+            args += ["--gcs", address]
+        self.ap_out = open(self.workdir / f"autopilot-{time.monotonic_ns()}.log", "w")
+        self.autopilot = subprocess.Popen(args + self.autopilot_args, stdout=self.ap_out,
+                                          stderr=subprocess.STDOUT, env=_env())
+
+    def stop(self) -> None:
+        super().stop()
+        for relay in [self.sim_relay, *self.gcs_relays]:
+            if relay is not None:
+                relay.close()
+
+
+def helix_rms(record, last: float = 50.0) -> float:
+    """RMS 3-D error of the truth against the paper's analytic helix at the
+    mission time of each step, over the mission's last ``last`` seconds."""
+    helix = Helix()
+    e = np.array([helix.sample(t).p for t in record.t]) - record.p_true
+    tail = record.t >= record.t[-1] - last
+    return float(np.sqrt(np.mean(np.sum(e[tail, :3] ** 2, axis=1))))
 
 
 def _text(raw) -> str:

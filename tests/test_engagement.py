@@ -1,30 +1,24 @@
 """Out of the loop and back (autopilot/engagement.py and its use in
-autopilot/app.py), in one process and without sockets: the autopilot's
-``control_step`` fed by the simulator library's vehicle and sensors, with
-freewheel steps made here as uuv-sim makes them (zero thrust, marked).  The
-same behaviour over real UDP is in tests/test_recovery.py."""
+autopilot/app.py), in one process: the autopilot's ``control_step`` fed by
+the simulator library's vehicle and sensors (gcs_tools.closed_loop.
+AutopilotLoop), with freewheel steps made as uuv-sim makes them (zero
+thrust, marked).  The same over real UDP: tests/test_recovery.py."""
 from __future__ import annotations
 
-import io
 import math
 
 import numpy as np
 import pytest
 
 from autopilot import app as app_module
-from autopilot.app import Autopilot
 from autopilot.configuration import AutopilotConfig
-from autopilot.engagement import (PREDICTED_PEAK_LIMIT, Engagement, predicted_peak, realigned, rest_point)
-from autopilot.mission_protocol import MissionItem
+from autopilot.engagement import PREDICTED_PEAK_LIMIT, Engagement, predicted_peak, realigned, rest_point
 from autopilot.modes import Mode
 from autopilot.reference import Helix, HoldPose
-from gcs_tools.vehicle_link import helix_mission_items
-from sim_vehicle.configuration import SimConfig
-from uuv_core.geodesy import Origin
+from gcs_tools.closed_loop import AutopilotLoop
 from uuv_core.mavlink_link import mavlink
 
 DT = 0.02
-DT_US = 20_000
 
 
 # -- the bookkeeping -------------------------------------------------------------
@@ -97,96 +91,12 @@ def test_predicted_peak_tells_a_gentle_resumption_from_a_saturating_one():
 
 
 # -- the autopilot, in process ---------------------------------------------------
-class Loop:
-    """The autopilot's control_step driven by the simulator library, as the
-    lockstep link would: one sensor batch per step, the reply applied for the
-    next dt -- or, on a freewheel step, zero thrust and the step marked."""
-
-    def __init__(self, noise: bool = False):
-        self.ap = Autopilot(AutopilotConfig.load(), Origin.load(), ("127.0.0.1", 9), [("127.0.0.1", 9)],
-                            out=io.StringIO())
-        self.texts: list[str] = []
-        self.ap.send_sim = lambda msg: None
-        self.ap.send_gcs = self._gcs
-        sim = SimConfig.load("sim.toml")
-        self.vehicle = sim.build_vehicle()
-        self.sensors = sim.build_sensors(noise=noise, seed=7)
-        self.k = 0
-        self.log: list[tuple] = []  # (mission time, true pose, demanded thrust, out of the loop)
-        self.step()  # step 0: the simulator's first batch
-
-    def _gcs(self, msg) -> None:
-        if msg.get_type() == "STATUSTEXT":
-            self.texts.append(msg.text if isinstance(msg.text, str) else msg.text.decode())
-
-    def close(self) -> None:
-        for link in [self.ap.sim_link, *self.ap.gcs_links]:
-            link.conn.close()
-
-    def step(self, freewheel: bool = False) -> None:
-        """Deliver step k (``freewheel``: reached at zero thrust without the
-        autopilot); the autopilot's reply is what the next step applies."""
-        ap, v = self.ap, self.vehicle
-        fresh = self.sensors.sample(self.k * DT, v.p, v.v, v.v_dot)
-        ap.last_tick_wall = ap.clock()
-        ap.control_step(self.k * DT_US, DT if self.k else 0.0, fresh, freewheel)
-        self.reply = ap.T_applied.copy()
-        self.log.append((ap.snapshot().mission_time, v.p.copy(), ap.T_demand.copy(),
-                         ap.engagement.interrupted or ap.realignment is not None))
-
-    def advance(self, T_bar) -> None:
-        self.vehicle.step(np.asarray(T_bar, dtype=float), DT)
-        self.k += 1
-
-    def run(self, steps: int) -> None:
-        """Lockstep: each step integrated with the reply to the one before."""
-        for _ in range(steps):
-            self.advance(self.reply)
-            self.step()
-
-    def freewheel(self, steps: int) -> None:
-        """The simulator went on without us for ``steps`` steps (our replies
-        lost or late): zero thrust, each step marked.  Our (zero) reply to the
-        last one is what the simulator resumes lockstep with."""
-        for _ in range(steps):
-            self.advance(np.zeros(5))
-            self.step(freewheel=True)
-
-    def start_helix(self) -> None:
-        ap = self.ap
-        items = [MissionItem.from_message(m) for m in helix_mission_items(ap.origin)]
-        assert ap._mission_uploaded(items)[0] == mavlink.MAV_MISSION_ACCEPTED
-        self.run(25)
-        assert ap.arm(True)[0] == mavlink.MAV_RESULT_ACCEPTED
-        ap.enter_mode(Mode.MISSION)
-
-    def mission_time(self) -> float:
-        return self.ap.snapshot().mission_time
-
-    def until_mission_complete(self, limit_s: float = 200.0) -> None:
-        for _ in range(int(limit_s / DT)):
-            if self.ap.mission.complete:
-                return
-            self.run(1)
-        raise AssertionError(f"the mission did not complete; {self.texts[-8:]}")
-
-    def tracking(self) -> float:
-        """RMS 3-D error of the truth against the analytic helix over the
-        last 50 s of the mission (steps in the loop only)."""
-        helix = Helix()
-        rows = [(t, p, T) for t, p, T, out in self.log if math.isfinite(t) and not out]
-        t = np.array([r[0] for r in rows])
-        e = np.array([helix.sample(ti).p[:3] - r[1][:3] for ti, r in zip(t, rows)])
-        last = t >= t[-1] - 50.0
-        return float(np.sqrt(np.mean(np.sum(e[last] ** 2, axis=1))))
-
-
 @pytest.fixture
 def loop():
     made = []
 
-    def make(**kwargs) -> Loop:
-        made.append(Loop(**kwargs))
+    def make(**kwargs) -> AutopilotLoop:
+        made.append(AutopilotLoop(**kwargs))
         return made[-1]
 
     yield make
@@ -194,25 +104,11 @@ def loop():
         one.close()
 
 
-def _peak_after(loop: Loop, k0: int) -> float:
-    return max(float(np.max(np.abs(T))) for _, _, T, _ in loop.log[k0:])
-
-
-def _freewheel_during_helix(lp: Loop, at: float, steps: int) -> tuple[float, int]:
-    """Fly the helix to mission time ``at``, then freewheel ``steps`` steps:
-    (mission time when the freewheel began, index of its first log row)."""
-    lp.start_helix()
-    lp.run(int(at / DT))
-    paused_at, k0 = lp.mission_time(), len(lp.log)
-    lp.freewheel(steps)
-    return paused_at, k0
-
-
 def test_freewheel_in_the_approach_realigns_then_tracks(loop):
     """The defect of issue 5: ~0.7 s of freewheel 20 s into the helix (the
     vehicle still 5 m off the path, closing it at full correction speed)."""
     lp = loop()
-    paused_at, k0 = _freewheel_during_helix(lp, 20.0, 36)
+    paused_at, k0 = lp.freewheel_during_helix(20.0, 36)
     ap = lp.ap
     # out of the loop: zero thrust, no controller, the reference paused
     assert all(not np.any(T) for _, _, T, out in lp.log[k0:] if out)
@@ -227,14 +123,14 @@ def test_freewheel_in_the_approach_realigns_then_tracks(loop):
     lp.until_mission_complete()
     assert any("mission resumed" in t for t in lp.texts), lp.texts
     rms = lp.tracking()
-    peak = _peak_after(lp, k0)
+    peak = lp.peak_demand(k0)
     print(f"freewheel at t = {paused_at:.2f} s: peak |T_bar| afterwards {peak:.3f}, RMS(last 50 s) {rms:.4f} m")
     assert peak < 0.95 and rms < 0.1
 
 
 def test_freewheel_on_the_path_resumes_at_once(loop):
     lp = loop()
-    paused_at, k0 = _freewheel_during_helix(lp, 50.0, 36)
+    paused_at, k0 = lp.freewheel_during_helix(50.0, 36)
     lp.run(10)
     assert lp.ap.realignment is None and not lp.ap.engagement.interrupted
     assert any(t.endswith("mission resumed") and "control back after 0.7 s" in t for t in lp.texts), lp.texts
@@ -242,7 +138,7 @@ def test_freewheel_on_the_path_resumes_at_once(loop):
     assert lp.mission_time() == pytest.approx(paused_at + 10 * DT, abs=1e-6)
     lp.until_mission_complete()
     rms = lp.tracking()
-    assert _peak_after(lp, k0) < 0.85 and rms < 0.1
+    assert lp.peak_demand(k0) < 0.85 and rms < 0.1
 
 
 def test_queued_freewheel_steps_are_estimated_not_controlled(loop):
@@ -279,7 +175,7 @@ def test_a_long_outage_gives_the_mission_up_for_a_hold(loop):
 def test_a_realignment_that_does_not_settle_ends_in_a_hold(loop, monkeypatch):
     monkeypatch.setattr(app_module, "REALIGN_TIMEOUT", 0.5)
     lp = loop()
-    _freewheel_during_helix(lp, 20.0, 36)
+    lp.freewheel_during_helix(20.0, 36)
     lp.run(int(1.0 / DT))
     assert lp.ap.mode is Mode.HOLD and lp.ap.realignment is None
     assert "mission paused: not realigned, holding" in lp.texts

@@ -30,66 +30,25 @@ import time
 import tomllib
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from autopilot.configuration import AutopilotConfig
 from autopilot.mission_protocol import MissionItem
 from autopilot.modes import Mode
 from autopilot.parameters import autopilot_parameters
-from autopilot.reference import Helix
 from gcs_tools.flight_record import record_from_messages
 from gcs_tools.mission_files import read_mission_file
 from gcs_tools.vehicle_link import helix_mission_items
 from uuv_core.config import CONFIG_DIR
 from uuv_core.mavlink_link import mavlink
 
-from hil_harness import HilSession, _env, free_udp_port, program
+from hil_harness import RelayedSession, _env, free_udp_port, helix_rms, program
 from lossy_relay import LossyRelay
 
 pytestmark = pytest.mark.hil
 
 GCS_LOSS = dict(drop=0.3, duplicate=0.05, reorder=0.05)
 SIM_LOSS = dict(drop=0.1)
-
-
-class RelayedSession(HilSession):
-    """A HilSession whose autopilot reaches the simulator and/or its ground
-    stations through relays (make them with :meth:`relay_sim` and
-    :meth:`relay_gcs` before :meth:`start`)."""
-
-    def __init__(self, workdir, **kwargs):
-        super().__init__(workdir, **kwargs)
-        self.sim_relay: LossyRelay | None = None
-        self.gcs_relays: list[LossyRelay] = []
-
-    def relay_sim(self, **impairments) -> LossyRelay:
-        """The autopilot -> relay -> simulator path."""
-        self.sim_relay = LossyRelay(0, ("127.0.0.1", self.sim_port), **impairments)
-        return self.sim_relay
-
-    def relay_gcs(self, port: int | None = None, **impairments) -> LossyRelay:
-        """The autopilot -> relay -> ground station (listening on ``port``,
-        default the session's own VehicleLink) path."""
-        relay = LossyRelay(0, ("127.0.0.1", port or self.gcs_port), **impairments)
-        self.gcs_relays.append(relay)
-        return relay
-
-    def start_autopilot(self) -> None:
-        sim = self.sim_relay.address if self.sim_relay else f"127.0.0.1:{self.sim_port}"
-        gcs = [r.address for r in self.gcs_relays] or [f"127.0.0.1:{self.gcs_port}"]
-        args = program("uuv-autopilot", "autopilot") + ["--sim", sim]
-        for address in gcs:
-            args += ["--gcs", address]
-        self.ap_out = open(self.workdir / f"autopilot-{time.monotonic_ns()}.log", "w")
-        self.autopilot = subprocess.Popen(args + self.autopilot_args, stdout=self.ap_out,
-                                          stderr=subprocess.STDOUT, env=_env())
-
-    def stop(self) -> None:
-        super().stop()
-        for relay in [self.sim_relay, *self.gcs_relays]:
-            if relay is not None:
-                relay.close()
 
 
 def same_items(a, b) -> bool:
@@ -328,10 +287,7 @@ def test_lockstep_survives_lost_datagrams_and_fbstt_tracks(lossy_sim_flight):
     stats = report["stats"]
     counters = sim_counters(log)
     lost_sensors, lost_actuators = stats["to_client"]["dropped"], stats["to_server"]["dropped"]
-    helix = Helix()
-    e = np.array([helix.sample(t).p for t in record.t]) - record.p_true
-    last = record.t >= record.t[-1] - 50.0
-    rms = float(np.sqrt(np.mean(np.sum(e[last, :3] ** 2, axis=1))))
+    rms = helix_rms(record)
     print(f"helix over 10 % loss each way: {wall:.1f} s wall; lost {lost_sensors} sensor and {lost_actuators} "
           f"actuator/heartbeat datagrams; simulator: {counters}; relay's longest stall "
           f"{report['longest_gap']:.3f} s; RMS(last 50 s) {rms:.4f} m")
