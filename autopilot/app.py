@@ -632,7 +632,7 @@ class Autopilot:
         if not self.ekf.converged:
             return "estimator not converged"
         if self.engagement.interrupted:
-            return "simulator not in lockstep with us"
+            return "simulator freewheeling without us"
         if self.mode is Mode.MISSION and self.mission.trajectory is None:
             return "mission mode without a mission"
         return ""

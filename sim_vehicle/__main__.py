@@ -31,8 +31,9 @@ Lockstep (default): the simulator steps only when the reply for the current
 step arrives, so it runs as fast as the autopilot and deterministically; it
 resends a step after resend_timeout and, after autopilot_timeout without a
 reply, says so, holds zero thrust and freewheels in real time until the
-autopilot answers again.  --realtime steps on the wall clock instead
-(--speed X times real time) with the latest command.
+autopilot answers again, marking each step so reached (HIL_SENSOR
+fields_updated bit 31, HIL_SENSOR_UPDATED_RESET).  --realtime steps on the
+wall clock instead (--speed X times real time) with the latest command.
 """
 
 EPILOG = """\

@@ -186,6 +186,6 @@ def test_arming_is_refused_while_out_of_the_loop(loop):
     lp.run(25)
     lp.freewheel(3)
     result, text = lp.ap.arm(True)
-    assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and "lockstep" in text
+    assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and "freewheeling" in text
     lp.run(10)  # back in lockstep with a fresh estimate
     assert lp.ap.arm(True)[0] == mavlink.MAV_RESULT_ACCEPTED

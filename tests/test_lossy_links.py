@@ -217,9 +217,10 @@ class BackgroundFlight:
     #: and the autopilot (FS_SENS_TOUT) give up on each other: 0.5 s by
     #: default, raised here because on a loaded two-core machine a process
     #: can miss its turn for that long (0.3-0.5 s measured), which is not a
-    #: lost datagram but looks like a dead autopilot -- and a zero-thrust
-    #: freewheel in the approach to the helix knocks FBSTT into saturation
-    #: for the rest of the mission.  The resend timeout stays the default.
+    #: lost datagram but looks like a dead autopilot.  The autopilot recovers
+    #: from such a freewheel (tests/test_recovery.py), but this test is about
+    #: lost datagrams, which must never cost one (the assertion on
+    #: ``freewheels`` below).  The resend timeout stays the default.
     SILENCE = 2.0
 
     def __init__(self, workdir):
