@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import socket
+import struct
 import threading
 import time
 from collections import deque
@@ -261,16 +262,32 @@ class VehicleLink:
 
     def param_set(self, name: str, value: float, param_type: int | None = None, timeout: float = 1.0,
                   retries: int = 10) -> ParamValue:
-        """PARAM_SET; the vehicle's PARAM_VALUE answer (the old value if it refused)."""
+        """PARAM_SET; the vehicle's PARAM_VALUE answer (the old value if it refused).
+
+        A PARAM_VALUE is the same message whether it answers this write or an
+        earlier read, and a late or duplicated answer to a read can arrive
+        after the write is sent.  So an answer with another value than the
+        one written is only taken for a refusal when the write, sent again,
+        is answered with another value once more."""
         if param_type is None:
             param_type = self.param_get(name).type
         self._drain_param(name)
+        wanted = struct.unpack("<f", struct.pack("<f", float(value)))[0]  # as PARAM_VALUE carries it
+        refused = None
         for _ in range(retries + 1):
             self.send(mavlink.MAVLink_param_set_message(self.target_system, self.target_component, name.encode(),
                                                         float(value), param_type))
             msg = self.wait_type("PARAM_VALUE", timeout, where=lambda m: self._param(m).name == name)
-            if msg is not None:
-                return self._param(msg)
+            if msg is None:
+                continue
+            answer = self._param(msg)
+            if answer.value == wanted or (math.isnan(wanted) and math.isnan(answer.value)):
+                return answer
+            if refused is not None:
+                return answer  # refused twice: the vehicle kept its value
+            refused = answer
+        if refused is not None:
+            return refused
         raise LinkError(f"no PARAM_VALUE answering PARAM_SET {name}")
 
     # -- missions ----------------------------------------------------------

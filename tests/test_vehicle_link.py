@@ -1,0 +1,66 @@
+"""The ground-station client's parameter write against a scripted vehicle on
+loopback: a stale PARAM_VALUE (a late answer to an earlier read) must not be
+taken for the write's answer, and a refusal is still reported as one."""
+import socket
+import threading
+
+import pytest
+
+from gcs_tools.vehicle_link import VehicleLink
+from uuv_core.mavlink_link import mavlink
+
+
+class ScriptedVehicle:
+    """Answers each PARAM_SET with the next value of ``answers`` (then the last)."""
+
+    def __init__(self, answers):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.mav = mavlink.MAVLink(None, 1, 1)
+        self.parser = mavlink.MAVLink(None)
+        self.answers = list(answers)
+        self.sets = 0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    @property
+    def url(self):
+        return f"udpout:127.0.0.1:{self.sock.getsockname()[1]}"
+
+    def run(self):
+        while not self.stop.is_set():
+            try:
+                data, peer = self.sock.recvfrom(4096)
+            except socket.timeout:
+                continue
+            for msg in self.parser.parse_buffer(bytearray(data)) or []:
+                if msg.get_type() == "PARAM_SET":
+                    value = self.answers[min(self.sets, len(self.answers) - 1)]
+                    self.sets += 1
+                    reply = mavlink.MAVLink_param_value_message(b"MPC_HORIZON", value, mavlink.MAV_PARAM_TYPE_INT32,
+                                                                32, 16)
+                    self.sock.sendto(reply.pack(self.mav), peer)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(1)
+        self.sock.close()
+
+
+@pytest.mark.parametrize("answers,expected,sets", [
+    ([25.0, 30.0], 30.0, 2),   # a stale answer first, then the write's own
+    ([30.0], 30.0, 1),         # answered at once
+    ([25.0, 25.0], 25.0, 2),   # refused: the old value twice
+])
+def test_param_set_tells_a_stale_answer_from_a_refusal(answers, expected, sets):
+    vehicle = ScriptedVehicle(answers)
+    link = VehicleLink(vehicle.url, heartbeat=False)
+    try:
+        answer = link.param_set("MPC_HORIZON", 30, param_type=mavlink.MAV_PARAM_TYPE_INT32, timeout=0.5)
+        assert answer.value == expected
+        assert vehicle.sets == sets
+    finally:
+        link.close()
+        vehicle.close()
