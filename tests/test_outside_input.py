@@ -417,6 +417,13 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
     @example(msg=M.MAVLink_param_set_message(1, 1, b"SMC_K1", 60.0, REAL32), src=GCS)
     @example(msg=M.MAVLink_param_set_message(1, 1, "\u00e9K1".encode(), 1.0, REAL32), src=GCS)
     @example(msg=M.MAVLink_param_request_read_message(1, 1, b"", 32767), src=GCS)
+    # accepted writes of each kind, whatever the random draw brings (the
+    # count asserted below must not hang on the generator's distribution)
+    @example(msg=M.MAVLink_param_set_message(1, 1, b"MPC_HORIZON", 30.0, INT32), src=GCS)
+    @example(msg=M.MAVLink_param_set_message(1, 1, b"MPC_HORIZON", 40.0, REAL32), src=GCS)  # C-cast int as float
+    @example(msg=M.MAVLink_param_set_message(1, 1, b"FS_GCS_ACT", 2.0, INT32), src=GCS)
+    @example(msg=M.MAVLink_param_set_message(0, 0, b"KIN_K", 3.0, REAL32), src=GCS)  # broadcast target
+    @example(msg=M.MAVLink_param_set_message(1, 1, b"MIS_SPEED", 0.5, REAL32), src=GCS)
     @given(msg=param_messages(names), src=st.tuples(st.integers(1, 255), st.integers(0, 255)))
     def check(msg, src):
         for name, value in ap.params.values().items():  # each example from the configured values
