@@ -10,11 +10,15 @@ import pytest
 from autopilot.modes import Mode
 from gcs_tools.vehicle_link import helix_mission_items
 
+from uuv_core.signing import generate_key, write_key
+
 from hil_harness import HilSession
 
 pytestmark = [pytest.mark.soak, pytest.mark.hil]
 
 SIMULATED_SECONDS = float(os.environ.get("SOAK_SECONDS", "3600"))
+#: SOAK_SIGNED=1: every link MAVLink 2 signed (the signing state must not grow either)
+SIGNED = os.environ.get("SOAK_SIGNED", "") not in ("", "0")
 MISSION_SECONDS = 100.0
 WARMUP_MISSIONS = 3
 
@@ -29,7 +33,8 @@ def rss_kib(pid: int) -> int:
 
 def test_an_hour_of_missions_back_to_back(tmp_path):
     missions = int(np.ceil(SIMULATED_SECONDS / MISSION_SECONDS))
-    session = HilSession(tmp_path, noise=True, record=False).start()
+    key = write_key(tmp_path / "soak.key", generate_key()) if SIGNED else None
+    session = HilSession(tmp_path, noise=True, record=False, signing_key=key).start()
     walls, rss = [], []
     try:
         items = helix_mission_items(session.origin)
@@ -49,7 +54,7 @@ def test_an_hour_of_missions_back_to_back(tmp_path):
     growth = rss[-1] / base - 1.0
     speed = 100.0 / np.array(walls)
     first, last = speed[WARMUP_MISSIONS:WARMUP_MISSIONS + 5].mean(), speed[-5:].mean()
-    print(f"soak: {missions} missions ({missions * MISSION_SECONDS:.0f} s simulated) in {sum(walls):.0f} s; "
+    print(f"soak{' (signed)' if SIGNED else ''}: {missions} missions ({missions * MISSION_SECONDS:.0f} s simulated) in {sum(walls):.0f} s; "
           f"RSS sim {base[0]:.0f} -> {rss[-1, 0]:.0f} KiB ({100 * growth[0]:+.1f} %), "
           f"autopilot {base[1]:.0f} -> {rss[-1, 1]:.0f} KiB ({100 * growth[1]:+.1f} %); "
           f"speed {first:.1f}x -> {last:.1f}x real time")
