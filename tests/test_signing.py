@@ -378,35 +378,40 @@ def test_signing_timestamp_survives_a_sigkill_and_the_key_appears_in_no_log(tmp_
         logger = subprocess.Popen(program("uuv-gcs", "gcs_tools") + ["--connect", f"udpin:127.0.0.1:{gcs2}",
                                                                      "--signing-key", str(key_file), "log", str(mcap)],
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=_env())
-        assert b"logging to" in logger.stdout.readline()  # (printed once its link is open)
-        previous = session.link.on_message
-        session.link.on_message = lambda m: (spy(m), previous(m))
-        session.arm_when_ready()
-        time.sleep(1.0)
-        session.autopilot.kill()
-        session.autopilot.wait(5)
-        killed = time.monotonic()
-        before = max(s for _, s in stamps)
-        store = tmp_path / "falcon.key.autopilot.timestamp"
-        assert int(store.read_text()) > before  # the reservation was ahead of what was used
-        # a clock set back an hour would not save a program without the store:
-        # forward-date the store and check the restarted program starts from it
-        ahead = wall_timestamp() + 3600 * TICKS_PER_SECOND
-        store.write_text(f"{ahead}\n")
-        session.link.drain()
-        session.start_autopilot()
-        assert session.link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 10.0)
-        after = [s for t, s in stamps if t > killed]
-        assert after and min(after) >= ahead > before
-        # and the restarted autopilot is served by the (still running) sim and GCS
-        restarted = time.monotonic()
-        assert session.link.param_get("MPC_HORIZON") is not None
-        deadline = restarted + 10
-        while time.monotonic() < deadline and not session.recorded("DEBUG_FLOAT_ARRAY", since=restarted):
-            time.sleep(0.05)
-        assert session.recorded("DEBUG_FLOAT_ARRAY", since=restarted), "the simulator refused the restarted autopilot"
-        logger.send_signal(signal.SIGINT)
-        log_out = b"logging to\n" + logger.communicate(timeout=10)[0]
+        try:
+            assert b"logging to" in logger.stdout.readline()  # (printed once its link is open)
+            previous = session.link.on_message
+            session.link.on_message = lambda m: (spy(m), previous(m))
+            session.arm_when_ready()
+            time.sleep(1.0)
+            session.autopilot.kill()
+            session.autopilot.wait(5)
+            killed = time.monotonic()
+            before = max(s for _, s in stamps)
+            store = tmp_path / "falcon.key.autopilot.timestamp"
+            assert int(store.read_text()) > before  # the reservation was ahead of what was used
+            # a clock set back an hour would not save a program without the store:
+            # forward-date the store and check the restarted program starts from it
+            ahead = wall_timestamp() + 3600 * TICKS_PER_SECOND
+            store.write_text(f"{ahead}\n")
+            session.link.drain()
+            session.start_autopilot()
+            assert session.link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 10.0)
+            after = [s for t, s in stamps if t > killed]
+            assert after and min(after) >= ahead > before
+            # and the restarted autopilot is served by the (still running) sim and GCS
+            restarted = time.monotonic()
+            assert session.link.param_get("MPC_HORIZON") is not None
+            deadline = restarted + 10
+            while time.monotonic() < deadline and not session.recorded("DEBUG_FLOAT_ARRAY", since=restarted):
+                time.sleep(0.05)
+            assert session.recorded("DEBUG_FLOAT_ARRAY", since=restarted), "the simulator refused the restarted autopilot"
+            logger.send_signal(signal.SIGINT)
+            log_out = b"logging to\n" + logger.communicate(timeout=10)[0]
+        finally:
+            if logger.poll() is None:  # a failed assertion must not leave it running
+                logger.kill()
+                logger.wait(5)
     secrets = [key, key.hex().encode(), key.hex().upper().encode()]
     files = [mcap, *tmp_path.glob("*.log"), *tmp_path.glob("*.timestamp")]
     for path in files:
