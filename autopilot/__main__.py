@@ -93,8 +93,11 @@ def main(argv=None) -> int:
     if signing is not None:
         print(f"[autopilot] MAVLink 2 signing on {', '.join(signing.signed_links)} links, key {signing.fingerprint}, "
               f"timestamps kept in {signing.store.path}", flush=True)
+        if not signing.signs("gcs"):
+            print("[autopilot] WARNING: ground-station links NOT signed ([signing] links)", flush=True)
     autopilot.run(args.duration)
     if signing is not None:
+        signing.close()
         autopilot.counters["signing_refused"] = signing.totals()
     print(f"[autopilot] stopped: {autopilot.counters}", flush=True)
     return 0

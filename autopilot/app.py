@@ -34,6 +34,7 @@ import numpy as np
 from uuv_core.config import ConfigError, Section
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink_link import DatagramReader, mavlink, receive, udp_client, udp_server
+from uuv_core.signing import GCS_LINK, SIM_LINK, describe, describe_short
 from uuv_core.thrusters import saturate
 
 from . import telemetry
@@ -123,17 +124,17 @@ class Autopilot:
         self.signing = signing
 
         def signed(kind: str, name: str):
-            return signing.link(name) if signing is not None and signing.signs(kind) else None
+            return signing.link(name, kind) if signing is not None and signing.signs(kind) else None
 
         self.sim_link = Link("sim", udp_client(*sim_address, system_id, component_id), is_sim=True,
-                             signing=signed("sim", "sim"))
+                             signing=signed(SIM_LINK, "sim"))
         # UDP takes datagrams from anyone: on the simulator socket only the
         # simulator's are the simulator's (a stray HIL_SENSOR would be a step)
         self.sim_address = _resolved(sim_address)
         self.gcs_links = [Link(f"gcs {h}:{p}", udp_client(h, p, system_id, component_id),
-                               signing=signed("gcs", f"gcs {h}:{p}")) for h, p in gcs_addresses]
+                               signing=signed(GCS_LINK, f"gcs {h}:{p}")) for h, p in gcs_addresses]
         self.gcs_links += [Link(f"listen {h}:{p}", udp_server(h, p, system_id, component_id),
-                                signing=signed("gcs", f"listen {h}:{p}")) for h, p in listen]
+                                signing=signed(GCS_LINK, f"listen {h}:{p}")) for h, p in listen]
         self.streams = telemetry.StreamScheduler(self.settings.rates)
         self.params = ParameterServer.for_autopilot(config.section.to_dict(), self.send_gcs, on_set=self._param_set,
                                                     reject=self._param_rejected, config_path=config.section.path,
@@ -752,10 +753,9 @@ class Autopilot:
             self.status(mavlink.MAV_SEVERITY_WARNING, "signing timestamp not stored")
             print(f"[autopilot] {warning}", file=self.out, flush=True)
         for link, counts, kinds in self.signing.report(now):
-            text = (f"signing refused: {counts['unsigned']} unsigned, {counts['bad signature']} badsig, "
-                    f"{counts['replayed']} replay")
-            self.send_gcs(telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, text))
-            print(f"[autopilot] {link.name}: {text} ({', '.join(kinds)})", file=self.out, flush=True)
+            self.send_gcs(telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, describe_short(counts)))
+            print(f"[autopilot] {link.name}: signing refused {describe(counts)} ({', '.join(kinds)})",
+                  file=self.out, flush=True)
 
     def check_failsafes(self, now: float) -> None:
         if (self.last_tick_wall is not None and not self.sensors_lost

@@ -19,6 +19,7 @@ sends, as QGroundControl does; --connect takes any pymavlink URL.
 from __future__ import annotations
 
 import argparse
+import getpass
 import math
 import os
 import signal
@@ -41,6 +42,10 @@ from .vehicle_link import LinkError, VehicleLink, helix_mission_items
 RESULT_NAMES = {v: k for k, v in vars(mavlink).items() if k.startswith("MAV_RESULT_")}
 MISSION_RESULT_NAMES = {v: k for k, v in vars(mavlink).items() if k.startswith("MAV_MISSION_") and
                         isinstance(v, int) and k not in ("MAV_MISSION_TYPE_MISSION",)}
+
+
+#: the shortest passphrase `signing keygen --passphrase` takes
+MIN_PASSPHRASE = 12
 
 
 class Stop(Exception):
@@ -77,8 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
     keygen = ssub.add_parser("keygen", help="write a new random key (or MAVProxy's key for a passphrase) to FILE, "
                              "mode 0600; give the same FILE to uuv-sim, uuv-autopilot and uuv-gcs --signing-key")
     keygen.add_argument("file", type=Path)
-    keygen.add_argument("--passphrase", help="derive the key as MAVProxy's 'signing setup PASSPHRASE' does "
-                        "(SHA-256), so MAVProxy can join the signed links")
+    keygen.add_argument("--passphrase", action="store_true",
+                        help="derive the key from a passphrase read from the terminal (or stdin), as MAVProxy's "
+                        "'signing key PASSPHRASE' does (SHA-256), so MAVProxy can join the signed links; at least "
+                        f"{MIN_PASSPHRASE} characters (a passphrase is only as strong as it is long: a captured "
+                        "frame lets anyone try guesses offline)")
     ssub.add_parser("fingerprint", help="print the fingerprint of --signing-key (to compare keys without showing them)")
 
     mission = sub.add_parser("mission", help="missions: helix, upload, download, clear")
@@ -167,7 +175,9 @@ def open_link(args, on_message=None, url: str | None = None) -> VehicleLink:
 def _signing(args) -> Signing | None:
     if args.signing_key is None:
         return None
-    return Signing.from_key_file(args.signing_key, "gcs", args.signing_timestamp, links=("vehicle",))
+    # a link id of its own per process: two uuv-gcs at once are two streams
+    return Signing.from_key_file(args.signing_key, "gcs", args.signing_timestamp, links=("vehicle",),
+                                 first_link_id=os.getpid() % 256)
 
 
 def connect(args, on_message=None) -> VehicleLink:
@@ -178,7 +188,15 @@ def connect(args, on_message=None) -> VehicleLink:
 
 def cmd_signing(args) -> int:
     if args.signing_command == "keygen":
-        key = key_from_passphrase(args.passphrase) if args.passphrase else generate_key()
+        if args.passphrase:
+            # never on the command line, where other users see it (/proc) and the shell keeps it
+            text = getpass.getpass("passphrase: ") if sys.stdin.isatty() else sys.stdin.readline().rstrip("\n")
+            if len(text) < MIN_PASSPHRASE:
+                print(f"uuv-gcs: the passphrase needs at least {MIN_PASSPHRASE} characters", file=sys.stderr)
+                return 2
+            key = key_from_passphrase(text)
+        else:
+            key = generate_key()
         try:
             write_key(args.file, key)
         except FileExistsError:

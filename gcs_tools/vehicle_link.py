@@ -16,6 +16,7 @@ so that a stale answer is never taken for the new one.
 from __future__ import annotations
 
 import math
+import select
 import socket
 import struct
 import threading
@@ -24,7 +25,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
-from uuv_core.mavlink_link import bind_to_route, mavlink, mavutil
+from uuv_core.mavlink_link import DatagramReader, bind_to_route, mavlink, mavutil, receive
 
 from autopilot.modes import Mode
 
@@ -85,6 +86,13 @@ class VehicleLink:
         self._send_lock = threading.Lock()
         self.send_heartbeats = heartbeat
         self.received = 0
+        # UDP is read one datagram at a time, each parsed by itself (see
+        # uuv_core.mavlink_link.DatagramReader): pymavlink's own reader takes
+        # the socket for one byte stream (a stray 2-byte datagram would eat
+        # the next genuine frame) and, listening, adds every sender to the
+        # peers it sends to before parsing anything; here only senders of
+        # accepted (signed, when signing is on) messages become peers
+        self._reader = DatagramReader(port, self.link_signing) if isinstance(self.conn, mavutil.mavudp) else None
         self._thread = threading.Thread(target=self._run, name="vehicle-link", daemon=True)
         self._thread.start()
 
@@ -100,22 +108,47 @@ class VehicleLink:
                 next_hb = now + 1.0
                 self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
                                                             0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+            for msg in self._receive(0.05):
+                self.received += 1
+                if self.on_message is not None:
+                    try:
+                        self.on_message(msg)
+                    except Exception:  # noqa: BLE001
+                        pass
+                with self._cond:
+                    self._inbox.append(msg)
+                    self._latest[msg.get_type()] = msg
+                    self._cond.notify_all()
+
+    def _receive(self, timeout: float) -> list:
+        """What has arrived within ``timeout`` s, valid (and accepted) messages only.
+        Parsing holds the send lock: the signing state it updates (the
+        timestamp) is the one sending increments."""
+        if self._reader is None:  # serial, TCP...: pymavlink's stream parser
             try:
-                msg = self.conn.recv_match(blocking=True, timeout=0.05)
+                if self.signing is None:
+                    msg = self.conn.recv_match(blocking=True, timeout=timeout)
+                else:
+                    with self._send_lock:
+                        msg = self.conn.recv_match(blocking=False)
+                    if msg is None:
+                        time.sleep(min(timeout, 0.005))
             except Exception:  # noqa: BLE001 -- garbage on the wire never stops the link
-                continue
-            if msg is None or msg.get_type() == "BAD_DATA":
-                continue
-            self.received += 1
-            if self.on_message is not None:
-                try:
-                    self.on_message(msg)
-                except Exception:  # noqa: BLE001
-                    pass
-            with self._cond:
-                self._inbox.append(msg)
-                self._latest[msg.get_type()] = msg
-                self._cond.notify_all()
+                return []
+            return [] if msg is None or msg.get_type() == "BAD_DATA" else [msg]
+        try:
+            if not select.select([self.conn.port], [], [], timeout)[0]:
+                return []
+        except (OSError, ValueError):
+            return []
+        with self._send_lock:
+            messages, _ = receive(self._reader)
+        if getattr(self.conn, "udp_server", False):
+            now = time.time()
+            for msg in messages:  # pymavlink's udpin sends to these peers
+                self.conn.clients.add(msg._hil_from)
+                self.conn.clients_last_alive[msg._hil_from] = now
+        return messages
 
     def send(self, msg) -> None:
         with self._send_lock:
@@ -128,6 +161,8 @@ class VehicleLink:
         self._stop.set()
         self._thread.join(timeout=1.0)
         self.conn.close()
+        if self.signing is not None:
+            self.signing.close()
 
     def __enter__(self):
         return self

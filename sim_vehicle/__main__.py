@@ -175,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         link.close()
         print(f"uuv-sim: {sim.summary()}", flush=True)
         if signing is not None:
+            signing.close()
             print(f"uuv-sim: signing refused: {describe(signing.totals())}", flush=True)
     return 0
 

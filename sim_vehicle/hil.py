@@ -81,7 +81,7 @@ import numpy as np
 
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink_link import DatagramReader, mavlink, receive, udp_server
-from uuv_core.signing import describe
+from uuv_core.signing import SIM_LINK, describe
 from uuv_core.thrusters import saturate
 from uuv_core.underwater import GRAVITY, depth_to_pressure_hpa, heading_to_mag
 
@@ -203,7 +203,7 @@ class UdpLink:
         #: unsigned or badly signed actuator command is refused and counted
         self.signing = signing
         self._say = say or (lambda line: print(line, flush=True))
-        self.link_signing = signing.link("autopilot") if signing is not None else None
+        self.link_signing = signing.link("autopilot", SIM_LINK) if signing is not None else None
         if self.link_signing is not None:
             self.link_signing.install(self.mav)
         self._reader = DatagramReader(self.sock, self.link_signing)

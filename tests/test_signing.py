@@ -23,8 +23,9 @@ from hypothesis import strategies as st
 from gcs_tools.mcap_log import McapLogger, read_log
 from uuv_core.config import ConfigError
 from uuv_core.mavlink_link import DatagramReader, mavlink, mavutil
-from uuv_core.signing import (BAD_SIGNATURE, REPLAYED, TICKS_PER_SECOND, UNSIGNED, Signing, TimestampStore,
-                              generate_key, key_fingerprint, key_from_passphrase, load_key, wall_timestamp, write_key)
+from uuv_core.signing import (BAD_SIGNATURE, FUTURE, REPLAYED, SIM_LINK, TICKS_PER_SECOND, UNSIGNED, Signing,
+                              TimestampStore, generate_key, key_fingerprint, key_from_passphrase, load_key,
+                              wall_timestamp, write_key)
 
 from hil_harness import HilSession, program, free_udp_port, _env
 
@@ -134,7 +135,7 @@ def test_signed_accepted_unsigned_badly_signed_and_replayed_refused_and_counted(
         assert rx.send(_param_set(3.0).pack(wrong)) == ["BAD_DATA"]
         assert rx.send(first) == ["BAD_DATA"]  # the same bytes again
         assert rx.send(_param_set(4.0).pack(good)) == ["PARAM_SET"]  # the stream goes on
-        assert rx.link.counts() == {UNSIGNED: 1, BAD_SIGNATURE: 1, REPLAYED: 1}
+        assert rx.link.counts() == {UNSIGNED: 1, BAD_SIGNATURE: 1, REPLAYED: 1, FUTURE: 0}
         assert rx.link.rejected[(UNSIGNED, "PARAM_SET")] == 1
 
         # RADIO_STATUS (injected by radio modems) may come unsigned, but a
@@ -193,6 +194,10 @@ def _recrc(frame: bytearray, crc_extra: int) -> None:
 @given(position=st.integers(min_value=0), flip=st.integers(min_value=1, max_value=255),
        value=st.floats(allow_nan=False, allow_infinity=False, width=32))
 def test_no_tampered_frame_with_a_valid_crc_is_ever_accepted(tmp_path_factory, position, flip, value):
+    """Any byte after the start marker and the length changed (header flags,
+    sequence, ids, message id, payload, link id, timestamp or signature), the
+    CRC recomputed so that only signing can catch it: nothing is accepted,
+    not even as another or an unknown message."""
     tmp_path = tmp_path_factory.mktemp("tamper")
     key = generate_key()
     rx = _Receiver(key, tmp_path)
@@ -200,40 +205,119 @@ def test_no_tampered_frame_with_a_valid_crc_is_ever_accepted(tmp_path_factory, p
     try:
         msg = _param_set(value)
         frame = bytearray(msg.pack(good))
-        # any byte after the start marker and length: header, payload, link
-        # id, timestamp or signature (the CRC itself is recomputed)
         length = frame[1]
         editable = [i for i in range(2, len(frame)) if not 10 + length <= i < 12 + length]
         i = editable[position % len(editable)]
         frame[i] ^= flip
-        if frame[2] & mavlink.MAVLINK_IFLAG_SIGNED == 0 or frame[2] & ~mavlink.MAVLINK_IFLAG_SIGNED:
-            return  # not a signed frame any more: covered by the unsigned case
-        if 7 <= i <= 9:
-            return  # another message id: another CRC extra, so not this test's frame
-        _recrc(frame, msg.crc_extra)
-        assert "PARAM_SET" not in rx.send(frame)
-        assert rx.link.total_rejected == 1
+        kind = mavlink.mavlink_map.get(int.from_bytes(bytes(frame[7:10]), "little"))
+        _recrc(frame, kind.crc_extra if kind else msg.crc_extra)
+        assert set(rx.send(frame)) <= {"BAD_DATA"}
     finally:
         rx.close()
+
+
+def test_unknown_message_ids_are_not_let_through_unchecked(tmp_path):
+    """pymavlink returns a frame of an unknown id before checking anything."""
+    key = generate_key()
+    rx = _Receiver(key, tmp_path)
+    good, _ = _signer(key, tmp_path, "good")
+    try:
+        for mav in (mavlink.MAVLink(None, *GCS), good):
+            frame = bytearray(_param_set(1.0).pack(mav))
+            frame[7:10] = (0xABCDE).to_bytes(3, "little")
+            assert rx.send(frame) == ["BAD_DATA"]
+        assert rx.link.rejected[(UNSIGNED, "UNKNOWN_703710")] == 2
+    finally:
+        rx.close()
+
+
+def test_a_frame_seen_on_one_link_is_a_replay_on_another(tmp_path):
+    """One stream table per program: a signed write captured from one
+    ground-station link and sent to another is refused there."""
+    key = generate_key()
+    signing = Signing(key, TimestampStore(tmp_path / "rx.ts", 10 * TICKS_PER_SECOND))
+    a, b = signing.link("a"), signing.link("b")
+    parsers = []
+    for link in (a, b):
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        link.install(parser)
+        parsers.append(parser)
+    good, _ = _signer(key, tmp_path, "good")
+    frame = _param_set(1.0).pack(good)
+    assert [m.get_type() for m in parsers[0].parse_buffer(bytearray(frame))] == ["PARAM_SET"]
+    assert [m.get_type() for m in parsers[1].parse_buffer(bytearray(frame))] == ["BAD_DATA"]
+    assert b.counts()[REPLAYED] == 1
+
+
+def test_the_simulator_link_signs_with_a_key_of_its_own(tmp_path):
+    """Telemetry signed for a ground station (the key itself) is refused on
+    the simulator link (a key derived from it), and the reverse."""
+    key = generate_key()
+    sim_rx = Signing(key, TimestampStore(tmp_path / "sim.ts", 10 * TICKS_PER_SECOND)).link("autopilot", SIM_LINK)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    sim_rx.install(parser)
+    gcs_telemetry, _ = _signer(key, tmp_path, "ap-gcs", system=1, component=1)
+    servo = mavlink.MAVLink_servo_output_raw_message(0, 0, *([1900] * 8))
+    assert [m.get_type() for m in parser.parse_buffer(bytearray(servo.pack(gcs_telemetry)))] == ["BAD_DATA"]
+    assert sim_rx.counts()[BAD_SIGNATURE] == 1
+    ap = Signing(key, TimestampStore(tmp_path / "ap.ts", 10 * TICKS_PER_SECOND))
+    ap_sim = mavlink.MAVLink(None, 1, 1)
+    ap.link("sim", SIM_LINK).install(ap_sim)
+    assert [m.get_type() for m in parser.parse_buffer(bytearray(servo.pack(ap_sim)))] == ["SERVO_OUTPUT_RAW"]
+
+
+def test_frames_from_before_a_restart_and_from_the_far_future_are_refused(tmp_path):
+    key = generate_key()
+    store = tmp_path / "rx.ts"
+    good, _ = _signer(key, tmp_path, "good")
+    captured = _param_set(1.0).pack(good)  # captured before the receiver's restart
+    store.write_text(f"{_frame_timestamp(captured) + 5}\n")  # what the receiver's last run stored
+    rx_signing = Signing(key, TimestampStore(store, 10 * TICKS_PER_SECOND))
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    link = rx_signing.link("rx")
+    link.install(parser)
+    assert [m.get_type() for m in parser.parse_buffer(bytearray(captured))] == ["BAD_DATA"]
+    assert link.counts()[REPLAYED] == 1
+    good.signing.timestamp = max(good.signing.timestamp, rx_signing.first_timestamp)  # the peer caught up
+    assert [m.get_type() for m in parser.parse_buffer(bytearray(_param_set(2.0).pack(good)))] == ["PARAM_SET"]
+    before = link.state.timestamp
+    good.signing.timestamp = wall_timestamp() + 2 * 24 * 3600 * TICKS_PER_SECOND  # a wrong clock, two days on
+    assert [m.get_type() for m in parser.parse_buffer(bytearray(_param_set(3.0).pack(good)))] == ["BAD_DATA"]
+    assert link.counts()[FUTURE] == 1 and link.state.timestamp == before  # not adopted
 
 
 # -- the timestamp -------------------------------------------------------------
 def test_timestamp_store_starts_past_every_timestamp_used_even_without_a_clean_exit(tmp_path):
     path = tmp_path / "ts"
-    store = TimestampStore(path, 10 * TICKS_PER_SECOND)
+    reserve = 10 * TICKS_PER_SECOND
+    store = TimestampStore(path, reserve)
     first = store.start()
     assert first >= wall_timestamp() - TICKS_PER_SECOND
     used = first
-    for _ in range(50):  # a link far ahead of the clock (e.g. a fast peer's timestamps)
-        used += 7 * TICKS_PER_SECOND
+    for _ in range(1000):  # 100 s of timestamps, in 0.1 s steps
+        used += TICKS_PER_SECOND // 10
         store.advance(used)
+        assert store.reserved > used  # always ahead of what is used
+    # one write per half reservation (5 s), not one per step
+    assert 100 / 5 - 2 <= store.writes <= 100 / 5 + 2
     # "killed" here: no close, nothing else written; the next start is past it
-    assert TimestampStore(path, 10 * TICKS_PER_SECOND).start() > used
-    assert store.writes < 60  # one write per half reservation, not one per frame
+    assert TimestampStore(path, reserve).start() > used
+    # a clean exit stores the last one used, not the reservation
+    store.finish(used)
+    assert int(path.read_text()) == used + 1
 
     path.write_text("12 monkeys\n")
-    with pytest.raises(ConfigError, match="not a 48-bit timestamp"):
+    with pytest.raises(ConfigError, match="not a 48-bit timestamp") as exc:
         TimestampStore(path, 10).start()
+    assert "monkeys" not in str(exc.value)  # the contents are never shown (it may be a key)
+
+
+def test_the_key_file_is_not_taken_for_the_timestamp_file(tmp_path, key_file):
+    with pytest.raises(ConfigError, match="that is the key file"):
+        Signing.from_key_file(key_file, "gcs", timestamp_file=key_file)
 
 
 def test_outgoing_timestamps_follow_the_clock_and_incoming_ones(tmp_path):
@@ -311,11 +395,11 @@ def test_signed_vehicle_refuses_unsigned_and_wrongly_signed_commands_params_and_
             for msg in attacks:
                 sock.sendto(msg.pack(mav), target)
         sock.close()
-        reported = session.wait_statustext("signing refused", 8.0, since=since)
+        reported = session.wait_statustext("sign refused", 8.0, since=since)
         assert reported is not None
-        text = [t for t in session.statustexts(since) if "signing refused" in t][-1]
-        counts = dict((k, int(v)) for v, k in re.findall(r"(\d+) (unsigned|badsig|replay)", text))
-        assert counts["unsigned"] >= len(attacks) and counts["badsig"] >= len(attacks)
+        text = [t for t in session.statustexts(since) if "sign refused" in t][-1]
+        counts = dict((k, int(v)) for v, k in re.findall(r"(\d+) (unsig|badsig|replay|future)", text))
+        assert counts["unsig"] >= len(attacks) and counts["badsig"] >= len(attacks)
         # nothing happened: disarmed, parameter and mission as they were
         assert _param(session, "MPC_HORIZON") == horizon
         assert link.download_mission() == mission_before
@@ -342,7 +426,7 @@ def test_a_replayed_signed_parameter_write_is_refused(tmp_path, key_file):
         for _ in range(3):
             sock.sendto(captured, target)  # the attacker replays what was captured
         sock.close()
-        assert session.wait_statustext("3 replay", 8.0, since=since) is not None
+        assert session.wait_statustext(" 3 replay", 8.0, since=since) is not None  # (not 13)
         assert _param(session, "MPC_HORIZON") == horizon
 
 
@@ -453,8 +537,8 @@ def test_the_demo_flies_signed_end_to_end(tmp_path):
     assert summary["peak_abs_thrust_demand"] <= 1.0
     sim_log, ap_log = (out / "sim.log").read_text(), (out / "autopilot.log").read_text()
     assert "signing on" in sim_log and "signing on" in ap_log
-    assert "signing refused: 0 unsigned, 0 bad signature, 0 replayed" in sim_log
-    assert "'signing_refused': {'unsigned': 0, 'bad signature': 0, 'replayed': 0}" in ap_log
+    assert "signing refused: 0 unsigned, 0 bad signature, 0 replayed, 0 future" in sim_log
+    assert "'signing_refused': {'unsigned': 0, 'bad signature': 0, 'replayed': 0, 'future': 0}" in ap_log
     for path in [*out.iterdir(), None]:
         raw = done.stdout + done.stderr if path is None else path.read_bytes()
         if path is not None and path.name == "signing.key":
@@ -506,9 +590,8 @@ def test_mavproxy_with_the_passphrase_joins_the_signed_vehicle(tmp_path):
     PASSPHRASE` the same write is accepted."""
     passphrase = "falcon-sea-trial"
     key_path = tmp_path / "falcon.key"
-    done = subprocess.run(program("uuv-gcs", "gcs_tools") + ["signing", "keygen", str(key_path),
-                                                             "--passphrase", passphrase],
-                          capture_output=True, text=True, timeout=60, env=_env())
+    done = subprocess.run(program("uuv-gcs", "gcs_tools") + ["signing", "keygen", str(key_path), "--passphrase"],
+                          input=passphrase + "\n", capture_output=True, text=True, timeout=60, env=_env())
     assert done.returncode == 0 and passphrase not in done.stdout
     mp_port = free_udp_port()
     with HilSession(tmp_path, signing_key=key_path, autopilot_args=["--gcs", f"127.0.0.1:{mp_port}"]) as session:
@@ -528,7 +611,7 @@ def test_mavproxy_with_the_passphrase_joins_the_signed_vehicle(tmp_path):
             since = time.monotonic()
             say(f"param set MPC_HORIZON {horizon + 1:.0f}", 3.0)
             assert session.link.param_get("MPC_HORIZON").value == horizon
-            assert session.wait_statustext("signing refused", 8.0, since=since) is not None
+            assert session.wait_statustext("sign refused", 8.0, since=since) is not None
             say(f"signing key {passphrase}", 1.0)
             say(f"param set MPC_HORIZON {horizon + 2:.0f}", 3.0)
             assert session.link.param_get("MPC_HORIZON").value == horizon + 2, \

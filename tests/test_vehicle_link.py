@@ -64,3 +64,40 @@ def test_param_set_tells_a_stale_answer_from_a_refusal(answers, expected, sets):
     finally:
         link.close()
         vehicle.close()
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_stray_datagram_neither_eats_the_next_frame_nor_makes_its_sender_a_peer():
+    """Listening (udpin, as QGroundControl does): each datagram is parsed by
+    itself, and only senders of valid MAVLink become peers."""
+    import time
+
+    port = _free_port()
+    link = VehicleLink(f"udpin:127.0.0.1:{port}", heartbeat=True)
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.bind(("127.0.0.1", 0))
+    stranger.settimeout(1.5)
+    mav = mavlink.MAVLink(None, 1, 1)
+    try:
+        stranger.sendto(b"\x00", ("127.0.0.1", port))
+        for i in range(50):
+            vehicle.sendto(b"\xfd\xff", ("127.0.0.1", port))  # the start of a frame that never comes
+            vehicle.sendto(mavlink.MAVLink_heartbeat_message(12, 0, 0, i, 0, 3).pack(mav), ("127.0.0.1", port))
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline and link.received < 50:
+            time.sleep(0.02)
+        assert link.received == 50
+        assert {("127.0.0.1", vehicle.getsockname()[1])} == set(link.conn.clients)
+        with pytest.raises(socket.timeout):
+            stranger.recvfrom(4096)  # the ground station's heartbeats go to the vehicle only
+    finally:
+        link.close()
+        vehicle.close()
+        stranger.close()

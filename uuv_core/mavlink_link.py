@@ -87,6 +87,8 @@ class DatagramReader:
             for msg in messages:
                 if msg.get_type() == "BAD_DATA":
                     bad = True
+                elif self.signing is not None and not self.signing.accepts(msg):
+                    bad = True  # unsigned, or an unknown id pymavlink never checked
                 else:
                     msg._hil_from = address
                     good.append(msg)

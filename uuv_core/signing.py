@@ -31,6 +31,7 @@ import hashlib
 import os
 import secrets
 import stat
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,13 +40,23 @@ from uuv_core.config import ConfigError, Section
 from uuv_core.mavlink_link import mavlink
 
 __all__ = ["SigningSettings", "Signing", "LinkSigning", "TimestampStore", "load_key", "write_key", "generate_key",
-           "key_from_passphrase", "key_fingerprint", "wall_timestamp", "describe", "KEY_BYTES"]
+           "key_from_passphrase", "key_fingerprint", "link_key", "wall_timestamp", "describe", "describe_short",
+           "KEY_BYTES", "GCS_LINK", "SIM_LINK", "REASONS"]
 
 KEY_BYTES = 32
 #: the signing epoch, 1 January 2015 00:00 UTC, in Unix seconds
 EPOCH_2015 = 1420070400
 #: timestamp units per second (10 us)
 TICKS_PER_SECOND = 100_000
+#: timestamps are 48 bits on the wire
+MAX_TIMESTAMP = 1 << 48
+#: how far ahead of this machine's clock (or of our own timestamp, when that
+#: is ahead: lockstep signs tens of thousands of frames a second, each one
+#: tick) a peer's timestamp may be: pymavlink
+#: adopts any accepted timestamp as its own, so one absurd one (a peer with a
+#: wrong clock, a store edited by hand) would spread to every program and
+#: towards the 48-bit wrap; a day covers any clock skew and fast link
+MAX_FUTURE = 24 * 3600 * 100_000
 #: how far behind our timestamp a *new* stream may start: pymavlink's (and the
 #: C library's) one minute; older is refused as a replay
 NEW_STREAM_WINDOW = 60 * TICKS_PER_SECOND
@@ -55,7 +66,8 @@ DEFAULT_RESERVE = 10.0
 DEFAULT_REPORT_INTERVAL = 5.0
 DEFAULT_ALLOW_UNSIGNED = ("RADIO_STATUS",)
 #: refusal reasons, as counted and reported
-UNSIGNED, BAD_SIGNATURE, REPLAYED = "unsigned", "bad signature", "replayed"
+UNSIGNED, BAD_SIGNATURE, REPLAYED, FUTURE = "unsigned", "bad signature", "replayed", "future"
+REASONS = (UNSIGNED, BAD_SIGNATURE, REPLAYED, FUTURE)
 
 
 def wall_timestamp(now: float | None = None) -> int:
@@ -121,6 +133,22 @@ def load_key(path: str | Path) -> bytes:
     return key
 
 
+#: the two purposes of a link (Signing.link)
+GCS_LINK, SIM_LINK = "gcs", "sim"
+
+
+def link_key(key: bytes, purpose: str) -> bytes:
+    """The key a link of ``purpose`` signs with.  Ground-station links use the
+    key itself; the simulator link a key derived from it (SHA-256 with a
+    label), so that telemetry signed for a ground station can never be
+    replayed into the simulator as a thrust command, nor the reverse."""
+    if purpose == GCS_LINK:
+        return key
+    if purpose == SIM_LINK:
+        return hashlib.sha256(b"uuv-signing simulator link:" + key).digest()
+    raise ValueError(f"unknown link purpose {purpose!r}")
+
+
 # -- the timestamp on disk -------------------------------------------------
 class TimestampStore:
     """The last signing timestamp, kept in a small file across restarts.
@@ -150,8 +178,9 @@ class TimestampStore:
             return 0
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"signing timestamp {self.path}: cannot read it ({type(exc).__name__})") from None
-        if not text.isdigit() or int(text) >= 1 << 48:
-            raise ConfigError(f"signing timestamp {self.path}: not a 48-bit timestamp: {text[:40]!r}")
+        if not text.isdigit() or int(text) >= MAX_TIMESTAMP:
+            # (its contents are never shown: it might be the key file given by mistake)
+            raise ConfigError(f"signing timestamp {self.path}: not a 48-bit timestamp")
         return int(text)
 
     def start(self, now: int | None = None) -> int:
@@ -175,18 +204,33 @@ class TimestampStore:
             except (OSError, ConfigError) as exc:
                 self.error = f"signing timestamp {self.path}: cannot store it ({exc})"
 
-    def _write(self, value: int) -> None:
-        # programs that share the file (two ground stations with one key)
-        # only ever move it forward; each writes through its own temporary
-        value = max(value, self.read())
-        tmp = self.path.with_name(f"{self.path.name}.{os.getpid()}.tmp")
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    def finish(self, last_used: int) -> None:
+        """A clean exit: store the last timestamp used (+1) instead of the
+        reservation, so that short runs (a ``uuv-gcs`` command each) do not
+        push the timestamps ahead of the clock by a reservation each."""
+        try:
+            self._write(last_used + 1, forward_only=False)
+        except (OSError, ConfigError) as exc:
+            self.error = f"signing timestamp {self.path}: cannot store it ({exc})"
+
+    def _write(self, value: int, forward_only: bool = True) -> None:
+        if forward_only:
+            # programs that share the file (two ground stations with one key)
+            # only ever move it forward
+            value = max(value, self.read())
+        value = min(value, MAX_TIMESTAMP - 1)
+        # a fresh temporary (O_EXCL, never a planted symlink) next to the file
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", dir=self.path.parent)
         try:
             os.write(fd, f"{value}\n".encode("ascii"))
             os.fsync(fd)
         finally:
             os.close(fd)
-        os.replace(tmp, self.path)
+        try:
+            os.replace(tmp, self.path)
+        except OSError:
+            os.unlink(tmp)
+            raise
         self.reserved = value
         self.writes += 1
 
@@ -200,7 +244,8 @@ class LinkSigning:
     refusals :meth:`Signing.report` has already told about.
     """
 
-    def __init__(self, name: str, key: bytes, link_id: int, timestamp: int, allow_unsigned: frozenset[int]):
+    def __init__(self, name: str, key: bytes, link_id: int, timestamp: int, allow_unsigned: frozenset[int],
+                 streams: dict | None = None, floor: int = 0):
         self.name = name
         self.state = mavlink.MAVLinkSigning()
         self.state.secret_key = key
@@ -208,6 +253,13 @@ class LinkSigning:
         self.state.timestamp = timestamp
         self.state.sign_outgoing = True
         self.state.allow_unsigned_callback = self._allow_unsigned
+        if streams is not None:
+            # one table for all of a program's links: a frame seen on one
+            # link must not be new (and so accepted) on another
+            self.state.stream_timestamps = streams
+        #: a new stream must start at or after this (the timestamp stored by
+        #: the previous run): frames captured before a restart stay refused
+        self.floor = floor
         self.allow_unsigned = allow_unsigned
         self.rejected: collections.Counter = collections.Counter()
         self.reported = 0
@@ -227,7 +279,14 @@ class LinkSigning:
         stream = (msgbuf[-13], src_system, src_component)
         streams = self.state.stream_timestamps
         previous = streams.get(stream)
+        stamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
         self._failure = None
+        if stamp > max(wall_timestamp(), self.state.timestamp) + MAX_FUTURE:
+            self._failure = FUTURE  # refused before pymavlink could adopt it
+            return False
+        if previous is None and stamp < self.floor:
+            self._failure = REPLAYED  # older than anything before our restart
+            return False
         if original(msgbuf, src_system, src_component):
             return True
         # pymavlink stores the stream's timestamp before it compares the
@@ -237,7 +296,6 @@ class LinkSigning:
             streams.pop(stream, None)
         else:
             streams[stream] = previous
-        stamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
         stale = stamp <= previous if previous is not None else stamp + NEW_STREAM_WINDOW < self.state.timestamp
         self._failure = REPLAYED if stale else BAD_SIGNATURE
         return False
@@ -252,13 +310,24 @@ class LinkSigning:
         self.rejected[(failure or UNSIGNED, kind.msgname if kind else f"id {msg_id}")] += 1
         return False
 
+    def accepts(self, msg) -> bool:
+        """Whether a parsed message passed the signature check.  pymavlink
+        returns a message of an unknown id before any check (MAVLink_unknown),
+        so that is refused here, like an unsigned one not on the list."""
+        if msg.get_signed():  # pymavlink's: the signature was checked and good
+            return True
+        if not isinstance(msg, mavlink.MAVLink_unknown) and msg.get_msgId() in self.allow_unsigned:
+            return True
+        self.rejected[(UNSIGNED, msg.get_type())] += 1
+        return False
+
     @property
     def total_rejected(self) -> int:
         return sum(self.rejected.values())
 
     def counts(self) -> dict[str, int]:
         """Refusals by reason."""
-        out = {UNSIGNED: 0, BAD_SIGNATURE: 0, REPLAYED: 0}
+        out = dict.fromkeys(REASONS, 0)
         for (reason, _), count in self.rejected.items():
             out[reason] += count
         return out
@@ -314,7 +383,8 @@ class Signing:
     per signed link (each its own link id, as the spec asks)."""
 
     def __init__(self, key: bytes, store: TimestampStore, allow_unsigned=DEFAULT_ALLOW_UNSIGNED,
-                 report_interval: float = DEFAULT_REPORT_INTERVAL, links: tuple[str, ...] = ()):
+                 report_interval: float = DEFAULT_REPORT_INTERVAL, links: tuple[str, ...] = (),
+                 first_link_id: int = 0):
         self.key = key
         self.store = store
         ids = {m.msgname: i for i, m in mavlink.mavlink_map.items()}
@@ -322,12 +392,16 @@ class Signing:
         self.report_interval = report_interval
         self.signed_links = links
         self.links: list[LinkSigning] = []
+        self.first_link_id = first_link_id
+        self.streams: dict = {}  # every link's peers' stream timestamps (see LinkSigning)
+        self.floor = store.read()  # the previous run's stored timestamp
         self.first_timestamp = store.start()
         self._next_report = 0.0
         self._warned: str | None = None
 
     @classmethod
-    def from_settings(cls, settings: SigningSettings, program: str, base: Path | None = None) -> "Signing | None":
+    def from_settings(cls, settings: SigningSettings, program: str, base: Path | None = None,
+                      first_link_id: int = 0) -> "Signing | None":
         """None when no key file is configured (signing off).  ``program``
         names the default timestamp file: each program keeps its own, as
         programs sharing one key file must not overwrite each other's."""
@@ -339,16 +413,18 @@ class Signing:
         key = load_key(key_path)
         stamp = Path(settings.timestamp_file).expanduser() if settings.timestamp_file else \
             key_path.with_name(f"{key_path.name}.{program}.timestamp")
+        if stamp.exists() and stamp.resolve() == key_path.resolve():
+            raise ConfigError(f"signing timestamp {stamp}: that is the key file")
         store = TimestampStore(stamp, int(settings.reserve * TICKS_PER_SECOND))
-        return cls(key, store, settings.allow_unsigned, settings.report_interval, settings.links)
+        return cls(key, store, settings.allow_unsigned, settings.report_interval, settings.links, first_link_id)
 
     @classmethod
     def from_key_file(cls, key_file: str | Path, program: str, timestamp_file: str | Path | None = None,
-                      links: tuple[str, ...] = ()) -> "Signing":
+                      links: tuple[str, ...] = (), first_link_id: int = 0) -> "Signing":
         """With the default settings (a program without a [signing] table)."""
         settings = SigningSettings(str(key_file), str(timestamp_file or ""), links, DEFAULT_ALLOW_UNSIGNED,
                                    DEFAULT_RESERVE, DEFAULT_REPORT_INTERVAL)
-        return cls.from_settings(settings, program)
+        return cls.from_settings(settings, program, first_link_id=first_link_id)
 
     def __repr__(self) -> str:  # never the key
         return f"Signing(key {key_fingerprint(self.key)}, {len(self.links)} links, timestamps in {self.store.path})"
@@ -360,23 +436,33 @@ class Signing:
     def signs(self, link_kind: str) -> bool:
         return link_kind in self.signed_links
 
-    def link(self, name: str) -> LinkSigning:
-        """The signing of a new link (link ids 0, 1, 2... in creation order)."""
+    def link(self, name: str, purpose: str = GCS_LINK) -> LinkSigning:
+        """The signing of a new link (link ids first_link_id, +1, +2... in
+        creation order).  ``purpose`` picks the key: the key itself on
+        ground-station links (what MAVProxy and other stations hold), a key
+        derived from it for the simulator link (:func:`link_key`)."""
         if len(self.links) > 255:
             raise ValueError("MAVLink signing has 256 link ids")
-        link = LinkSigning(name, self.key, len(self.links), self.first_timestamp, self.allow_unsigned)
+        link = LinkSigning(name, link_key(self.key, purpose), (self.first_link_id + len(self.links)) % 256,
+                           self.first_timestamp, self.allow_unsigned, self.streams, self.floor)
         self.links.append(link)
         return link
+
+    def latest(self) -> int:
+        """The newest timestamp any link has used or accepted."""
+        return max([self.first_timestamp] + [link.state.timestamp for link in self.links])
+
+    def close(self) -> None:
+        """A clean exit: store the last timestamp used (TimestampStore.finish)."""
+        self.store.finish(self.latest())
 
     def tick(self, now: float | None = None) -> None:
         """Keep timestamps on the clock and the disk reservation ahead of them.
         Cheap: call it every loop."""
         stamp = wall_timestamp(now)
-        latest = stamp
         for link in self.links:
             link.refresh(stamp)
-            latest = max(latest, link.state.timestamp)
-        self.store.advance(latest)
+        self.store.advance(self.latest())
 
     def store_warning(self) -> str | None:
         """The timestamp store's write error, once per distinct error."""
@@ -404,7 +490,7 @@ class Signing:
         return out
 
     def totals(self) -> dict[str, int]:
-        out = {UNSIGNED: 0, BAD_SIGNATURE: 0, REPLAYED: 0}
+        out = dict.fromkeys(REASONS, 0)
         for link in self.links:
             for reason, count in link.counts().items():
                 out[reason] += count
@@ -412,5 +498,12 @@ class Signing:
 
 
 def describe(counts: dict[str, int]) -> str:
-    """'3 unsigned, 1 bad signature, 0 replayed' -- short enough for a STATUSTEXT."""
-    return ", ".join(f"{counts[k]} {k}" for k in (UNSIGNED, BAD_SIGNATURE, REPLAYED))
+    """'3 unsigned, 1 bad signature, 0 replayed, 0 future' (for logs)."""
+    return ", ".join(f"{counts[k]} {k}" for k in REASONS)
+
+
+def describe_short(counts: dict[str, int]) -> str:
+    """The same within a STATUSTEXT's 50 characters (for counts below 1000):
+    'sign refused: 3 unsig 1 badsig 2 replay 0 future'."""
+    return (f"sign refused: {counts[UNSIGNED]} unsig {counts[BAD_SIGNATURE]} badsig "
+            f"{counts[REPLAYED]} replay {counts[FUTURE]} future")
