@@ -624,3 +624,16 @@ def test_mavproxy_with_the_passphrase_joins_the_signed_vehicle(tmp_path):
                 proc.kill()
                 proc.wait(5)
             out.close()
+
+
+def test_keygen_takes_a_passphrase_from_stdin_only_and_refuses_a_short_one(tmp_path):
+    base = program("uuv-gcs", "gcs_tools") + ["signing", "keygen"]
+    short = subprocess.run(base + [str(tmp_path / "a.key"), "--passphrase"], input="too short\n",
+                           capture_output=True, text=True, timeout=60, env=_env())
+    assert short.returncode == 2 and "at least 12 characters" in short.stderr
+    assert not (tmp_path / "a.key").exists()
+    done = subprocess.run(base + [str(tmp_path / "b.key"), "--passphrase"], input="a long enough phrase\n",
+                          capture_output=True, text=True, timeout=60, env=_env())
+    assert done.returncode == 0 and load_key(tmp_path / "b.key") == key_from_passphrase("a long enough phrase")
+    again = subprocess.run(base + [str(tmp_path / "b.key")], capture_output=True, text=True, timeout=60, env=_env())
+    assert again.returncode == 1 and "never overwritten" in again.stderr
