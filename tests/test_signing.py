@@ -307,7 +307,7 @@ def test_timestamp_store_starts_past_every_timestamp_used_even_without_a_clean_e
     assert TimestampStore(path, reserve).start() > used
     # a clean exit stores the last one used, not the reservation
     store.finish(used)
-    assert int(path.read_text()) == used + 1
+    assert path.read_text().split() == [str(used + 1), str(used)]
 
     path.write_text("12 monkeys\n")
     with pytest.raises(ConfigError, match="not a 48-bit timestamp") as exc:
@@ -473,7 +473,7 @@ def test_signing_timestamp_survives_a_sigkill_and_the_key_appears_in_no_log(tmp_
             killed = time.monotonic()
             before = max(s for _, s in stamps)
             store = tmp_path / "falcon.key.autopilot.timestamp"
-            assert int(store.read_text()) > before  # the reservation was ahead of what was used
+            assert int(store.read_text().split()[0]) > before  # the reservation was ahead of what was used
             # a clock set back an hour would not save a program without the store:
             # forward-date the store and check the restarted program starts from it
             ahead = wall_timestamp() + 3600 * TICKS_PER_SECOND
@@ -637,3 +637,19 @@ def test_keygen_takes_a_passphrase_from_stdin_only_and_refuses_a_short_one(tmp_p
     assert done.returncode == 0 and load_key(tmp_path / "b.key") == key_from_passphrase("a long enough phrase")
     again = subprocess.run(base + [str(tmp_path / "b.key")], capture_output=True, text=True, timeout=60, env=_env())
     assert again.returncode == 1 and "never overwritten" in again.stderr
+
+
+def test_after_a_sigkill_a_peer_near_the_clock_is_accepted_though_behind_the_reservation(tmp_path):
+    """The floor is the newest timestamp stored as used, not the reservation
+    (up to 10 s ahead): a genuine new stream starting at the clock passes."""
+    key = generate_key()
+    store = tmp_path / "rx.ts"
+    now = wall_timestamp()
+    store.write_text(f"{now + 10 * TICKS_PER_SECOND} {now - TICKS_PER_SECOND}\n")  # killed 1 s after a write
+    signing = Signing(key, TimestampStore(store, 10 * TICKS_PER_SECOND))
+    assert signing.first_timestamp >= now + 10 * TICKS_PER_SECOND  # never reuses a reserved timestamp
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    signing.link("rx").install(parser)
+    peer, _ = _signer(key, tmp_path, "peer")
+    assert [m.get_type() for m in parser.parse_buffer(bytearray(_param_set(1.0).pack(peer)))] == ["PARAM_SET"]

@@ -170,24 +170,37 @@ class TimestampStore:
         self.writes = 0
         self.error: str | None = None  #: why the last write failed, if it did
 
-    def read(self) -> int:
-        """The stored reservation (0 when there is no file yet)."""
+    def _load(self) -> tuple[int, int]:
+        """(reservation, used) as stored; (0, 0) when there is no file yet.
+        The file is "RESERVATION USED": the first is ahead of every timestamp
+        used, the second the newest known used when it was written (one
+        number alone stands for both)."""
         try:
-            text = self.path.read_text(encoding="ascii").strip()
+            text = self.path.read_text(encoding="ascii")
         except FileNotFoundError:
-            return 0
+            return 0, 0
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"signing timestamp {self.path}: cannot read it ({type(exc).__name__})") from None
-        if not text.isdigit() or int(text) >= MAX_TIMESTAMP:
+        parts = text.split()
+        if not 1 <= len(parts) <= 2 or not all(x.isdigit() and int(x) < MAX_TIMESTAMP for x in parts):
             # (its contents are never shown: it might be the key file given by mistake)
             raise ConfigError(f"signing timestamp {self.path}: not a 48-bit timestamp")
-        return int(text)
+        return int(parts[0]), int(parts[-1])
+
+    def read(self) -> int:
+        """The stored reservation (0 when there is no file yet)."""
+        return self._load()[0]
+
+    def used(self) -> int:
+        """The newest timestamp known used when the file was last written: no
+        genuine frame of a stream new to a restarted program is older."""
+        return self._load()[1]
 
     def start(self, now: int | None = None) -> int:
         """The first timestamp to sign with, reserving ahead of it on disk."""
         first = max(self.read(), wall_timestamp() if now is None else now)
         try:
-            self._write(first + self.reserve_ticks)
+            self._write(first + self.reserve_ticks, first)
         except OSError as exc:
             raise ConfigError(f"signing timestamp {self.path}: cannot write it ({exc.strerror})") from None
         return first
@@ -199,7 +212,7 @@ class TimestampStore:
         it is kept in ``error`` and retried at the next call."""
         if timestamp > self.reserved - self.reserve_ticks // 2:
             try:
-                self._write(timestamp + self.reserve_ticks)
+                self._write(timestamp + self.reserve_ticks, timestamp)
                 self.error = None
             except (OSError, ConfigError) as exc:
                 self.error = f"signing timestamp {self.path}: cannot store it ({exc})"
@@ -209,20 +222,22 @@ class TimestampStore:
         reservation, so that short runs (a ``uuv-gcs`` command each) do not
         push the timestamps ahead of the clock by a reservation each."""
         try:
-            self._write(last_used + 1, forward_only=False)
+            self._write(last_used + 1, last_used, forward_only=False)
         except (OSError, ConfigError) as exc:
             self.error = f"signing timestamp {self.path}: cannot store it ({exc})"
 
-    def _write(self, value: int, forward_only: bool = True) -> None:
+    def _write(self, value: int, used: int, forward_only: bool = True) -> None:
         if forward_only:
             # programs that share the file (two ground stations with one key)
             # only ever move it forward
-            value = max(value, self.read())
+            stored, stored_used = self._load()
+            value, used = max(value, stored), max(used, stored_used)
         value = min(value, MAX_TIMESTAMP - 1)
+        used = min(used, value)
         # a fresh temporary (O_EXCL, never a planted symlink) next to the file
         fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", dir=self.path.parent)
         try:
-            os.write(fd, f"{value}\n".encode("ascii"))
+            os.write(fd, f"{value} {used}\n".encode("ascii"))
             os.fsync(fd)
         finally:
             os.close(fd)
@@ -257,8 +272,10 @@ class LinkSigning:
             # one table for all of a program's links: a frame seen on one
             # link must not be new (and so accepted) on another
             self.state.stream_timestamps = streams
-        #: a new stream must start at or after this (the timestamp stored by
-        #: the previous run): frames captured before a restart stay refused
+        #: a new stream must start at or after this (the newest timestamp the
+        #: previous run stored as used): frames captured before a restart stay
+        #: refused, but for those of its last seconds (at most half a
+        #: reservation) after a SIGKILL
         self.floor = floor
         self.allow_unsigned = allow_unsigned
         self.rejected: collections.Counter = collections.Counter()
@@ -394,7 +411,10 @@ class Signing:
         self.links: list[LinkSigning] = []
         self.first_link_id = first_link_id
         self.streams: dict = {}  # every link's peers' stream timestamps (see LinkSigning)
-        self.floor = store.read()  # the previous run's stored timestamp
+        # the newest timestamp the previous run is known to have used (not
+        # its reservation: a genuine peer's new stream starts near the clock,
+        # which may be behind the reservation)
+        self.floor = store.used()
         self.first_timestamp = store.start()
         self._next_report = 0.0
         self._warned: str | None = None
