@@ -395,11 +395,17 @@ def test_signed_vehicle_refuses_unsigned_and_wrongly_signed_commands_params_and_
             for msg in attacks:
                 sock.sendto(msg.pack(mav), target)
         sock.close()
-        reported = session.wait_statustext("sign refused", 8.0, since=since)
-        assert reported is not None
-        text = [t for t in session.statustexts(since) if "sign refused" in t][-1]
-        counts = dict((k, int(v)) for v, k in re.findall(r"(\d+) (unsig|badsig|replay|future)", text))
-        assert counts["unsig"] >= len(attacks) and counts["badsig"] >= len(attacks)
+        # the totals come in reports at most every 5 s: the first may have been
+        # sent between the unsigned and the wrongly signed ones
+        counts, deadline = {}, time.monotonic() + 15.0
+        while time.monotonic() < deadline:
+            for text in session.statustexts(since):
+                if "sign refused" in text:
+                    counts = dict((k, int(v)) for v, k in re.findall(r"(\d+) (unsig|badsig|replay|future)", text))
+            if counts.get("unsig", 0) >= len(attacks) and counts.get("badsig", 0) >= len(attacks):
+                break
+            time.sleep(0.1)
+        assert counts.get("unsig", 0) >= len(attacks) and counts.get("badsig", 0) >= len(attacks), counts
         # nothing happened: disarmed, parameter and mission as they were
         assert _param(session, "MPC_HORIZON") == horizon
         assert link.download_mission() == mission_before
@@ -426,7 +432,7 @@ def test_a_replayed_signed_parameter_write_is_refused(tmp_path, key_file):
         for _ in range(3):
             sock.sendto(captured, target)  # the attacker replays what was captured
         sock.close()
-        assert session.wait_statustext(" 3 replay", 8.0, since=since) is not None  # (not 13)
+        assert session.wait_statustext(" 3 replay", 12.0, since=since) is not None  # (not 13; reports every 5 s)
         assert _param(session, "MPC_HORIZON") == horizon
 
 
