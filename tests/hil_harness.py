@@ -224,3 +224,48 @@ def _env() -> dict:
     root = str(Path(__file__).resolve().parent.parent)
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
+
+
+def mavproxy_path() -> str | None:
+    """MAVProxy's console script (installed by the test extras), or None."""
+    import shutil
+    import sys
+
+    path = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
+    return path if Path(path).exists() else None
+
+
+class MavproxyConsole:
+    """MAVProxy from PyPI listening on 127.0.0.1:``port``, driven through its
+    console (stdin) as a user types; its output goes to ``workdir/mavproxy.log``.
+    A context manager: MAVProxy is stopped on exit, whatever failed."""
+
+    def __init__(self, workdir: Path, port: int, modules: str):
+        self.log_path = Path(workdir) / "mavproxy.log"
+        self._out = open(self.log_path, "w")
+        self.proc = subprocess.Popen([mavproxy_path(), f"--master=udpin:127.0.0.1:{port}",
+                                      f"--state-basedir={workdir}", f"--default-modules={modules}"],
+                                     stdin=subprocess.PIPE, stdout=self._out, stderr=subprocess.STDOUT, text=True,
+                                     cwd=workdir, env=_env())
+
+    def say(self, command: str, settle: float) -> None:
+        """Type ``command`` and give MAVProxy ``settle`` s to act on it."""
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+        time.sleep(settle)
+
+    def log(self) -> str:
+        self._out.flush()
+        return self.log_path.read_text()
+
+    def __enter__(self) -> "MavproxyConsole":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(5)
+        except subprocess.TimeoutExpired:  # MAVProxy's threads can ignore SIGTERM
+            self.proc.kill()
+            self.proc.wait(5)
+        self._out.close()

@@ -1,10 +1,7 @@
 """uuv-gcs as a user runs it, against the real simulator and autopilot;
 and MAVProxy, a ground station nobody here wrote (issue #4, items 3-4)."""
-import shutil
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +9,7 @@ import pytest
 from gcs_tools.flight_record import record_from_messages
 from autopilot.reference import Helix
 
-from hil_harness import HilSession, _env, free_udp_port, program
+from hil_harness import HilSession, MavproxyConsole, _env, free_udp_port, mavproxy_path, program
 
 pytestmark = pytest.mark.hil
 
@@ -81,8 +78,7 @@ def test_no_vehicle_is_a_clear_error():
     assert done.returncode == 1 and "no HEARTBEAT" in done.stderr
 
 
-@pytest.mark.skipif(shutil.which("mavproxy.py") is None and not (Path(sys.executable).parent / "mavproxy.py").exists(),
-                    reason="MAVProxy not installed (pip install '.[test]')")
+@pytest.mark.skipif(mavproxy_path() is None, reason="MAVProxy not installed (pip install '.[test]')")
 def test_mavproxy_flies_the_helix(tmp_path):
     """MAVProxy (from PyPI, driven through its console) downloads the
     parameters, loads the helix WPL file, arms, switches to the mission mode,
@@ -90,35 +86,18 @@ def test_mavproxy_flies_the_helix(tmp_path):
     gcs("mission", "helix", "--save", str(tmp_path / "helix"))
     mp_port = free_udp_port()
     session = HilSession(tmp_path, autopilot_args=["--gcs", f"127.0.0.1:{mp_port}"]).start()
-    mavproxy = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
-    out = open(tmp_path / "mavproxy.log", "w")
-    proc = subprocess.Popen([mavproxy, f"--master=udpin:127.0.0.1:{mp_port}", f"--state-basedir={tmp_path}",
-                             "--default-modules=wp,param,mode,arm,cmdlong,misc"], stdin=subprocess.PIPE,
-                            stdout=out, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=_env())
-
-    def say(command: str, settle: float) -> None:
-        proc.stdin.write(command + "\n")
-        proc.stdin.flush()
-        time.sleep(settle)
-
     try:
-        time.sleep(4.0)  # MAVProxy connects and starts its modules
-        say("param fetch", 4.0)
-        say(f"wp load {tmp_path / 'helix.waypoints'}", 5.0)
-        say("arm throttle", 2.0)
-        start = time.monotonic()
-        say("mode AUTO", 0.1)
-        assert session.wait_statustext("mission started", 20.0, since=start - 2.0) is not None, \
-            (tmp_path / "mavproxy.log").read_text()[-3000:]
-        assert session.wait_statustext("mission complete", 240.0, since=start) is not None
+        with MavproxyConsole(tmp_path, mp_port, "wp,param,mode,arm,cmdlong,misc") as mavproxy:
+            time.sleep(4.0)  # MAVProxy connects and starts its modules
+            mavproxy.say("param fetch", 4.0)
+            mavproxy.say(f"wp load {tmp_path / 'helix.waypoints'}", 5.0)
+            mavproxy.say("arm throttle", 2.0)
+            start = time.monotonic()
+            mavproxy.say("mode AUTO", 0.1)
+            assert session.wait_statustext("mission started", 20.0, since=start - 2.0) is not None, \
+                mavproxy.log()[-3000:]
+            assert session.wait_statustext("mission complete", 240.0, since=start) is not None
     finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:  # MAVProxy's threads can ignore SIGTERM
-            proc.kill()
-            proc.wait(5)
-        out.close()
         messages = session.recorded("HIL_STATE_QUATERNION") + session.recorded("DEBUG_FLOAT_ARRAY")
         session.stop()
     log = (tmp_path / "mavproxy.log").read_text()

@@ -27,7 +27,7 @@ from uuv_core.signing import (BAD_SIGNATURE, FUTURE, REPLAYED, SIM_LINK, TICKS_P
                               TimestampStore, generate_key, key_fingerprint, key_from_passphrase, load_key,
                               wall_timestamp, write_key)
 
-from hil_harness import HilSession, program, free_udp_port, _env
+from hil_harness import HilSession, MavproxyConsole, _env, free_udp_port, mavproxy_path, program
 
 GCS = (255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
 
@@ -320,7 +320,7 @@ def test_the_key_file_is_not_taken_for_the_timestamp_file(tmp_path, key_file):
         Signing.from_key_file(key_file, "gcs", timestamp_file=key_file)
 
 
-def test_outgoing_timestamps_follow_the_clock_and_incoming_ones(tmp_path):
+def test_outgoing_timestamps_follow_the_clock(tmp_path):
     key = generate_key()
     signing = Signing(key, TimestampStore(tmp_path / "ts", 10 * TICKS_PER_SECOND))
     mav = mavlink.MAVLink(None, 1, 1)
@@ -580,16 +580,8 @@ def test_a_bad_key_file_stops_the_program_with_a_clear_error(tmp_path, name, mod
         assert key.hex() not in done.stdout + done.stderr
 
 
-def _mavproxy() -> str | None:
-    import shutil
-    import sys
-
-    path = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
-    return path if Path(path).exists() else None
-
-
 @pytest.mark.hil
-@pytest.mark.skipif(_mavproxy() is None, reason="MAVProxy not installed (pip install '.[test]')")
+@pytest.mark.skipif(mavproxy_path() is None, reason="MAVProxy not installed (pip install '.[test]')")
 def test_mavproxy_with_the_passphrase_joins_the_signed_vehicle(tmp_path):
     """The key `uuv-gcs signing keygen --passphrase` writes is MAVProxy's:
     unsigned, MAVProxy's parameter write is refused; after `signing key
@@ -601,35 +593,16 @@ def test_mavproxy_with_the_passphrase_joins_the_signed_vehicle(tmp_path):
     assert done.returncode == 0 and passphrase not in done.stdout
     mp_port = free_udp_port()
     with HilSession(tmp_path, signing_key=key_path, autopilot_args=["--gcs", f"127.0.0.1:{mp_port}"]) as session:
-        out = open(tmp_path / "mavproxy.log", "w")
-        proc = subprocess.Popen([_mavproxy(), f"--master=udpin:127.0.0.1:{mp_port}", f"--state-basedir={tmp_path}",
-                                 "--default-modules=param,signing"], stdin=subprocess.PIPE,
-                                stdout=out, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=_env())
-
-        def say(command: str, settle: float) -> None:
-            proc.stdin.write(command + "\n")
-            proc.stdin.flush()
-            time.sleep(settle)
-
-        try:
+        with MavproxyConsole(tmp_path, mp_port, "param,signing") as mavproxy:
             horizon = session.link.param_get("MPC_HORIZON").value
             time.sleep(4.0)  # MAVProxy connects and starts its modules
             since = time.monotonic()
-            say(f"param set MPC_HORIZON {horizon + 1:.0f}", 3.0)
+            mavproxy.say(f"param set MPC_HORIZON {horizon + 1:.0f}", 3.0)
             assert session.link.param_get("MPC_HORIZON").value == horizon
             assert session.wait_statustext("sign refused", 8.0, since=since) is not None
-            say(f"signing key {passphrase}", 1.0)
-            say(f"param set MPC_HORIZON {horizon + 2:.0f}", 3.0)
-            assert session.link.param_get("MPC_HORIZON").value == horizon + 2, \
-                (tmp_path / "mavproxy.log").read_text()[-2000:]
-        finally:
-            proc.terminate()
-            try:
-                proc.wait(5)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
-            out.close()
+            mavproxy.say(f"signing key {passphrase}", 1.0)
+            mavproxy.say(f"param set MPC_HORIZON {horizon + 2:.0f}", 3.0)
+            assert session.link.param_get("MPC_HORIZON").value == horizon + 2, mavproxy.log()[-2000:]
 
 
 def test_keygen_takes_a_passphrase_from_stdin_only_and_refuses_a_short_one(tmp_path):

@@ -27,13 +27,13 @@ would make every later genuine frame of that stream look replayed.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import hashlib
 import os
 import secrets
 import stat
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 from uuv_core.config import ConfigError, Section
@@ -358,7 +358,7 @@ class LinkSigning:
 
 
 # -- the program's settings and links ---------------------------------------
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class SigningSettings:
     """The ``[signing]`` table (configs/autopilot.toml, configs/sim.toml)."""
 
@@ -389,10 +389,7 @@ class SigningSettings:
 
     def with_key(self, key_file: str | None) -> "SigningSettings":
         """These settings with the key file given on the command line, if any."""
-        if not key_file:
-            return self
-        return SigningSettings(key_file, self.timestamp_file, self.links, self.allow_unsigned, self.reserve,
-                               self.report_interval)
+        return dataclasses.replace(self, key_file=key_file) if key_file else self
 
 
 class Signing:
