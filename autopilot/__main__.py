@@ -29,7 +29,7 @@ import sys  # noqa: E402
 
 from uuv_core.config import ConfigError, Section
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import parse_address
+from uuv_core.mavlink.link import parse_address
 from uuv_core.signing import Signing, SigningSettings
 
 from .app import Autopilot
@@ -98,8 +98,10 @@ def main(argv=None) -> int:
     autopilot.run(args.duration)
     if signing is not None:
         signing.close()
-        autopilot.counters["signing_refused"] = signing.totals()
-    print(f"[autopilot] stopped: {autopilot.counters}", flush=True)
+    counters = autopilot.stopped_counters()
+    if signing is not None:
+        counters["signing_refused"] = signing.totals()
+    print(f"[autopilot] stopped: {counters}", flush=True)
     return 0
 
 

@@ -68,17 +68,17 @@ from typing import Sequence
 import numpy as np
 from scipy.interpolate import CubicSpline, PPoly
 
-from autopilot.reference import Helix, Reference, body_velocity
+from uuv_core.mavlink.mission import MAX_SPEED
 
-__all__ = ["WaypointTrajectory", "helix_waypoints", "MIN_LEG_LENGTH", "VERTICAL_TOL", "MAX_SPEED", "MAX_COORD"]
+from .reference import Reference, body_velocity
+
+__all__ = ["WaypointTrajectory", "MIN_LEG_LENGTH", "VERTICAL_TOL", "MAX_SPEED", "MAX_COORD"]
 
 #: Consecutive waypoints closer than this (m, 3-D) are duplicates (zero-length
 #: leg).  MISSION_ITEM_INT's latitude/longitude resolution is about 1.1 cm.
 MIN_LEG_LENGTH = 1e-3
 #: A leg whose horizontal length is below this (m) is purely vertical.
 VERTICAL_TOL = 1e-3
-#: Speeds must lie in (0, MAX_SPEED] m/s.
-MAX_SPEED = 1e3
 #: Waypoints must lie within this distance (m) of the local origin per axis.
 MAX_COORD = 1e7
 
@@ -523,30 +523,3 @@ class WaypointTrajectory:
         p_dot = np.array([ax * U, ay * U, az * U, kappa * U])
         v_dot = np.array([adb / math.sqrt(h2) * UU, 0.0, bz * UU, kappa_q * UU])
         return Reference(t, p, p_dot, body_velocity(psi, p_dot), v_dot)
-
-
-def helix_waypoints(radius: float = 10.0, omega: float = 0.1, climb_rate: float = 0.5,
-                    duration: float = 100.0, spacing_s: float = 1.0,
-                    start: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-                    ) -> tuple[np.ndarray, float]:
-    """The paper's helix (:class:`~autopilot.reference.Helix`) as a mission.
-
-    Samples the analytic helix every ``spacing_s`` seconds from 0 to
-    ``duration`` (the end point is always included) and returns
-    ``(waypoints (N, 3), horizontal_speed)`` with the ground speed
-    radius * omega, so that ``WaypointTrajectory(*helix_waypoints())``
-    reproduces ``Helix()`` (DESIGN.md section 4: "the paper's helix is its
-    waypoints plus 1 m/s").
-    """
-    values = (radius, omega, climb_rate, duration, spacing_s)
-    if not all(math.isfinite(float(v)) for v in values):
-        raise ValueError(f"helix parameters must be finite, got {values}")
-    if not (radius > 0 and omega != 0 and duration > 0 and spacing_s > 0):
-        raise ValueError("helix needs radius > 0, omega != 0, duration > 0, spacing_s > 0")
-    helix = Helix(radius, omega, climb_rate, duration, tuple(float(v) for v in start))
-    n = int(math.floor(duration / spacing_s + 1e-9))
-    times = np.arange(n + 1) * spacing_s
-    if duration - times[-1] > 1e-9 * duration:
-        times = np.append(times, duration)
-    waypoints = np.array([helix.sample(float(t)).p[:3] for t in times])
-    return waypoints, abs(radius * omega)

@@ -63,7 +63,7 @@ import numpy as np
 from scipy import sparse
 
 from uuv_core.geodesy import Origin, valid_latitude_e7, valid_longitude_e7
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 from .guidance import MIN_LEG_LENGTH, WaypointTrajectory
 

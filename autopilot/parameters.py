@@ -56,7 +56,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 __all__ = [
     "ParameterDefinition", "ParameterServer", "autopilot_parameters", "apply_parameters",

@@ -15,6 +15,8 @@ from typing import Protocol
 
 import numpy as np
 
+from uuv_core.helix import HelixPath
+
 
 @dataclass(frozen=True)
 class Reference:
@@ -40,33 +42,13 @@ def body_velocity(psi: float, p_dot: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Helix:
-    """The paper's 3-D helix (section IV-A), generalised.
-
-    x_d = R sin(omega t) + x0, y_d = R - R cos(omega t) + y0, z_d = c t + z0,
-    psi_d = omega t + psi0 (rotated by psi0 about the start point).  The paper:
-    R = 10 m, omega = 0.1 rad/s, c = 0.5 m/s, start at the origin, giving
-    u_d = R omega = 1 m/s, v_d = 0, w_d = 0.5 m/s, r_d = 0.1 rad/s.
-    """
-
-    radius: float = 10.0
-    omega: float = 0.1
-    climb_rate: float = 0.5
-    duration: float = 100.0
-    start: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+class Helix(HelixPath):
+    """The paper's helix (:class:`uuv_core.helix.HelixPath`) as a reference."""
 
     def sample(self, t: float) -> Reference:
         t = min(max(t, 0.0), self.duration)
-        R, w, c = self.radius, self.omega, self.climb_rate
-        x0, y0, z0, psi0 = self.start
-        cs, sn = math.cos(psi0), math.sin(psi0)
-        # local helix before rotation by psi0
-        lx, ly = R * math.sin(w * t), R - R * math.cos(w * t)
-        ldx, ldy = R * w * math.cos(w * t), R * w * math.sin(w * t)
-        p = np.array([x0 + cs * lx - sn * ly, y0 + sn * lx + cs * ly, z0 + c * t, psi0 + w * t])
-        p_dot = np.array([cs * ldx - sn * ldy, sn * ldx + cs * ldy, c, w])
-        v = np.array([R * w, 0.0, c, w])
-        return Reference(t, p, p_dot, v, np.zeros(4))
+        p, p_dot = self.pose(t)
+        return Reference(t, p, p_dot, self.body_velocity, np.zeros(4))
 
 
 @dataclass(frozen=True)

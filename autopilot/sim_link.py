@@ -22,19 +22,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.hil import ABS_PRESSURE, FREEWHEEL, GYRO_Z, LOCKSTEP_FLAG, MAG_XY, RESTART_JUMP_US
+from uuv_core.mavlink.link import mavlink
 from uuv_core.thrusters import saturate
 from uuv_core.underwater import mag_to_heading, pressure_hpa_to_depth
-
-#: HIL_SENSOR.fields_updated bits (MAVLink HIL_SENSOR_UPDATED_FLAGS)
-GYRO_Z = 1 << 5
-MAG_XY = (1 << 6) | (1 << 7)
-ABS_PRESSURE = 1 << 9
-#: HIL_SENSOR_UPDATED_RESET: set by uuv-sim on a freewheel step
-FREEWHEEL = mavlink.HIL_SENSOR_UPDATED_RESET
-#: a jump back in sensor time larger than this is a restarted simulator
-RESTART_JUMP_US = 1_000_000
-
 
 @dataclass(frozen=True)
 class Measurement:
@@ -147,6 +138,6 @@ class SimLink:
         safe = saturate(T_bar_applied) if armed else np.zeros(5)
         controls[:5] = [float(x) for x in safe]
         mode = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        msg = mavlink.MAVLink_hil_actuator_controls_message(int(time_usec), controls, mode, 1 if lockstep else 0)
+        msg = mavlink.MAVLink_hil_actuator_controls_message(int(time_usec), controls, mode, LOCKSTEP_FLAG if lockstep else 0)
         self.last_actuator = msg
         return msg

@@ -1,13 +1,12 @@
 """Telemetry: MAVLink messages built from one plain snapshot of the autopilot.
 
 Every builder is a pure function of a :class:`Snapshot`; the program decides
-when to send (:class:`StreamScheduler`, rates in *simulation* seconds, so a
+when to send (:class:`autopilot.streams.StreamScheduler`, rates in *simulation* seconds, so a
 log holds the same messages per simulated second at any lockstep speed) and
 over which links.  Timestamps (time_boot_ms, time_usec) are simulation time.
 
 The controller's internals travel as one DEBUG_FLOAT_ARRAY named ``CTRL``
-per control step, laid out as :data:`CTRL_LAYOUT` (the ground-station report
-reads it by these names).
+per control step, laid out as :data:`uuv_core.mavlink.ctrl.CTRL_LAYOUT`.
 """
 from __future__ import annotations
 
@@ -17,26 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
-from .modes import Mode
-
-#: DEBUG_FLOAT_ARRAY "CTRL" layout: name -> slice of data[58]
-CTRL_LAYOUT = {
-    "T_demand": slice(0, 5),  # demanded normalised thrust, pre-saturation (Tables II/III)
-    "T_applied": slice(5, 10),  # what was sent to the thrusters
-    "v_c": slice(10, 14),  # commanded body velocity (Table I)
-    "error": slice(14, 18),  # p_d - p_estimate (heading wrapped)
-    "p_ref": slice(18, 22),  # the reference pose
-    "mission_time": slice(22, 23),  # s since mission start (NaN outside a mission)
-    "controller_us": slice(23, 24),  # controller compute time of the step, us
-    "position_std": slice(24, 27),  # EKF 1-sigma of x, y, z
-    "estimator_us": slice(27, 28),  # EKF predict + update time of the step, us
-    "autopilot_us": slice(28, 29),  # sensor tick processed -> HIL_ACTUATOR_CONTROLS built, us
-}
-CTRL_NAME = "CTRL"
-CTRL_ARRAY_ID = 1
-CONTROLLER_IDS = {"fbstt": 0, "bstt": 1, "mpc": 2}
+from uuv_core.mavlink.ctrl import CTRL_ARRAY_ID, CTRL_LAYOUT, CTRL_LENGTH, CTRL_NAME
+from uuv_core.mavlink.modes import Mode
 
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -184,7 +167,7 @@ def odometry(s: Snapshot) -> object:
 
 
 def ctrl_array(s: Snapshot) -> object:
-    data = [float("nan")] * 58
+    data = [float("nan")] * CTRL_LENGTH
     std = np.sqrt(np.maximum(np.diag(s.P)[:3], 0.0))
     error = (s.p_ref - s.p) if s.p_ref is not None else np.full(4, np.nan)
     if s.p_ref is not None:
@@ -219,34 +202,3 @@ def gps_global_origin(origin: Origin, time_usec: int) -> object:
     return mavlink.MAVLink_gps_global_origin_message(int(round(origin.latitude * 1e7)),
                                                      int(round(origin.longitude * 1e7)),
                                                      int(round(origin.altitude * 1000)), int(time_usec))
-
-
-class StreamScheduler:
-    """Per-message intervals in simulation seconds; SET_MESSAGE_INTERVAL edits them."""
-
-    def __init__(self, rates_hz: dict[str, float]):
-        self.default_interval = {name: (1.0 / rate if rate > 0 else None) for name, rate in rates_hz.items()}
-        self.interval = dict(self.default_interval)
-        self._next: dict[str, float] = {}
-
-    def set_interval(self, name: str, interval_s: float | None) -> None:
-        """None disables the stream; a negative value restores the default."""
-        if interval_s is not None and interval_s < 0:
-            interval_s = self.default_interval.get(name)
-        self.interval[name] = interval_s
-        self._next.pop(name, None)
-
-    def due(self, t: float) -> list[str]:
-        names = []
-        for name, interval in self.interval.items():
-            if interval is None:
-                continue
-            nxt = self._next.get(name)
-            if nxt is None or t + 1e-9 >= nxt or t < nxt - 2 * interval:
-                names.append(name)
-                base = t if nxt is None or t < nxt - 2 * interval or t >= nxt + interval else nxt
-                self._next[name] = base + interval
-        return names
-
-    def reset(self) -> None:
-        self._next.clear()

@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from autopilot.telemetry import CTRL_LAYOUT  # noqa: E402
+from uuv_core.mavlink.ctrl import CTRL_LAYOUT  # noqa: E402
 from gcs_tools.flight_record import _name  # noqa: E402
 from hil_harness import HilSession  # noqa: E402
 from uuv_core.signing import generate_key, write_key  # noqa: E402

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Recovery after a freewheel, swept over when and how long (in process).
 
-The autopilot program's control step (gcs_tools.closed_loop.AutopilotLoop)
+The autopilot program's control step (studies.closed_loop.AutopilotLoop)
 flies the paper's helix as a waypoint mission with the paper's noise; at
 mission time AT the simulator freewheels for LENGTH seconds (zero thrust,
 each step marked, as uuv-sim does when the autopilot's replies stop coming),
@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from gcs_tools.closed_loop import DT, AutopilotLoop  # noqa: E402
+from studies.closed_loop import DT, AutopilotLoop  # noqa: E402
 
 
 def main() -> int:

@@ -28,11 +28,11 @@ import sys
 import time
 from pathlib import Path
 
-from autopilot.modes import Mode
-from autopilot.telemetry import CTRL_LAYOUT
+from uuv_core.mavlink.modes import Mode
+from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from uuv_core.config import ConfigError
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 from uuv_core.signing import Signing, generate_key, key_fingerprint, key_from_passphrase, load_key, write_key
 
 from .processes import free_udp_port, program

@@ -14,7 +14,7 @@ from typing import Iterable
 
 import numpy as np
 
-from autopilot.telemetry import CTRL_LAYOUT, CTRL_NAME
+from uuv_core.mavlink.ctrl import CTRL_LAYOUT, CTRL_NAME
 from uuv_core.geodesy import Origin
 
 from .run_record import RunRecord

@@ -101,7 +101,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 __all__ = [
     "McapLogger", "read_log", "LogContents", "ChannelInfo", "LoggedMessage", "mavlink_json_schema",

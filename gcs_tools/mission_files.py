@@ -116,9 +116,9 @@ from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any, Iterable
 
-from autopilot.mission_protocol import MissionItem
+from uuv_core.mavlink.mission import MissionItem
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 __all__ = ["write_plan", "read_plan", "read_plan_home", "write_wpl", "read_wpl",
            "WPL_HEADER", "GROUND_STATION"]

@@ -25,16 +25,15 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
-from uuv_core.mavlink_link import DatagramReader, bind_to_route, mavlink, mavutil, receive
+from uuv_core.mavlink.link import DatagramReader, bind_to_route, mavlink, mavutil, receive
 
-from autopilot.modes import Mode
+from uuv_core.helix import helix_waypoints
+from uuv_core.mavlink.mission import ITEM_TIMEOUT, MAX_RETRIES
+from uuv_core.mavlink.modes import Mode
+from uuv_core.mavlink.protocol import GCS_COMPONENT_ID, GCS_SYSTEM_ID
 
-GCS_SYSTEM_ID = 255
 #: bytes of socket receive buffer asked for (the kernel may cap it)
 RECEIVE_BUFFER = 8 * 1024 * 1024
-GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
-#: the mission protocol's item timeout (s): how long a download waits for each item
-MISSION_ITEM_TIMEOUT = 0.25
 #: wall s after which a silent peer of a listening (udpin) link is forgotten:
 #: pymavlink sends to every peer it has heard, and on Linux a send to a dead
 #: one (a restarted autopilot's old port) makes the next send fail with
@@ -87,7 +86,7 @@ class VehicleLink:
         self.send_heartbeats = heartbeat
         self.received = 0
         # UDP is read one datagram at a time, each parsed by itself (see
-        # uuv_core.mavlink_link.DatagramReader): pymavlink's own reader takes
+        # uuv_core.mavlink.link.DatagramReader): pymavlink's own reader takes
         # the socket for one byte stream (a stray 2-byte datagram would eat
         # the next genuine frame) and, listening, adds every sender to the
         # peers it sends to before parsing anything; here only senders of
@@ -364,7 +363,7 @@ class VehicleLink:
 
     def download_mission(self, timeout: float = 1.5, retries: int = 10,
                          mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
-                         item_timeout: float = MISSION_ITEM_TIMEOUT, item_retries: int = 20) -> list:
+                         item_timeout: float = ITEM_TIMEOUT, item_retries: int = MAX_RETRIES) -> list:
         """MISSION_REQUEST_LIST (re-sent after ``timeout``), then each item with
         MISSION_REQUEST_INT (re-sent after the spec's ``item_timeout``, at most
         ``item_retries`` times: 5 s per item, as long as PX4 re-requests an
@@ -439,8 +438,6 @@ def helix_mission_items(origin, radius=10.0, omega=0.1, climb_rate=0.5, duration
     """The paper's helix as a ground station uploads it: waypoints every
     ``spacing_s`` seconds of the helix (global frame, relative altitude =
     -depth), with MAV_CMD_DO_CHANGE_SPEED to R * omega after the first."""
-    from autopilot.guidance import helix_waypoints
-
     waypoints, speed = helix_waypoints(radius, omega, climb_rate, duration, spacing_s=spacing_s, start=start)
     items = []
     for i, (n, e, d) in enumerate(waypoints):

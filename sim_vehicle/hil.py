@@ -57,7 +57,7 @@ Choices the contract leaves open, made here:
   because no reply came (FREEWHEEL), or in real time because the latest
   command was older than ``autopilot_timeout`` -- carries
   ``HIL_SENSOR_UPDATED_RESET`` (bit 31) in ``fields_updated``
-  (:data:`FREEWHEEL_BIT`; docs/hil_protocol.md says why that bit).  The
+  (:data:`FREEWHEEL`; docs/hil_protocol.md says why that bit).  The
   autopilot cannot tell such steps from lockstep ones otherwise: a stalled
   autopilot reads the queued freewheel batches from its socket one ``dt``
   apart, exactly like lockstep steps.  A resent batch is the same bytes, flag
@@ -80,32 +80,19 @@ from typing import Callable
 import numpy as np
 
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import DatagramReader, mavlink, receive, udp_server
+from uuv_core.mavlink.hil import (ABS_PRESSURE, ACCEL_BITS, FREEWHEEL, GYRO_BITS, MAG_BITS, NUM_THRUSTERS, PWM_HALF_RANGE,
+                                  PWM_NEUTRAL, PWM_UNUSED)
+from uuv_core.mavlink.link import DatagramReader, mavlink, receive, udp_server
 from uuv_core.signing import SIM_LINK, describe
 from uuv_core.thrusters import saturate
 from uuv_core.underwater import GRAVITY, depth_to_pressure_hpa, heading_to_mag
 
 NAN = float("nan")
-#: HIL_SENSOR.fields_updated bits (MAVLink HIL_SENSOR_UPDATED_FLAGS)
-ACCEL_BITS = 0b111
-GYRO_BITS = 0b111 << 3
-MAG_BITS = 0b111 << 6
-ABS_PRESSURE_BIT = 1 << 9
-#: HIL_SENSOR.fields_updated bit 31 (HIL_SENSOR_UPDATED_RESET) on a freewheel
-#: step: the state moved on without the autopilot in the loop (module docstring)
-FREEWHEEL_BIT = mavlink.HIL_SENSOR_UPDATED_RESET
-#: PWM mapping (ArduSub style): T_bar = (pwm - 1500) / 400, clipped
-PWM_NEUTRAL = 1500.0
-PWM_HALF_RANGE = 400.0
-PWM_UNUSED = (0, 65535)
-#: datagrams larger than this are not parsed (counted bad): MAVLink senders
-#: pack at most an MTU's worth of frames (280 bytes each) in one datagram
 #: a real-time or freewheel schedule that is this late (wall s) restarts from
 #: now instead of stepping in a burst to catch up
 MAX_LAG = 0.25
 #: the longest wait of the loop (s), so that a stop request is seen promptly
 MAX_WAIT = 0.2
-NUM_THRUSTERS = 5
 _STANDARD_G = 9.80665
 
 
@@ -604,7 +591,7 @@ class HilSimulator:
     def _advance(self, T_bar: np.ndarray, freewheel: bool = False) -> None:
         """Integrate one dt with T_bar held and send the next step's batch;
         ``freewheel``: T_bar is not the autopilot's (zero thrust for its
-        silence), which the batch says (FREEWHEEL_BIT)."""
+        silence), which the batch says (FREEWHEEL)."""
         start = time.perf_counter()
         self.vehicle.step(saturate(T_bar), self.dt)
         self.k += 1
@@ -630,7 +617,7 @@ class HilSimulator:
     # -- encoding ------------------------------------------------------------
     def encode_step(self, freewheel: bool = False) -> list:
         """Sample the sensors at t_k and return the step's messages, in order;
-        ``freewheel``: the step was reached without the autopilot (FREEWHEEL_BIT)."""
+        ``freewheel``: the step was reached without the autopilot (FREEWHEEL)."""
         usec = self.time_usec
         p, v, v_dot = self.vehicle.p, self.vehicle.v, self.vehicle.v_dot
         fresh = {m.kind: m for m in self.sensors.sample(self.t, p, v, v_dot)}
@@ -672,7 +659,7 @@ class HilSimulator:
             *(_clip_int(a / _STANDARD_G * 1000.0, *i16) for a in f))
 
     def _sensor_message(self, usec: int, fresh: dict, freewheel: bool = False):
-        bits = FREEWHEEL_BIT if freewheel else 0
+        bits = FREEWHEEL if freewheel else 0
         if "accel" in fresh:
             self._held["accel"] = np.array(fresh["accel"].value, dtype=float)
             bits |= ACCEL_BITS
@@ -685,7 +672,7 @@ class HilSimulator:
             bits |= MAG_BITS
         if "depth" in fresh:
             self._held["depth"] = np.array(fresh["depth"].value, dtype=float)
-            bits |= ABS_PRESSURE_BIT
+            bits |= ABS_PRESSURE
         ax, ay, az = (float(a) for a in self._held["accel"])
         gz = float(self._held["yaw_rate"][0])
         mag = heading_to_mag(float(self._held["heading"][0])) if self._have_heading else (0.0, 0.0, 0.0)

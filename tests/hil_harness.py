@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.modes import Mode
+from uuv_core.mavlink.modes import Mode
 from autopilot.reference import Helix
-from autopilot.telemetry import CTRL_LAYOUT
+from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from gcs_tools.flight_record import record_from_messages
 from gcs_tools.processes import free_udp_port, program  # noqa: F401 -- re-exported for the tests
 from gcs_tools.vehicle_link import VehicleLink, helix_mission_items

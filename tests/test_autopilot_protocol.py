@@ -5,9 +5,9 @@ import time
 
 import pytest
 
-from autopilot.modes import Mode
+from uuv_core.mavlink.modes import Mode
 from gcs_tools.vehicle_link import change_speed_item, helix_mission_items, waypoint_item
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 from hil_harness import HilSession
 

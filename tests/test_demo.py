@@ -11,7 +11,7 @@ import pytest
 from mcap.reader import make_reader
 
 from autopilot.configuration import AutopilotConfig
-from gcs_tools.closed_loop import HelixMission, fly_in_process
+from studies.closed_loop import HelixMission, fly_in_process
 from gcs_tools.flight_record import record_from_messages
 from gcs_tools.mcap_log import read_log
 from gcs_tools.run_record import summarize

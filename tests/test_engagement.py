@@ -1,6 +1,6 @@
 """Out of the loop and back (autopilot/engagement.py and its use in
 autopilot/app.py), in one process: the autopilot's ``control_step`` fed by
-the simulator library's vehicle and sensors (gcs_tools.closed_loop.
+the simulator library's vehicle and sensors (studies.closed_loop.
 AutopilotLoop), with freewheel steps made as uuv-sim makes them (zero
 thrust, marked).  The same over real UDP: tests/test_recovery.py."""
 from __future__ import annotations
@@ -13,10 +13,10 @@ import pytest
 from autopilot import app as app_module
 from autopilot.configuration import AutopilotConfig
 from autopilot.engagement import PREDICTED_PEAK_LIMIT, Engagement, predicted_peak, realigned, rest_point
-from autopilot.modes import Mode
+from uuv_core.mavlink.modes import Mode
 from autopilot.reference import Helix, HoldPose
-from gcs_tools.closed_loop import AutopilotLoop
-from uuv_core.mavlink_link import mavlink
+from studies.closed_loop import AutopilotLoop
+from uuv_core.mavlink.link import mavlink
 
 DT = 0.02
 

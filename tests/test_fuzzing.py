@@ -56,14 +56,14 @@ from hypothesis.extra.numpy import array_shapes, arrays
 
 from autopilot.app import Autopilot
 from autopilot.configuration import AutopilotConfig
-from autopilot.modes import Mode
+from uuv_core.mavlink.modes import Mode
 from autopilot.reference import HoldPose, Reference
 from autopilot.sim_link import SimLink
-from autopilot.telemetry import CTRL_LAYOUT
+from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from autopilot.trajectory_controller import ControlOutput
 from gcs_tools.vehicle_link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, helix_mission_items
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 from uuv_core.thrusters import saturate
 
 from hil_harness import HilSession, _env, free_udp_port, program

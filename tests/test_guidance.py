@@ -12,7 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from autopilot.guidance import MIN_LEG_LENGTH, WaypointTrajectory, helix_waypoints
+from autopilot.guidance import MIN_LEG_LENGTH, WaypointTrajectory
+from uuv_core.helix import helix_waypoints
 from autopilot.reference import Helix
 
 STEPS = np.arange(5001) * 0.02  # every 50 Hz control step of the 100 s helix

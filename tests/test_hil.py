@@ -7,7 +7,7 @@ import pytest
 
 from autopilot.configuration import AutopilotConfig
 from autopilot.reference import Helix
-from gcs_tools.closed_loop import HelixMission, fly_in_process
+from studies.closed_loop import HelixMission, fly_in_process
 from gcs_tools.flight_record import record_from_messages
 from gcs_tools.run_record import summarize
 from sim_vehicle.configuration import SimConfig

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from autopilot.modes import Mode
+from uuv_core.mavlink.modes import Mode
 from gcs_tools.mcap_log import read_log
 from gcs_tools.vehicle_link import helix_mission_items
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from uuv_core.config import CONFIG_DIR
-from uuv_core.mavlink_link import mavlink, parse_address, udp_client
+from uuv_core.mavlink.link import mavlink, parse_address, udp_client
 
 from hil_harness import _env
 from loopback_probe import is_loopback, sockets

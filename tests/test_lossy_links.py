@@ -33,14 +33,14 @@ from pathlib import Path
 import pytest
 
 from autopilot.configuration import AutopilotConfig
-from autopilot.mission_protocol import MissionItem
-from autopilot.modes import Mode
+from uuv_core.mavlink.mission import MissionItem
+from uuv_core.mavlink.modes import Mode
 from autopilot.parameters import autopilot_parameters
 from gcs_tools.flight_record import record_from_messages
 from gcs_tools.mission_files import read_mission_file
 from gcs_tools.vehicle_link import helix_mission_items
 from uuv_core.config import CONFIG_DIR
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 from hil_harness import RelayedSession, _env, free_udp_port, helix_rms, program
 from lossy_relay import LossyRelay

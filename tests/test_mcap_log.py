@@ -36,13 +36,13 @@ from mcap.reader import NonSeekingReader, make_reader  # noqa: E402
 from mcap.records import Chunk, Message  # noqa: E402
 from mcap.stream_reader import StreamReader, breakup_chunk  # noqa: E402
 
-from autopilot.telemetry import CTRL_LAYOUT  # noqa: E402
+from uuv_core.mavlink.ctrl import CTRL_LAYOUT  # noqa: E402
 from gcs_tools.flight_record import record_from_messages  # noqa: E402
 from gcs_tools.mcap_log import (  # noqa: E402
     FOXGLOVE_SCHEMAS, McapLogger, mavlink_json_schema, read_log,
 )
 from uuv_core.geodesy import Origin  # noqa: E402
-from uuv_core.mavlink_link import mavlink  # noqa: E402
+from uuv_core.mavlink.link import mavlink  # noqa: E402
 
 ORIGIN = Origin(43.1, 5.9, 2.0)
 NAN = math.nan

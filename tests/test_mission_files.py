@@ -15,14 +15,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from autopilot.mission_protocol import MissionItem, MissionServer, check_item
+from autopilot.mission_protocol import MissionServer, check_item
+from uuv_core.mavlink.mission import MissionItem
 from gcs_tools.mission_files import read_plan, read_plan_home, read_wpl, write_plan, write_wpl
 from gcs_tools.vehicle_link import change_speed_item, helix_mission_items, waypoint_item
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink as M
-from uuv_core.mavlink_link import mavutil
+from uuv_core.mavlink.link import mavlink as M
+from uuv_core.mavlink.link import mavutil
 
-# after uuv_core.mavlink_link, which selects MAVLink 2 before pymavlink loads its dialect (as in MAVProxy)
+# after uuv_core.mavlink.link, which selects MAVLink 2 before pymavlink loads its dialect (as in MAVProxy)
 from pymavlink import mavwp  # noqa: E402,I001
 
 ORIGIN = Origin(44.60, -63.50, 0.0)  # configs/site.toml

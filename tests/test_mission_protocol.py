@@ -17,13 +17,13 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from autopilot.guidance import helix_waypoints
+from uuv_core.helix import helix_waypoints
 from autopilot.mission_plan import mission_to_trajectory
-from autopilot.mission_protocol import (DEFAULT_MAX_ITEMS, DEFAULT_TIMEOUT, ITEM_TIMEOUT, MAX_RETRIES, MissionItem,
-                                        MissionServer, check_item)
+from autopilot.mission_protocol import MissionServer, check_item
+from uuv_core.mavlink.mission import DEFAULT_MAX_ITEMS, DEFAULT_TIMEOUT, ITEM_TIMEOUT, MAX_RETRIES, MissionItem
 from autopilot.reference import Helix
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink as M
+from uuv_core.mavlink.link import mavlink as M
 
 GCS = (255, 190)
 OTHER = (246, 191)

@@ -45,12 +45,12 @@ from hypothesis import strategies as st
 from autopilot.app import ID_STREAMS, Autopilot, MissionState
 from autopilot.configuration import AutopilotConfig
 from autopilot.mission_plan import mission_to_trajectory
-from autopilot.mission_protocol import MissionItem
-from autopilot.modes import ARDUSUB_MODES, Mode
+from uuv_core.mavlink.mission import MissionItem
+from uuv_core.mavlink.modes import ARDUSUB_MODES, Mode
 from autopilot.parameters import INT32, REAL32, validate_autopilot_config
 from gcs_tools.vehicle_link import helix_mission_items
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink as M
+from uuv_core.mavlink.link import mavlink as M
 
 US = (1, 1)
 GCS = (255, 190)

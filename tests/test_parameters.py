@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from autopilot.parameters import (INT32, REAL32, ParameterDefinition, ParameterServer, apply_parameters,
                                   autopilot_parameters, validate_autopilot_config)
 from uuv_core.config import Section
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 GCS = (255, 190)
 US = (1, 1)

@@ -28,9 +28,9 @@ import time
 import numpy as np
 import pytest
 
-from autopilot.modes import Mode
+from uuv_core.mavlink.modes import Mode
 from gcs_tools.vehicle_link import helix_mission_items
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 from hil_harness import RelayedSession, helix_rms
 

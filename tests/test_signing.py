@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 from gcs_tools.mcap_log import McapLogger, read_log
 from uuv_core.config import ConfigError
-from uuv_core.mavlink_link import DatagramReader, mavlink, mavutil
+from uuv_core.mavlink.link import DatagramReader, mavlink, mavutil
 from uuv_core.signing import (BAD_SIGNATURE, FUTURE, REPLAYED, SIM_LINK, TICKS_PER_SECOND, UNSIGNED, Signing,
                               TimestampStore, generate_key, key_fingerprint, key_from_passphrase, load_key,
                               wall_timestamp, write_key)

@@ -19,10 +19,11 @@ import numpy as np
 import pytest
 
 from sim_vehicle.configuration import HilSettings, SimConfig
-from sim_vehicle.hil import FREEWHEEL_BIT, HilSimulator, Mode, pwm_to_thrust
+from sim_vehicle.hil import HilSimulator, Mode, pwm_to_thrust
+from uuv_core.mavlink.hil import FREEWHEEL as FREEWHEEL_BIT
 from uuv_core.config import ConfigError, Section
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 from uuv_core.underwater import mag_to_heading, pressure_hpa_to_depth
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from autopilot.modes import Mode
+from uuv_core.mavlink.modes import Mode
 from gcs_tools.vehicle_link import helix_mission_items
 
 from uuv_core.signing import generate_key, write_key

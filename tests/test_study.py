@@ -18,7 +18,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 def study(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
     exe = shutil.which("uuv-study")
-    cmd = [exe] if exe else [sys.executable, "-m", "gcs_tools.study"]
+    cmd = [exe] if exe else [sys.executable, "-m", "studies.study"]
     done = subprocess.run(cmd + ["--out", str(out)], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -95,7 +95,7 @@ def test_bad_config_is_a_clear_error(tmp_path):
     bad = tmp_path / "study.toml"
     bad.write_text('autopilot = "autopilot.toml"\nsim = "sim.toml"\ncontrollers = ["pid"]\n'
                    'scenarios = ["noise"]\nduration = 100.0\n')
-    done = subprocess.run([sys.executable, "-m", "gcs_tools.study", "--config", str(bad), "--out", str(tmp_path)],
+    done = subprocess.run([sys.executable, "-m", "studies.study", "--config", str(bad), "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert "controllers: items must be among fbstt, bstt, mpc, got 'pid'" in done.stderr

@@ -7,7 +7,7 @@ import threading
 import pytest
 
 from gcs_tools.vehicle_link import VehicleLink
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 
 class ScriptedVehicle:

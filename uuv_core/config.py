@@ -15,8 +15,11 @@ from typing import Any, Iterable
 
 import numpy as np
 
-#: The repository's ``configs/`` folder (the package is installed editable).
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+#: The shipped configs: installed with the package as ``uuv_core/configs``
+#: (package data), or the checkout's top-level ``configs/`` when run from a
+#: checkout (an editable install).
+_INSTALLED = Path(__file__).resolve().parent / "configs"
+CONFIG_DIR = _INSTALLED if _INSTALLED.is_dir() else Path(__file__).resolve().parent.parent / "configs"
 
 
 class ConfigError(ValueError):
@@ -24,7 +27,7 @@ class ConfigError(ValueError):
 
 
 def resolve_config_path(name: str | Path, relative_to: Path | None = None) -> Path:
-    """Find a config file: as given, relative to ``relative_to``, or in ``configs/``."""
+    """Find a config file: as given, relative to ``relative_to``, or among the shipped configs."""
     path = Path(name)
     candidates = [path]
     if not path.is_absolute():

@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 from uuv_core.config import ConfigError, Section
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 __all__ = ["SigningSettings", "Signing", "LinkSigning", "TimestampStore", "load_key", "write_key", "generate_key",
            "key_from_passphrase", "key_fingerprint", "link_key", "wall_timestamp", "describe", "describe_short",

@@ -1,7 +1,8 @@
 """The in-process closed loop: simulator library + autopilot library, no sockets.
 
-Only this study harness composes the two (DESIGN.md section 1).  Each control
-period it does what the HIL programs do over MAVLink, in the same order:
+The studies are the one place that composes the two (docs/architecture.md).
+Each control period it does what the HIL programs do over MAVLink, in the
+same order:
 
 1. the simulator's sensors sample the true state (those due now);
 2. the autopilot's EKF takes the measurements (one batched update);
@@ -10,13 +11,13 @@ period it does what the HIL programs do over MAVLink, in the same order:
    (and saturates again) and integrates the physics over the period;
 5. the EKF predicts over the period with the applied generalised force.
 
-:class:`AutopilotLoop` does the same one level up, with the autopilot
-*program*'s step (mission, modes, failsafes, re-engagement after a
-freewheel) in place of the bare estimator and controller.
+:class:`AutopilotLoop` does the same one level up, with the autopilot's
+core (:class:`autopilot.core.AutopilotCore`: mission, modes, failsafes,
+re-engagement after a freewheel) in place of the bare estimator and
+controller.
 """
 from __future__ import annotations
 
-import io
 import math
 import time
 from dataclasses import dataclass
@@ -25,17 +26,20 @@ from typing import Callable
 import numpy as np
 
 from autopilot.configuration import AutopilotConfig
-from autopilot.guidance import WaypointTrajectory, helix_waypoints
-from autopilot.mission_protocol import MissionItem
-from autopilot.modes import Mode
+from autopilot.core import AutopilotCore
+from autopilot.guidance import WaypointTrajectory
+from uuv_core.helix import helix_waypoints
 from autopilot.reference import Helix, Trajectory
 from sim_vehicle.configuration import SimConfig
 from uuv_core.config import Section
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.mission import MissionItem
+from uuv_core.mavlink.modes import Mode
 from uuv_core.thrusters import saturate
 
-from .run_record import RunRecord
+from gcs_tools.run_record import RunRecord
+from gcs_tools.vehicle_link import helix_mission_items
 
 SCENARIOS = ("constrained", "noise")
 #: AutopilotLoop's step (s, us): the simulator's and the autopilot's default dt
@@ -127,49 +131,34 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
 
 
 class AutopilotLoop:
-    """The autopilot *program*'s control step (autopilot.app.Autopilot, with
-    its mission, modes, failsafes and re-engagement) driven by the simulator
-    library, as the lockstep link would: one sensor batch per step, the
-    reply applied over the next dt -- or, on a freewheel step, zero thrust
-    and the step marked, as uuv-sim does (docs/hil_protocol.md).  Nothing is
-    sent: the reply is read back from the autopilot, its STATUSTEXTs are
-    collected in ``texts``.  (Its sockets are opened, unused, towards the
-    discard port.)  ``log``: per step (mission time, true pose, demanded
-    thrust, out of the loop or realigning)."""
+    """The autopilot's core driven by the simulator library, as the lockstep
+    link drives the program: one sensor batch per step, the reply applied
+    over the next dt -- or, on a freewheel step, zero thrust and the step
+    marked, as uuv-sim does (docs/hil_protocol.md).  The core's clock is the
+    simulation's.  Its STATUSTEXTs are collected in ``texts``; ``log``: per
+    step (mission time, true pose, demanded thrust, out of the loop or
+    realigning)."""
 
     def __init__(self, noise: bool = False, seed: int = 7):
-        from autopilot.app import Autopilot  # the program, not the library: only this harness needs it
-
-        self.ap = Autopilot(AutopilotConfig.load(), Origin.load(), ("127.0.0.1", 9), [("127.0.0.1", 9)],
-                            out=io.StringIO())
+        self.k = 0
+        self.core = AutopilotCore(AutopilotConfig.load(), Origin.load(), clock=lambda: self.k * DT)
         self.texts: list[str] = []
-        self.ap.send_sim = lambda msg: None
-        self.ap.send_gcs = self._gcs
         sim = SimConfig.load("sim.toml")
         self.vehicle = sim.build_vehicle()
         self.sensors = sim.build_sensors(noise=noise, seed=seed)
-        self.k = 0
-        self.log: list[tuple] = []  # (mission time, true pose, demanded thrust, out of the loop)
+        self.log: list[tuple] = []
         self.step()  # step 0: the simulator's first batch
-
-    def _gcs(self, msg) -> None:
-        if msg.get_type() == "STATUSTEXT":
-            self.texts.append(msg.text if isinstance(msg.text, str) else msg.text.decode())
-
-    def close(self) -> None:
-        for link in [self.ap.sim_link, *self.ap.gcs_links]:
-            link.conn.close()
 
     def step(self, freewheel: bool = False) -> None:
         """Deliver step k (``freewheel``: reached at zero thrust without the
-        autopilot); the autopilot's reply is what the next step applies."""
-        ap, v = self.ap, self.vehicle
+        autopilot); the core's reply is what the next step applies."""
+        core, v = self.core, self.vehicle
         fresh = self.sensors.sample(self.k * DT, v.p, v.v, v.v_dot)
-        ap.last_tick_wall = ap.clock()
-        ap.control_step(self.k * DT_US, DT if self.k else 0.0, fresh, freewheel)
-        self.reply = ap.T_applied.copy()
-        self.log.append((ap.snapshot().mission_time, v.p.copy(), ap.T_demand.copy(),
-                         ap.engagement.interrupted or ap.realignment is not None))
+        out = core.step(self.k * DT_US, DT if self.k else 0.0, fresh, freewheel)
+        self.texts += out.statustexts
+        self.reply = core.state.T_applied.copy()
+        self.log.append((core.navigator.mission_time(), v.p.copy(), core.state.T_demand.copy(),
+                         core.engagement.interrupted or core.navigator.realignment is not None))
 
     def advance(self, T_bar) -> None:
         self.vehicle.step(np.asarray(T_bar, dtype=float), DT)
@@ -203,24 +192,28 @@ class AutopilotLoop:
         return max(float(np.max(np.abs(T))) for _, _, T, _ in self.log[since:])
 
     def start_helix(self) -> None:
-        ap = self.ap
-        from gcs_tools.vehicle_link import helix_mission_items  # what a ground station uploads
-
-        items = [MissionItem.from_message(m) for m in helix_mission_items(ap.origin)]
-        assert ap._mission_uploaded(items)[0] == mavlink.MAV_MISSION_ACCEPTED
+        """Upload the helix as a ground station does, let the estimator
+        converge, arm and start the mission."""
+        core = self.core
+        items = [MissionItem.from_message(m) for m in helix_mission_items(core.origin)]
+        result, reason = core.upload_mission(items)
+        if result != mavlink.MAV_MISSION_ACCEPTED:
+            raise RuntimeError(f"helix refused: {reason}")
         self.run(25)
-        assert ap.arm(True)[0] == mavlink.MAV_RESULT_ACCEPTED
-        ap.enter_mode(Mode.MISSION)
+        result, reason = core.commander.arm(True)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"arming refused: {reason}")
+        core.commander.enter_mode(Mode.MISSION)
 
     def mission_time(self) -> float:
-        return self.ap.snapshot().mission_time
+        return self.core.navigator.mission_time()
 
     def until_mission_complete(self, limit_s: float = 200.0) -> None:
         for _ in range(int(limit_s / DT)):
-            if self.ap.mission.complete:
+            if self.core.navigator.mission.complete:
                 return
             self.run(1)
-        raise AssertionError(f"the mission did not complete; {self.texts[-8:]}")
+        raise RuntimeError(f"the mission did not complete; {self.texts[-8:]}")
 
     def tracking(self) -> float:
         """RMS 3-D error of the truth against the analytic helix over the

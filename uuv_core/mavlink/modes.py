@@ -2,7 +2,7 @@
 
 Ground stations that see a generic (non-ArduPilot) autopilot decode
 HEARTBEAT.custom_mode the PX4 way: main mode in bits 16-23, sub mode in bits
-24-31 (DESIGN.md section 4).  Our modes take the PX4 numbers whose meaning
+24-31 (docs/architecture.md).  Our modes take the PX4 numbers whose meaning
 they have, so that "AUTO / MISSION" from MAVSDK or QGroundControl starts the
 mission, "AUTO / LOITER" holds position, "AUTO / RTL" surfaces, and so on.
 """

@@ -21,10 +21,11 @@ from autopilot.configuration import CONTROLLERS, AutopilotConfig
 from sim_vehicle.configuration import SimConfig
 from uuv_core.config import ConfigError, Section
 
+from gcs_tools.paper_report import running_time_figure, tables_markdown, tracking_figure
+from gcs_tools.progress import ProgressBar
+from gcs_tools.run_record import summarize
+
 from .closed_loop import SCENARIOS, HelixMission, fly_in_process
-from .paper_report import running_time_figure, tables_markdown, tracking_figure
-from .progress import ProgressBar
-from .run_record import summarize
 
 
 def parse_args(argv=None) -> argparse.Namespace:

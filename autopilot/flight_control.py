@@ -1,0 +1,73 @@
+"""The control step: estimator, then the trajectory controller on the estimate.
+
+:class:`FlightControl` owns the estimator (EKF) on the autopilot's model and
+the running trajectory controller.  Each step it predicts the estimate over
+the elapsed time with the thrust that was applied, fuses the step's
+measurements, and computes the demanded thrust for a reference; the caller
+(the core) decides which reference, and saturates the demand before it goes
+to the thrusters.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .configuration import AutopilotConfig
+from .vehicle_state import VehicleState
+
+
+class FlightControl:
+    def __init__(self, config: AutopilotConfig, state: VehicleState):
+        self.config = config
+        self.state = state
+        self.model = config.model()
+        self.ekf = config.build_estimator(self.model)
+        self.controller = None
+        #: MANUAL_CONTROL input [x, y, z, r] in [-1, 1] and the wall time it came
+        self.manual_input = np.zeros(4)
+        self.manual_input_wall: float | None = None
+
+    def build_controller(self):
+        """A fresh controller of the configured kind on the autopilot's model."""
+        return self.config.build_controller(self.config.controller, self.model)
+
+    def restart_controller(self) -> None:
+        self.controller = self.build_controller()
+
+    def estimate(self, dt: float, measurements) -> None:
+        """EKF predict over ``dt`` with the thrust applied over it, then the updates."""
+        start = time.perf_counter()
+        if dt > 0:
+            self.ekf.predict(dt, self.model.thrusters.forces(self.state.T_applied))
+        self.ekf.handle_all(measurements)
+        self.state.estimator_us = (time.perf_counter() - start) * 1e6
+
+    def accepted(self) -> dict[str, int]:
+        """Accepted updates so far per sensor the estimator needs to converge."""
+        counters = self.ekf.counters
+        return {name: int(counters[name]["accepted"]) for name in self.ekf.settings.converged_sensors}
+
+    def track(self, t_ref: float, trajectory) -> np.ndarray:
+        """The demanded thrust for ``trajectory`` at its time ``t_ref`` (non-finite -> 0)."""
+        s = self.state
+        start = time.perf_counter()
+        out = self.controller.update(t_ref, self.ekf.p, self.ekf.v, trajectory)
+        s.controller_us = (time.perf_counter() - start) * 1e6
+        s.v_c = out.v_c
+        s.p_ref = out.reference.p
+        s.v_ref_world = out.reference.p_dot
+        return np.where(np.isfinite(out.T_bar), out.T_bar, 0.0)
+
+    def set_manual(self, x: float, y: float, z: float, r: float, wall: float) -> None:
+        """MANUAL_CONTROL, ArduSub / QGroundControl convention for submarines:
+        x forward, y right, r yaw in [-1000, 1000]; z the vertical thrust with
+        500 neutral, 0 full up, 1000 full down."""
+        self.manual_input = np.clip(np.array([x / 1000.0, y / 1000.0, (z - 500) / 500.0, r / 1000.0]), -1.0, 1.0)
+        self.manual_input_wall = wall
+
+    def manual_demand(self, wall: float, timeout: float) -> np.ndarray:
+        """The pilot's input through the allocator; zero once it is older than ``timeout``."""
+        if self.manual_input_wall is None or wall - self.manual_input_wall > timeout:
+            return np.zeros(5)
+        return self.model.B_bar_pinv @ self.manual_input

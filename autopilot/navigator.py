@@ -1,0 +1,156 @@
+"""The navigator: the stored mission, the reference each mode tracks, and
+the mission's progress.
+
+The reference is a trajectory (:mod:`autopilot.reference`,
+:mod:`autopilot.guidance`) with its own clock: ``t_ref = sim_time - t_ref0``.
+HOLD holds a pose, SURFACE rises on a vertical line, MISSION flies the
+uploaded mission from its first waypoint, its clock starting at the first
+armed control step in the mode.  Pausing the reference (out of the loop, a
+realignment) moves ``t_ref0`` on, so a mission resumes where it stopped, as
+PX4 resumes a mission at its current item and ArduPilot's missions resume
+(MIS_RESTART = 0).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uuv_core.geodesy import Origin
+from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.modes import Mode
+
+from .configuration import RuntimeSettings
+from .engagement import Realignment
+from .mission_plan import mission_to_trajectory
+from .mission_protocol import MissionServer
+from .reference import HoldPose, VerticalLine
+from .vehicle_state import Outbox, VehicleState
+
+
+@dataclass
+class MissionState:
+    items: list = field(default_factory=list)
+    trajectory: object | None = None
+    waypoint_seqs: list[int] = field(default_factory=list)
+    waypoint_times: np.ndarray | None = None
+    t0: float | None = None  #: simulation time the mission started
+    next_waypoint: int = 0
+    complete: bool = False
+
+
+class Navigator:
+    def __init__(self, settings: RuntimeSettings, origin: Origin, state: VehicleState, outbox: Outbox,
+                 clock, on_upload, system_id: int, component_id: int):
+        self.settings = settings
+        self.origin = origin
+        self.state = state
+        self.outbox = outbox
+        self.mission = MissionState()
+        #: the mission protocol; ``on_upload(items) -> (MAV_MISSION_RESULT, reason)`` decides on a complete upload
+        self.missions = MissionServer(outbox.to_gcs, clock, on_upload, system_id, component_id,
+                                      max_items=settings.max_mission_items, on_error=self._refused)
+        #: what the controller tracks, and the simulation time of its t = 0
+        self.trajectory = None
+        self.t_ref0 = 0.0
+        #: a mission waiting, paused, for the vehicle to stop and face its path (autopilot/engagement.py)
+        self.realignment: Realignment | None = None
+
+    # -- the reference -------------------------------------------------------
+    def t_ref(self) -> float:
+        return self.state.sim_time - self.t_ref0
+
+    def set_reference(self, mode: Mode, p: np.ndarray, capture: bool = True) -> bool:
+        """The reference of ``mode`` from the estimated pose ``p``; True if
+        the mode needs a fresh controller now.  HOLD holds ``p`` (or, with
+        ``capture`` False, the last reference pose: a mission's end)."""
+        s = self.state
+        self.realignment = None  # a new reference: nothing left to resume
+        if mode is Mode.HOLD:
+            hold = s.p_ref if (not capture and s.p_ref is not None) else p
+            self.trajectory = HoldPose(tuple(float(x) for x in hold))
+            self.t_ref0 = s.sim_time
+            return True
+        if mode is Mode.SURFACE:
+            self.trajectory = VerticalLine(tuple(float(x) for x in p), 0.0, self.settings.default_vertical_speed)
+            self.t_ref0 = s.sim_time
+            return True
+        if mode is Mode.MISSION:
+            m = self.mission
+            self.trajectory = m.trajectory
+            m.t0 = None  # starts at the next armed control step
+            m.complete = False
+            m.next_waypoint = 0
+            return False
+        self.trajectory = None  # MANUAL
+        return False
+
+    def pause(self, seconds: float) -> None:
+        """Stop the reference clock for ``seconds`` of simulation time."""
+        self.t_ref0 += seconds
+        if self.mission.t0 is not None:
+            self.mission.t0 += seconds
+
+    def paused_reference(self) -> np.ndarray | None:
+        """The pose the reference waits at while out of the loop (None: no reference)."""
+        mode = self.state.mode
+        if self.trajectory is None or mode is Mode.MANUAL or (mode is Mode.MISSION and self.mission.t0 is None):
+            return None
+        return self.trajectory.sample(self.t_ref()).p
+
+    # -- the mission -----------------------------------------------------------
+    @property
+    def in_mission(self) -> bool:
+        """MISSION mode with the mission's clock running."""
+        return self.state.mode is Mode.MISSION and self.mission.t0 is not None
+
+    def mission_time(self) -> float:
+        return self.state.sim_time - self.mission.t0 if self.in_mission else float("nan")
+
+    def start_mission_clock(self) -> None:
+        m = self.mission
+        m.t0 = self.state.sim_time
+        self.t_ref0 = self.state.sim_time
+        self.trajectory = m.trajectory
+        self.missions.send_current(m.waypoint_seqs[0] if m.waypoint_seqs else 0)
+        self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission started")
+
+    def progress(self, t_ref: float) -> bool:
+        """MISSION_ITEM_REACHED and MISSION_CURRENT for the waypoints passed by
+        ``t_ref``; True when the mission has just completed."""
+        m = self.mission
+        times = m.waypoint_times
+        while m.next_waypoint < len(times) and t_ref >= times[m.next_waypoint] - 1e-9:
+            self.missions.reached(m.waypoint_seqs[m.next_waypoint])
+            m.next_waypoint += 1
+            if m.next_waypoint < len(times):
+                self.missions.send_current(m.waypoint_seqs[m.next_waypoint])
+        if t_ref >= m.trajectory.duration and not m.complete:
+            m.complete = True
+            self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission complete: holding")
+            return True
+        return False
+
+    def current_seq(self) -> int:
+        m = self.mission
+        if not m.waypoint_seqs:
+            return 0
+        return m.waypoint_seqs[min(m.next_waypoint, len(m.waypoint_seqs) - 1)]
+
+    def plan(self, items, heading: float):
+        """(trajectory, waypoint seqs) of a mission; ValueError if it cannot be flown.
+        ``heading``: the vehicle's, from which the reference heading starts."""
+        return mission_to_trajectory(items, self.origin, self.settings.default_speed,
+                                     self.settings.default_vertical_speed, initial_heading=heading)
+
+    def store(self, items, trajectory, seqs) -> None:
+        self.mission = MissionState(list(items), trajectory, list(seqs), np.asarray(trajectory.waypoint_times))
+        self.outbox.status(mavlink.MAV_SEVERITY_INFO, f"mission: {len(seqs)} waypoints, {trajectory.duration:.1f} s")
+
+    def clear(self) -> None:
+        self.mission = MissionState()
+
+    def _refused(self, reason: str) -> None:
+        """The mission server's refusals (a bad item, no space, another upload
+        in progress, a timeout, a rejected whole mission) with their reasons."""
+        self.outbox.status(mavlink.MAV_SEVERITY_WARNING, reason)
