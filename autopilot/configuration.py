@@ -11,6 +11,7 @@ from pathlib import Path
 
 from uuv_core.config import Section
 from uuv_core.falcon import Falcon, FalconParameters
+from uuv_core.params import Param, ParamGroup, read_group
 
 from .cascade import CascadeController
 from .estimator import EstimatorSettings, FalconEKF
@@ -21,8 +22,33 @@ from .sliding_mode import SlidingModeController, SlidingModeSettings
 from .thrust_allocation import ThrustAllocator
 from .trajectory_controller import TrajectoryController
 
-CONTROLLERS = ("fbstt", "bstt", "mpc")
+#: FS_GCS_ACT values, in order: what to do when the ground station's heartbeat is lost
 GCS_ACTIONS = ("continue", "hold", "surface")
+
+#: [failsafe]
+FAILSAFE_PARAMS = ParamGroup("failsafe", (
+    Param("sensor_timeout", "FS_SENS_TOUT", 0.5, 0.05, 10.0, "s",
+          "Sensor failsafe: the sensor stream silent for longer than this -> zero thrust, CRITICAL"),
+    Param("gcs_timeout", "FS_GCS_TOUT", 5.0, 1.0, 600.0, "s",
+          "Ground-station failsafe: no GCS HEARTBEAT for longer than this triggers FS_GCS_ACT"),
+    Param("gcs_action", "FS_GCS_ACT", "hold", description="Action on ground-station loss: 0 continue the mission, "
+          "1 hold position, 2 surface", choices=GCS_ACTIONS),
+    Param("resume_limit", "FS_RESUME_T", 5.0, 0.0, 600.0, "s",
+          "Out of the loop (simulator freewheel, sensor loss) at most this long: the mission resumes; longer: hold"),
+))
+#: [mission]
+MISSION_PARAMS = ParamGroup("mission", (
+    Param("default_speed", "MIS_SPEED", 1.0, 0.01, 3.0, "m/s",
+          "Default horizontal (ground) speed of a mission without MAV_CMD_DO_CHANGE_SPEED"),
+    Param("default_vertical_speed", "MIS_VSPEED", 0.5, 0.01, 1.0, "m/s",
+          "Default speed on purely vertical mission legs and when surfacing"),
+    Param("max_items", None, 10000, 2, 65535, "", "Mission items the vehicle stores", integer=True),
+))
+#: [manual]
+MANUAL_PARAMS = ParamGroup("manual", (
+    Param("input_timeout", None, 1.0, 0.0, 60.0, "s", "MANUAL_CONTROL older than this gives zero thrust",
+          min_open=True),
+))
 
 
 @dataclass(frozen=True)
@@ -43,20 +69,20 @@ class RuntimeSettings:
 
     @classmethod
     def from_config(cls, section: Section) -> "RuntimeSettings":
-        fs = section.section("failsafe")
-        mission = section.section("mission")
-        manual = section.section("manual")
+        fs = read_group(section, FAILSAFE_PARAMS)
+        mission = read_group(section, MISSION_PARAMS)
+        manual = read_group(section, MANUAL_PARAMS)
         tel = section.section("telemetry")
         rates = {name: tel.number(name, ge=0.0) for name in tel.keys() if name != "param_stream_per_tick"}
         return cls(
-            sensor_timeout=fs.number("sensor_timeout", gt=0.0),
-            gcs_timeout=fs.number("gcs_timeout", gt=0.0),
-            gcs_action=fs.string("gcs_action", choices=GCS_ACTIONS),
-            resume_limit=fs.number("resume_limit", ge=0.0),
-            default_speed=mission.number("default_speed", gt=0.0),
-            default_vertical_speed=mission.number("default_vertical_speed", gt=0.0),
-            max_mission_items=mission.integer("max_items", ge=2),
-            manual_timeout=manual.number("input_timeout", gt=0.0),
+            sensor_timeout=fs["sensor_timeout"],
+            gcs_timeout=fs["gcs_timeout"],
+            gcs_action=fs["gcs_action"],
+            resume_limit=fs["resume_limit"],
+            default_speed=mission["default_speed"],
+            default_vertical_speed=mission["default_vertical_speed"],
+            max_mission_items=mission["max_items"],
+            manual_timeout=manual["input_timeout"],
             rates=rates,
             param_stream_per_tick=tel.integer("param_stream_per_tick", ge=1),
         )
@@ -88,14 +114,14 @@ class AutopilotConfig:
             damping=model.number("damping_scale", ge=0.0),
             buoyancy=model.number("buoyancy_scale"),
         )
-        control = section.section("control")
+        control = read_group(section, CONTROL_PARAMS)
         # validate every controller's section now, whichever is selected
         cfg = cls(
             section=section,
             true_params=true_params,
             params=params,
-            controller=control.string("controller", choices=CONTROLLERS),
-            dt=control.number("dt", gt=0.0, le=0.5),
+            controller=control["controller"],
+            dt=control["dt"],
             estimator=EstimatorSettings.from_config(section.section("estimator")),
             mpc=MPCSettings.from_config(section.section("mpc")),
             sliding_mode=SlidingModeSettings.from_config(section.section("sliding_mode")),
@@ -117,16 +143,31 @@ class AutopilotConfig:
         name = self.controller if name is None else name
         if name not in CONTROLLERS:
             raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
-        model = self.model() if model is None else model
-        if name == "mpc":
-            return ModelPredictiveController(model, self.mpc, self.dt)
-        shaping = FuzzyVelocity.from_config(self.section.section("fuzzy")) if name == "fbstt" else RawError()
-        return CascadeController(
-            name,
-            self._kinematic(shaping),
-            SlidingModeController(model, self.sliding_mode, self.dt),
-            ThrustAllocator(model.thrusters),
-        )
+        return _BUILDERS[name](self, self.model() if model is None else model)
+
+    def _cascade(self, name: str, shaping, model: Falcon) -> CascadeController:
+        return CascadeController(name, self._kinematic(shaping), SlidingModeController(model, self.sliding_mode, self.dt),
+                                 ThrustAllocator(model.thrusters))
 
     def build_estimator(self, model: Falcon | None = None) -> FalconEKF:
         return FalconEKF(self.estimator, self.model() if model is None else model)
+
+
+#: The trajectory controllers by name, in CTL_TYPE order (0, 1, 2, ...): the
+#: one list the programs, the parameter table and the studies use.
+_BUILDERS = {
+    # the paper's FBSTT: fuzzy-shaped kinematic law (eq. 11-14) + sliding mode (eq. 17-24)
+    "fbstt": lambda cfg, model: cfg._cascade("fbstt", FuzzyVelocity.from_config(cfg.section.section("fuzzy")), model),
+    # BSTT: the same cascade on the raw error
+    "bstt": lambda cfg, model: cfg._cascade("bstt", RawError(), model),
+    # the constraint-aware MPC baseline (OSQP)
+    "mpc": lambda cfg, model: ModelPredictiveController(model, cfg.mpc, cfg.dt),
+}
+CONTROLLERS = tuple(_BUILDERS)
+
+#: [control]
+CONTROL_PARAMS = ParamGroup("control", (
+    Param("controller", "CTL_TYPE", "fbstt", description="Trajectory controller: 0 FBSTT (fuzzy backstepping + "
+          "SMC, the paper's), 1 BSTT (backstepping + the same SMC), 2 MPC baseline", choices=CONTROLLERS),
+    Param("dt", None, 0.02, 0.0, 0.5, "s", "Control period", min_open=True),
+))

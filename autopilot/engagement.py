@@ -68,7 +68,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uuv_core.falcon import wrap_angle
+from uuv_core.gnc import ssa
 from uuv_core.thrusters import saturate
 
 #: simulation seconds the resumption is flown ahead: the failures seen
@@ -221,7 +221,7 @@ def realigned(v: np.ndarray, psi: float, psi_target: float) -> bool:
     """Stopped (speed and yaw rate) and turned to ``psi_target``."""
     u, vv, w, r = np.asarray(v, float).tolist()
     return (math.sqrt(u * u + vv * vv + w * w) < REALIGNED_SPEED and abs(r) < REALIGNED_YAW_RATE
-            and abs(wrap_angle(psi_target - psi)) < REALIGNED_HEADING)
+            and abs(ssa(psi_target - psi)) < REALIGNED_HEADING)
 
 
 @dataclass

@@ -111,6 +111,7 @@ from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
+from uuv_core.gnc import ssa
 from uuv_core.config import Section
 from uuv_core.falcon import Falcon
 
@@ -128,14 +129,9 @@ SENSORS: dict[str, tuple[slice, bool]] = {
 _TWO_PI = 2.0 * math.pi
 
 
-def wrap_angles(a: np.ndarray) -> np.ndarray:
-    """Element-wise wrap to [-pi, pi)."""
-    return (np.asarray(a, dtype=float) + math.pi) % _TWO_PI - math.pi
-
-
 def angle_residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
     """filterpy ``residual=`` for angles: wrap(z - h(x))."""
-    return wrap_angles(np.subtract(z, hx))
+    return ssa(np.subtract(z, hx))
 
 
 # -- settings ------------------------------------------------------------------
@@ -216,32 +212,11 @@ _F_VEL = np.array([8 * i + j for i in range(4, 8) for j in range(4, 8)])
 _I4_FLAT = np.eye(4).reshape(-1).tolist()
 
 
-def _model_constants(model: Falcon) -> tuple[float, float, list[float], list[float], list[float]]:
-    """(m11, m22, M^-1 diagonal, d_l, d_q) of ``model`` as Python floats."""
-    return (float(model.m[0]), float(model.m[1]), model.M_inv_diag.tolist(),
-            model.d_l.tolist(), model.d_q.tolist())
-
-
-def _jacobian_rows(k: tuple, u: float, vv: float, w: float, r: float) -> list[list[float]]:
-    """:func:`dynamics_jacobian` on floats, rows of A; ``k`` from :func:`_model_constants`."""
-    m11, m22, mi, dl, dq = k
-    m0, m1, m2, m3 = -mi[0], -mi[1], -mi[2], -mi[3]
-    d = m22 - m11
-    return [[m0 * (dl[0] + 2.0 * dq[0] * abs(u)), m0 * (-m22 * r), 0.0, m0 * (-m22 * vv)],
-            [m1 * (m11 * r), m1 * (dl[1] + 2.0 * dq[1] * abs(vv)), 0.0, m1 * (m11 * u)],
-            [0.0, 0.0, m2 * (dl[2] + 2.0 * dq[2] * abs(w)), 0.0],
-            [m3 * (d * vv), m3 * (d * u), 0.0, m3 * (dl[3] + 2.0 * dq[3] * abs(r))]]
-
-
 def dynamics_jacobian(model: Falcon, v: np.ndarray) -> np.ndarray:
-    """A = d v_dot / d v of ``model.acceleration`` (tau held), 4x4.
-
-    v_dot = M^-1 (tau - C(v) v - D(v) v - g) with C(v) v = [-m22 v r, m11 u r,
-    0, (m22 - m11) u v] and D(v) v = (d_l + d_q |v|) v, whose derivative is
-    diag(d_l + 2 d_q |v|).
-    """
+    """A = d v_dot / d v of ``model.acceleration`` (tau held), 4x4
+    (:meth:`uuv_core.falcon.Falcon.acceleration_jacobian_rows`)."""
     u, vv, w, r = np.asarray(v, dtype=float).tolist()
-    return np.array(_jacobian_rows(_model_constants(model), u, vv, w, r))
+    return np.array(model.acceleration_jacobian_rows(u, vv, w, r))
 
 
 def _transition(x: list[float], dt: float, a: list[float] | None, A: list[list[float]] | None
@@ -305,7 +280,7 @@ def transition(x: np.ndarray, dt: float, model: Falcon | None = None,
     a = A = None
     if model is not None and tau is not None:
         a = model.acceleration(np.asarray(x[4:8], dtype=float), tau).tolist()
-        A = _jacobian_rows(_model_constants(model), *xl[4:8])
+        A = model.acceleration_jacobian_rows(*xl[4:8])
     x_next, pose, vel = _transition(xl, dt, a, A)
     F = np.eye(DIM_X)
     flat = F.reshape(-1)
@@ -417,11 +392,6 @@ class SensorCounters:
                 "last_nis": self.last_nis, "last_t": self.last_t}
 
 
-def _wrap(a: float) -> float:
-    """wrap_angles on one float (the same floor-modulo)."""
-    return (a + math.pi) % _TWO_PI - math.pi
-
-
 def _nis(S: list[list[float]], y: list[float]) -> float:
     """y^T S^-1 y for a small S (closed forms: S^-1 = adj(S) / det(S))."""
     n = len(y)
@@ -464,11 +434,11 @@ class _SensorModel:
         if n == 1:
             y = z[0] - x[i]
             if self.angular:
-                y = _wrap(y)
+                y = ssa(y)
             return y * y / (P.item(i, i) + self.R_rows[0][0])
         y = [zk - xk for zk, xk in zip(z, x[i:i + n])]
         if self.angular:
-            y = [_wrap(e) for e in y]
+            y = [ssa(e) for e in y]
         return _nis((P[self.sl, self.sl] + self.R).tolist(), y)
 
 
@@ -509,7 +479,7 @@ class _MeasurementModel:
             def residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:
                 y = np.subtract(z, hx)
                 for k in ang:
-                    y[k] = _wrap(y.item(k))
+                    y[k] = ssa(y.item(k))
                 return y
 
             self.residual = residual
@@ -545,7 +515,6 @@ class FalconEKF:
         self.settings = settings
         self.model = model
         self.dynamic = settings.prediction == "dynamic"
-        self._model_k = _model_constants(model) if self.dynamic else None
         self._q_kinematic = _ProcessNoise(settings.acceleration_psd)
         self._q_dynamic = _ProcessNoise(settings.model_error_psd)
         self._P0 = np.diag(settings.initial_std ** 2)
@@ -586,7 +555,7 @@ class FalconEKF:
     @property
     def heading(self) -> float:
         """psi wrapped to [-pi, pi)."""
-        return _wrap(self._ekf.x.item(3))
+        return ssa(self._ekf.x.item(3))
 
     @property
     def P(self) -> np.ndarray:
@@ -657,7 +626,7 @@ class FalconEKF:
         xl = x.tolist()
         if tau is not None and self.dynamic:
             a = self.model.acceleration(x[4:8], tau).tolist()
-            A = _jacobian_rows(self._model_k, xl[4], xl[5], xl[6], xl[7])
+            A = self.model.acceleration_jacobian_rows(xl[4], xl[5], xl[6], xl[7])
             q = self._q_dynamic
         else:
             a = A = None
@@ -795,7 +764,7 @@ class FalconEKF:
         x = ekf.x.copy()
         y = np.subtract(z, x[m.sl])
         if m.angular:
-            y = wrap_angles(y)
+            y = ssa(y)
         x[m.sl] += y
         P = ekf.P.copy()
         P[m.sl, :] = 0.0

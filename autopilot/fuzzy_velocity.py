@@ -24,6 +24,22 @@ import math
 import numpy as np
 
 from uuv_core.config import Section
+from uuv_core.params import Param, ParamGroup
+
+
+#: [fuzzy]: the fuzzy law's thresholds (eq. 12) and correction speeds (eq. 13)
+PARAMS = ParamGroup("fuzzy", (
+    Param("dead_zone", "FZY_DEAD_ZONE", 0.01, 0.0, 0.5, "",
+          "Fuzzy dead zone: |mu| at or below it gives M_f = 0 (eq. 12; paper 0.01)"),
+    Param("saturation", "FZY_SATURATION", 0.99, 0.5, 1.0, "",
+          "Fuzzy saturation: |mu| at or above it gives M_f = sign(e) (eq. 12; paper 0.99)"),
+    Param("v_m[0]", "FZY_VM_X", 0.12, 0.0, 2.0, "m/s", "Fuzzy correction speed v_m on x (eq. 13)", min_open=True),
+    Param("v_m[1]", "FZY_VM_Y", 0.12, 0.0, 2.0, "m/s", "Fuzzy correction speed v_m on y (eq. 13)", min_open=True),
+    Param("v_m[2]", "FZY_VM_Z", 0.05, 0.0, 2.0, "m/s", "Fuzzy correction speed v_m on depth (eq. 13)",
+          min_open=True),
+    Param("v_m[3]", "FZY_VM_PSI", 0.2, 0.0, 2.0, "rad/s", "Fuzzy correction rate v_m on heading (eq. 13)",
+          min_open=True),
+))
 
 
 class FuzzyVelocity:
@@ -43,9 +59,11 @@ class FuzzyVelocity:
 
     @classmethod
     def from_config(cls, section: Section) -> "FuzzyVelocity":
-        dead = section.number("dead_zone", ge=0.0, lt=1.0)
-        sat = section.number("saturation", gt=dead, le=1.0)
-        return cls(section.vector("v_m", 4, gt=0.0), dead, sat)
+        g = PARAMS.read(section)
+        dead, sat = g["dead_zone"], g["saturation"]
+        if not sat > dead:
+            raise section.error("saturation", f"must be > dead_zone = {dead}, got {sat}")
+        return cls(np.array(g["v_m"]), dead, sat)
 
     @staticmethod
     def membership(e: np.ndarray) -> np.ndarray:

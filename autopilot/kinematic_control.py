@@ -30,9 +30,20 @@ import math
 import numpy as np
 
 from uuv_core.config import Section
-from uuv_core.falcon import wrap_angle
+from uuv_core.gnc import ssa
+from uuv_core.params import Param, ParamGroup
 
 from .reference import Reference
+
+
+#: [kinematic]: the gains of eq. (14)
+PARAMS = ParamGroup("kinematic", (
+    Param("k", "KIN_K", 2.5, 0.0, 20.0, "1/s", "Kinematic law gain k on x, y (eq. 14; paper 2.5)", min_open=True),
+    Param("k_z", "KIN_K_Z", 1.0, 0.0, 20.0, "1/s", "Kinematic law gain k_z on depth (eq. 14; paper 1)",
+          min_open=True),
+    Param("k_psi", "KIN_K_PSI", 1.0, 0.0, 20.0, "1/s", "Kinematic law gain k_psi on heading (eq. 14; paper 1)",
+          min_open=True),
+))
 
 
 class KinematicController:
@@ -47,14 +58,14 @@ class KinematicController:
 
     @classmethod
     def from_config(cls, section: Section, shaping) -> "KinematicController":
-        return cls(section.number("k", gt=0.0), section.number("k_z", gt=0.0),
-                   section.number("k_psi", gt=0.0), shaping)
+        g = PARAMS.read(section)
+        return cls(g["k"], g["k_z"], g["k_psi"], shaping)
 
     @staticmethod
     def pose_error(p: np.ndarray, p_d: np.ndarray) -> np.ndarray:
         """Eq. (10): e = p_d - p with the heading error wrapped to [-pi, pi)."""
         e = p_d - p
-        e[3] = wrap_angle(e[3])
+        e[3] = ssa(e[3])
         return e
 
     def command(self, p: np.ndarray, v: np.ndarray, ref: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -70,7 +81,7 @@ class KinematicController:
         dxd, dyd, dzd, dpsid = ref.p_dot.tolist()
         u_d, v_d, w_d, r_d = ref.v.tolist()
         du_d, dv_d, dw_d, dr_d = ref.v_dot.tolist()
-        e = [xd - x, yd - y, zd - z, wrap_angle(psid - psi)]  # eq. (10)
+        e = [xd - x, yd - y, zd - z, ssa(psid - psi)]  # eq. (10)
         v_e, dv_e = self.shaping.shape(e)  # eq. (11)-(13), or raw e for BSTT
         c, s = math.cos(psi), math.sin(psi)
         ce, se = math.cos(e[3]), math.sin(e[3])

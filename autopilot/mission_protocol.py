@@ -93,7 +93,7 @@ MAV_MISSION_UNSUPPORTED_FRAME (frame).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 from typing import Any, Callable, Sequence
 
 from uuv_core.geodesy import valid_latitude_e7, valid_longitude_e7

@@ -86,7 +86,9 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
+from uuv_core.gnc import ssa
 from uuv_core.config import Section
+from uuv_core.params import Param, ParamGroup
 from uuv_core.falcon import Falcon
 
 from .reference import Reference, Trajectory
@@ -106,10 +108,9 @@ def dynamics(model: Falcon, x: np.ndarray, T_bar: np.ndarray) -> np.ndarray:
     psi = x[..., 3]
     u, v, w, r = x[..., 4], x[..., 5], x[..., 6], x[..., 7]
     c, s = np.cos(psi), np.sin(psi)
-    m11, m22 = model.m[0], model.m[1]
     vel = x[..., 4:]
     tau = model.tau_m * (T_bar @ model.B_bar.T)
-    coriolis = np.stack([-m22 * v * r, m11 * u * r, np.zeros_like(u), (m22 - m11) * u * v], axis=-1)
+    coriolis = model.coriolis_force(vel)
     damping = (model.d_l + model.d_q * np.abs(vel)) * vel
     v_dot = model.M_inv_diag * (tau - coriolis - damping - model.g)
     p_dot = np.stack([c * u - s * v, s * u + c * v, w, r], axis=-1)
@@ -127,20 +128,16 @@ def jacobians(model: Falcon, x: np.ndarray, T_bar: np.ndarray | None = None) -> 
     """Analytic Jacobians (A = df/dx, B = df/dT_bar) of eq. (1)-(2) at x (..., 8).
 
     Kinematics p_dot = J(psi) v:  d/dpsi = [-s u - c v, c u - s v, 0, 0],  d/dv = J(psi).
-    Dynamics v_dot = M^-1 (tau - C(v) v - D(v) v - g) with
-      C(v) v = [-m22 v r, m11 u r, 0, (m22 - m11) u v]  ->  d(Cv)/dv =
-        [[0, -m22 r, 0, -m22 v], [m11 r, 0, 0, m11 u], [0, 0, 0, 0],
-         [(m22 - m11) v, (m22 - m11) u, 0, 0]],
-      D(v) v = (d_l + d_q |v|) v  ->  d(Dv)/dv = diag(d_l + 2 d_q |v|)  (C^1 at v = 0).
+    Dynamics v_dot = M^-1 (tau - C(v) v - D(v) v - g): d v_dot / dv is the
+    model's (:meth:`uuv_core.falcon.Falcon.acceleration_jacobian`).
     B does not depend on the state (the thrust map is linear).
     """
     x = np.asarray(x, dtype=float)
     batch = x.shape[:-1]
     psi = x[..., 3]
-    u, v, r = x[..., 4], x[..., 5], x[..., 7]
+    u, v = x[..., 4], x[..., 5]
     vel = x[..., 4:]
     c, s = np.cos(psi), np.sin(psi)
-    m11, m22 = model.m[0], model.m[1]
     A = np.zeros(batch + (NX, NX))
     A[..., 0, 3] = -s * u - c * v
     A[..., 1, 3] = c * u - s * v
@@ -150,16 +147,7 @@ def jacobians(model: Falcon, x: np.ndarray, T_bar: np.ndarray | None = None) -> 
     A[..., 1, 5] = c
     A[..., 2, 6] = 1.0
     A[..., 3, 7] = 1.0
-    dF = np.zeros(batch + (4, 4))
-    dF[..., 0, 1] = -m22 * r
-    dF[..., 0, 3] = -m22 * v
-    dF[..., 1, 0] = m11 * r
-    dF[..., 1, 3] = m11 * u
-    dF[..., 3, 0] = (m22 - m11) * v
-    dF[..., 3, 1] = (m22 - m11) * u
-    idx = np.arange(4)
-    dF[..., idx, idx] += model.d_l + 2.0 * model.d_q * np.abs(vel)
-    A[..., 4:, 4:] = -model.M_inv_diag[:, None] * dF
+    A[..., 4:, 4:] = model.acceleration_jacobian(vel)
     B = np.broadcast_to(input_matrix(model), batch + (NX, NU)).copy()
     return A, B
 
@@ -168,10 +156,7 @@ def reference_input(model: Falcon, v_ref: np.ndarray, v_dot_ref: np.ndarray) -> 
     """Inverse dynamics: T_r = B_bar^+ (tau_r / tau_m), tau_r = M v_dot + C v + D v + g (batched)."""
     v_ref = np.asarray(v_ref, dtype=float)
     v_dot_ref = np.asarray(v_dot_ref, dtype=float)
-    u, v, r = v_ref[..., 0], v_ref[..., 1], v_ref[..., 3]
-    m11, m22 = model.m[0], model.m[1]
-    coriolis = np.stack([-m22 * v * r, m11 * u * r, np.zeros_like(u), (m22 - m11) * u * v], axis=-1)
-    tau = model.m * v_dot_ref + coriolis + (model.d_l + model.d_q * np.abs(v_ref)) * v_ref + model.g
+    tau = model.m * v_dot_ref + model.coriolis_force(v_ref) + (model.d_l + model.d_q * np.abs(v_ref)) * v_ref + model.g
     return (tau / model.tau_m) @ model.B_bar_pinv.T
 
 
@@ -218,6 +203,30 @@ def extrapolate(end: Reference, tau: float) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # Settings
 # ---------------------------------------------------------------------------
+#: [mpc]: horizon and weights (MAVLink parameters) and the QP solver's settings.
+#: ``r_thrust`` may instead be a list of five weights (one per thruster, no parameter).
+PARAMS = ParamGroup("mpc", (
+    Param("horizon_steps", "MPC_HORIZON", 25, 20, 200, "steps", "MPC prediction horizon (control periods)",
+          integer=True),
+    Param("q_position[0]", "MPC_Q_X", 2500.0, 0.0, 1e6, "1/m^2", "MPC weight on the x error"),
+    Param("q_position[1]", "MPC_Q_Y", 2500.0, 0.0, 1e6, "1/m^2", "MPC weight on the y error"),
+    Param("q_position[2]", "MPC_Q_Z", 2500.0, 0.0, 1e6, "1/m^2", "MPC weight on the depth error"),
+    Param("q_position[3]", "MPC_Q_PSI", 10000.0, 0.0, 1e6, "1/rad^2", "MPC weight on the heading error"),
+    Param("q_velocity[0]", "MPC_Q_U", 25.0, 0.0, 1e6, "s^2/m^2", "MPC weight on the surge velocity error"),
+    Param("q_velocity[1]", "MPC_Q_V", 25.0, 0.0, 1e6, "s^2/m^2", "MPC weight on the sway velocity error"),
+    Param("q_velocity[2]", "MPC_Q_W", 25.0, 0.0, 1e6, "s^2/m^2", "MPC weight on the heave velocity error"),
+    Param("q_velocity[3]", "MPC_Q_R", 25.0, 0.0, 1e6, "s^2/rad^2", "MPC weight on the yaw rate error"),
+    Param("r_thrust", "MPC_R_THRUST", 4.0, 0.0, 1e4, "",
+          "MPC weight on the thrust deviation from the reference thrust (all thrusters)", min_open=True),
+    Param("max_position_error", "MPC_MAX_POS_ERR", 2.0, 0.0, 100.0, "m",
+          "Cap on the position deviation the MPC's QP sees (linearisation validity)", min_open=True),
+    Param("max_iter", None, 400, 1, None, "", "OSQP iteration limit", integer=True),
+    Param("eps_abs", None, 1e-4, 0.0, None, "", "OSQP absolute tolerance", min_open=True),
+    Param("eps_rel", None, 1e-4, 0.0, None, "", "OSQP relative tolerance"),
+))
+_SCALAR = ParamGroup("mpc", tuple(p for p in PARAMS.params if p.key != "r_thrust"))
+
+
 @dataclass(frozen=True)
 class MPCSettings:
     """Tuning of the MPC; see configs/autopilot.toml [mpc] for the justification.
@@ -261,21 +270,22 @@ class MPCSettings:
 
     @classmethod
     def from_config(cls, section: Section) -> "MPCSettings":
-        raw = section.to_dict()
-        if "r_thrust" in raw and isinstance(raw["r_thrust"], list):
+        if isinstance(section.to_dict().get("r_thrust"), list):
+            g = _SCALAR.read(section)
             r_thrust: tuple[float, ...] | float = tuple(section.vector("r_thrust", NU, gt=0.0))
         else:
-            r_thrust = section.number("r_thrust", gt=0.0)
+            g = PARAMS.read(section)
+            r_thrust = g["r_thrust"]
         return cls(
-            horizon_steps=section.integer("horizon_steps", ge=20),
-            q_position=tuple(section.vector("q_position", 4, ge=0.0)),
-            q_velocity=tuple(section.vector("q_velocity", 4, ge=0.0)),
+            horizon_steps=g["horizon_steps"],
+            q_position=tuple(g["q_position"]),
+            q_velocity=tuple(g["q_velocity"]),
             r_thrust=r_thrust,
-            max_iter=section.integer("max_iter", ge=1),
-            eps_abs=section.number("eps_abs", gt=0.0),
-            eps_rel=section.number("eps_rel", ge=0.0),
+            max_iter=g["max_iter"],
+            eps_abs=g["eps_abs"],
+            eps_rel=g["eps_rel"],
             polishing=section.boolean("polishing", default=False),
-            max_position_error=section.number("max_position_error", gt=0.0, default=cls.max_position_error),
+            max_position_error=g["max_position_error"],
         )
 
 
@@ -488,7 +498,7 @@ class ModelPredictiveController:
 
         # deviation of the measured state from the reference, heading wrapped
         dx0 = np.concatenate([p, v]) - xr[0]
-        dx0[3] = (dx0[3] + math.pi) % (2.0 * math.pi) - math.pi
+        dx0[3] = ssa(float(dx0[3]))
         L = self.settings.max_position_error
         dist = float(np.linalg.norm(dx0[:3]))
         if dist > L:

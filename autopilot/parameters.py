@@ -50,13 +50,15 @@ from __future__ import annotations
 import copy
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
 from uuv_core.mavlink.link import mavlink
+
+from .configuration import CONTROLLERS, GCS_ACTIONS
 
 __all__ = [
     "ParameterDefinition", "ParameterServer", "autopilot_parameters", "apply_parameters",
@@ -66,10 +68,8 @@ __all__ = [
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
 _INT32_MIN, _INT32_MAX = -(2 ** 31), 2 ** 31 - 1
-#: CTL_TYPE values, in this order (autopilot.configuration.CONTROLLERS).
-CONTROLLER_CHOICES = ("fbstt", "bstt", "mpc")
-#: FS_GCS_ACT values: what to do when the ground station's heartbeat is lost.
-GCS_ACTIONS = ("continue", "hold", "surface")
+#: CTL_TYPE values, in this order
+CONTROLLER_CHOICES = CONTROLLERS
 
 _NAME = re.compile(r"^[\x21-\x7e]{1,16}$")  # printable ASCII, no spaces, 1..16 chars
 _KEY_PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
@@ -454,104 +454,53 @@ class ParameterServer:
 
 
 # ---------------------------------------------------------------------------
-# The autopilot's parameter table
+# The autopilot's parameter table, from the modules' specs
 # ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class _Spec:
-    name: str
-    key: str
-    min: float
-    max: float
-    units: str
-    description: str
-    type: int = REAL32
-    choices: tuple[str, ...] | None = field(default=None)
+def _groups():
+    """Every module's parameter specs, in param_index order."""
+    from . import fuzzy_velocity, kinematic_control, mpc, sliding_mode
+    from .configuration import CONTROL_PARAMS, FAILSAFE_PARAMS, MISSION_PARAMS
 
+    return (CONTROL_PARAMS, kinematic_control.PARAMS, fuzzy_velocity.PARAMS, sliding_mode.PARAMS, mpc.PARAMS,
+            FAILSAFE_PARAMS, MISSION_PARAMS)
 
-# Config-mapped parameters: (name, dotted key, min, max, units, description).
-# The limits are generous sanity bounds; the configuration's own validation
-# (autopilot/configuration.py, through the server's validator) is stricter
-# where it has to be (e.g. 0 < SMC_R < 1, FZY_DEAD_ZONE < FZY_SATURATION).
-_CONFIG_SPECS = (
-    _Spec("CTL_TYPE", "control.controller", 0, 2, "",
-          "Trajectory controller: 0 FBSTT (fuzzy backstepping + SMC, the paper's), "
-          "1 BSTT (backstepping + the same SMC), 2 MPC baseline", INT32, CONTROLLER_CHOICES),
-    _Spec("KIN_K", "kinematic.k", 0.01, 20.0, "1/s", "Kinematic law gain k on x, y (eq. 14; paper 2.5)"),
-    _Spec("KIN_K_Z", "kinematic.k_z", 0.01, 20.0, "1/s", "Kinematic law gain k_z on depth (eq. 14; paper 1)"),
-    _Spec("KIN_K_PSI", "kinematic.k_psi", 0.01, 20.0, "1/s", "Kinematic law gain k_psi on heading (eq. 14; paper 1)"),
-    _Spec("FZY_DEAD_ZONE", "fuzzy.dead_zone", 0.0, 0.5, "",
-          "Fuzzy dead zone: |mu| at or below it gives M_f = 0 (eq. 12; paper 0.01)"),
-    _Spec("FZY_SATURATION", "fuzzy.saturation", 0.5, 1.0, "",
-          "Fuzzy saturation: |mu| at or above it gives M_f = sign(e) (eq. 12; paper 0.99)"),
-    _Spec("FZY_VM_X", "fuzzy.v_m[0]", 0.001, 2.0, "m/s", "Fuzzy correction speed v_m on x (eq. 13)"),
-    _Spec("FZY_VM_Y", "fuzzy.v_m[1]", 0.001, 2.0, "m/s", "Fuzzy correction speed v_m on y (eq. 13)"),
-    _Spec("FZY_VM_Z", "fuzzy.v_m[2]", 0.001, 2.0, "m/s", "Fuzzy correction speed v_m on depth (eq. 13)"),
-    _Spec("FZY_VM_PSI", "fuzzy.v_m[3]", 0.001, 2.0, "rad/s", "Fuzzy correction rate v_m on heading (eq. 13)"),
-    _Spec("SMC_K1", "sliding_mode.K1", 0.0, 1000.0, "", "Sliding mode linear gain K1 (eq. 22; paper 50)"),
-    _Spec("SMC_K2", "sliding_mode.K2", 0.0, 1000.0, "", "Sliding mode power-rate gain K2 (eq. 22; paper 50)"),
-    _Spec("SMC_LAMBDA", "sliding_mode.lambda", 0.01, 10.0, "1/s",
-          "Sliding surface bandwidth lambda (eq. 17)"),
-    _Spec("SMC_R", "sliding_mode.r", 0.01, 0.99, "", "Power-rate exponent r, 0 < r < 1 (eq. 22)"),
-    _Spec("SMC_GAMMA", "sliding_mode.Gamma", 0.0, 100.0, "",
-          "Adaptation gain Gamma of tau_est_dot = Gamma s"),
-    _Spec("SMC_TAUEST_LIM", "sliding_mode.tau_est_limit", 0.001, 1.0, "",
-          "Projection of the adaptive term: at most this share of each axis' tau_m"),
-    _Spec("MPC_HORIZON", "mpc.horizon_steps", 20, 200, "steps", "MPC prediction horizon (control periods)", INT32),
-    _Spec("MPC_Q_X", "mpc.q_position[0]", 0.0, 1e6, "1/m^2", "MPC weight on the x error"),
-    _Spec("MPC_Q_Y", "mpc.q_position[1]", 0.0, 1e6, "1/m^2", "MPC weight on the y error"),
-    _Spec("MPC_Q_Z", "mpc.q_position[2]", 0.0, 1e6, "1/m^2", "MPC weight on the depth error"),
-    _Spec("MPC_Q_PSI", "mpc.q_position[3]", 0.0, 1e6, "1/rad^2", "MPC weight on the heading error"),
-    _Spec("MPC_Q_U", "mpc.q_velocity[0]", 0.0, 1e6, "s^2/m^2", "MPC weight on the surge velocity error"),
-    _Spec("MPC_Q_V", "mpc.q_velocity[1]", 0.0, 1e6, "s^2/m^2", "MPC weight on the sway velocity error"),
-    _Spec("MPC_Q_W", "mpc.q_velocity[2]", 0.0, 1e6, "s^2/m^2", "MPC weight on the heave velocity error"),
-    _Spec("MPC_Q_R", "mpc.q_velocity[3]", 0.0, 1e6, "s^2/rad^2", "MPC weight on the yaw rate error"),
-    _Spec("MPC_R_THRUST", "mpc.r_thrust", 0.001, 1e4, "",
-          "MPC weight on the thrust deviation from the reference thrust (all thrusters)"),
-    _Spec("MPC_MAX_POS_ERR", "mpc.max_position_error", 0.1, 100.0, "m",
-          "Cap on the position deviation the MPC's QP sees (linearisation validity)"),
-    _Spec("FS_SENS_TOUT", "failsafe.sensor_timeout", 0.05, 10.0, "s",
-          "Sensor failsafe: the sensor stream silent for longer than this -> zero thrust, CRITICAL"),
-    _Spec("FS_GCS_TOUT", "failsafe.gcs_timeout", 1.0, 600.0, "s",
-          "Ground-station failsafe: no GCS HEARTBEAT for longer than this triggers FS_GCS_ACT"),
-    _Spec("FS_GCS_ACT", "failsafe.gcs_action", 0, 2, "",
-          "Action on ground-station loss: 0 continue the mission, 1 hold position, 2 surface", INT32, GCS_ACTIONS),
-    _Spec("FS_RESUME_T", "failsafe.resume_limit", 0.0, 600.0, "s",
-          "Out of the loop (simulator freewheel, sensor loss) at most this long: the mission resumes; longer: hold"),
-    _Spec("MIS_SPEED", "mission.default_speed", 0.01, 3.0, "m/s",
-          "Default horizontal (ground) speed of a mission without MAV_CMD_DO_CHANGE_SPEED"),
-    _Spec("MIS_VSPEED", "mission.default_vertical_speed", 0.01, 1.0, "m/s",
-          "Default speed on purely vertical mission legs and when surfacing"),
-)
 
 def autopilot_parameters(config: Mapping[str, Any]) -> list[ParameterDefinition]:
     """The autopilot's parameter table from a loaded configs/autopilot.toml dict.
 
-    Every gain of [kinematic], [fuzzy] (v_m as four parameters) and
-    [sliding_mode], the main [mpc] ones, the controller choice CTL_TYPE, and
-    the failsafe and mission settings ([failsafe], [mission]).  Defaults are the config's
-    values (the range is widened to include a configured value outside it,
-    so that any valid configuration loads).  A config key that is missing or
-    not a number (e.g. a per-thruster ``r_thrust`` list) has no parameter.
+    One parameter per spec with a MAVLink name in the modules' parameter
+    groups (:mod:`uuv_core.params`): the controller choice CTL_TYPE, every
+    gain of [kinematic], [fuzzy] and [sliding_mode], the main [mpc] ones, the
+    failsafe and mission settings.  Ranges are the specs'; defaults are the
+    config's values (the range is widened to include a configured value
+    outside it, so that any valid configuration loads).  A config key that
+    is missing or not a number (e.g. a per-thruster ``r_thrust`` list) has no
+    parameter.
     """
     defs: list[ParameterDefinition] = []
-    for spec in _CONFIG_SPECS:
-        try:
-            raw = _get_key(config, spec.key)
-        except KeyError:
-            continue
-        if spec.choices is not None:
-            if raw not in spec.choices:
+    for group in _groups():
+        for spec in group.tunable():
+            key = f"{group.section}.{spec.key}"
+            try:
+                raw = _get_key(config, key)
+            except KeyError:
                 continue
-            default: float = spec.choices.index(raw)
-        elif isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
-            continue
-        elif spec.type == INT32 and raw != int(raw):
-            continue
-        else:
-            default = int(raw) if spec.type == INT32 else float(raw)
-        lo, hi = min(spec.min, default), max(spec.max, default)
-        if spec.type == INT32:
-            lo, hi = int(lo), int(hi)
-        defs.append(ParameterDefinition(spec.name, spec.type, default, lo, hi, spec.description,
-                                        spec.key, spec.units, spec.choices))
+            if spec.choices is not None:
+                if raw not in spec.choices:
+                    continue
+                default: float = spec.choices.index(raw)
+                lo, hi = 0, len(spec.choices) - 1
+            elif isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(raw):
+                continue
+            elif spec.integer and raw != int(raw):
+                continue
+            else:
+                default = int(raw) if spec.integer else float(raw)
+                lo = min(spec.min, default) if spec.min is not None else default
+                hi = max(spec.max, default) if spec.max is not None else default
+            kind = INT32 if (spec.integer or spec.choices is not None) else REAL32
+            if kind == INT32:
+                lo, hi = int(lo), int(hi)
+            defs.append(ParameterDefinition(spec.name, kind, default, lo, hi, spec.description, key, spec.unit,
+                                            spec.choices))
     return defs

@@ -71,7 +71,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from uuv_core.config import Section
+from uuv_core.params import Param, ParamGroup
 from uuv_core.falcon import Falcon
+
+
+#: [sliding_mode]: the sliding surface (eq. 17), the reaching law (eq. 22) and the adaptive term (eq. 24)
+PARAMS = ParamGroup("sliding_mode", (
+    Param("K1", "SMC_K1", 50.0, 0.0, 1000.0, "", "Sliding mode linear gain K1 (eq. 22; paper 50)"),
+    Param("K2", "SMC_K2", 50.0, 0.0, 1000.0, "", "Sliding mode power-rate gain K2 (eq. 22; paper 50)"),
+    Param("lambda", "SMC_LAMBDA", 0.8, 0.0, 10.0, "1/s", "Sliding surface bandwidth lambda (eq. 17)", min_open=True),
+    Param("r", "SMC_R", 0.5, 0.0, 1.0, "", "Power-rate exponent r, 0 < r < 1 (eq. 22)", min_open=True,
+          max_open=True),
+    Param("Gamma", "SMC_GAMMA", 1.0, 0.0, 100.0, "", "Adaptation gain Gamma of tau_est_dot = Gamma s"),
+    Param("tau_est_limit", "SMC_TAUEST_LIM", 0.2, 0.0, 1.0, "",
+          "Projection of the adaptive term: at most this share of each axis' tau_m", min_open=True),
+))
 
 
 @dataclass(frozen=True)
@@ -85,14 +99,9 @@ class SlidingModeSettings:
 
     @classmethod
     def from_config(cls, section: Section) -> "SlidingModeSettings":
-        return cls(
-            lam=section.number("lambda", gt=0.0),
-            K1=section.number("K1", ge=0.0),
-            K2=section.number("K2", ge=0.0),
-            r=section.number("r", gt=0.0, lt=1.0),
-            Gamma=section.number("Gamma", ge=0.0),
-            tau_est_limit=section.number("tau_est_limit", gt=0.0),
-        )
+        g = PARAMS.read(section)
+        return cls(lam=g["lambda"], K1=g["K1"], K2=g["K2"], r=g["r"], Gamma=g["Gamma"],
+                   tau_est_limit=g["tau_est_limit"])
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uuv_core.gnc import ssa
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
 
@@ -71,10 +72,6 @@ def quaternion_from_yaw(psi: float) -> list[float]:
     return [math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)]
 
 
-def wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
 def heartbeat(s: Snapshot) -> object:
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if s.armed:
@@ -98,7 +95,7 @@ def sys_status(s: Snapshot) -> object:
 
 
 def attitude(s: Snapshot) -> object:
-    return mavlink.MAVLink_attitude_message(s.time_boot_ms, 0.0, 0.0, wrap(s.p[3]), 0.0, 0.0, float(s.v[3]))
+    return mavlink.MAVLink_attitude_message(s.time_boot_ms, 0.0, 0.0, ssa(s.p[3]), 0.0, 0.0, float(s.v[3]))
 
 
 def local_position_ned(s: Snapshot) -> object:
@@ -136,7 +133,7 @@ def position_target_local_ned(s: Snapshot) -> object | None:
                     | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
     return mavlink.MAVLink_position_target_local_ned_message(
         s.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, ignore_accel, *map(float, s.p_ref[:3]),
-        float(vel[0]), float(vel[1]), float(vel[2]), 0.0, 0.0, 0.0, wrap(float(s.p_ref[3])), float(vel[3]))
+        float(vel[0]), float(vel[1]), float(vel[2]), 0.0, 0.0, 0.0, ssa(float(s.p_ref[3])), float(vel[3]))
 
 
 def _upper_triangle(P: np.ndarray, index: tuple) -> list[float]:
@@ -171,7 +168,7 @@ def ctrl_array(s: Snapshot) -> object:
     std = np.sqrt(np.maximum(np.diag(s.P)[:3], 0.0))
     error = (s.p_ref - s.p) if s.p_ref is not None else np.full(4, np.nan)
     if s.p_ref is not None:
-        error[3] = wrap(float(error[3]))
+        error[3] = ssa(float(error[3]))
     values = {
         "T_demand": s.T_demand, "T_applied": s.T_applied, "v_c": s.v_c, "error": error,
         "p_ref": s.p_ref if s.p_ref is not None else np.full(4, np.nan),

@@ -26,12 +26,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from autopilot.configuration import AutopilotConfig  # noqa: E402
+from autopilot.configuration import CONTROLLERS, AutopilotConfig  # noqa: E402
 from studies.closed_loop import HelixMission, fly_in_process  # noqa: E402
 from sim_vehicle.configuration import SimConfig  # noqa: E402
 from uuv_core.config import Section  # noqa: E402
 
-CONTROLLERS = ("bstt", "fbstt", "mpc")
 
 
 def closed_loop(rounds: int, duration: float, scenario: str):

@@ -121,7 +121,7 @@ def main(argv=None) -> int:
         print(f"| {name} | {value:.0f} | {100 * value / period:.0f} % |")
     print(f"| **step period** | **{period:.0f}** | 100 % |")
     print(f"\nSimulator step period in lockstep: p50 {r['period'][0]:.0f} us, p99 {r['period'][1]:.0f} us")
-    print(f"\n## Lockstep, simulator + autopilot only (telemetry sent, no ground-station process on the cores)\n")
+    print("\n## Lockstep, simulator + autopilot only (telemetry sent, no ground-station process on the cores)\n")
     print(f"- step period p50 {alone[0]:.0f} us, p99 {alone[1]:.0f} us: **{20000 / alone[0]:.0f}x real time** (at p50)")
     print("\n## MAVLink 2 signing on both ends of the simulator link and the telemetry (alone, as above)\n")
     print("| run | unsigned p50 (us) | signed p50 (us) | signed / unsigned |")

@@ -41,15 +41,12 @@ def main() -> int:
     for at in args.at:
         for length in args.length:
             loop = AutopilotLoop(noise=True, seed=args.seed)
-            try:
-                _, k0 = loop.freewheel_during_helix(at, max(1, round(length / DT)))
-                loop.until_mission_complete(400.0)
-                peak, rms = loop.peak_demand(k0), loop.tracking()
-                realigned = [t for t in loop.texts if t.startswith("realigned in")]
-                how = f"realigned ({realigned[0].split()[2]} s)" if realigned else "at once"
-                longer = loop.k * DT - loop.ap.mission.trajectory.duration - 25 * DT
-            finally:
-                loop.close()
+            _, k0 = loop.freewheel_during_helix(at, max(1, round(length / DT)))
+            loop.until_mission_complete(400.0)
+            peak, rms = loop.peak_demand(k0), loop.tracking()
+            realigned = [t for t in loop.texts if t.startswith("realigned in")]
+            how = f"realigned ({realigned[0].split()[2]} s)" if realigned else "at once"
+            longer = loop.k * DT - loop.core.navigator.mission.trajectory.duration - 25 * DT
             worst_peak, worst_rms = max(worst_peak, peak), max(worst_rms, rms)
             print(f"| {at:g} | {length:g} | {how} | {peak:.3f} | {rms:.4f} | {longer:.1f} |", flush=True)
     print(f"\nworst: peak {worst_peak:.3f}, RMS {worst_rms:.4f} m; {time.perf_counter() - start:.0f} s")

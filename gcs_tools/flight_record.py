@@ -14,6 +14,7 @@ from typing import Iterable
 
 import numpy as np
 
+from uuv_core.gnc import ssa
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT, CTRL_NAME
 from uuv_core.geodesy import Origin
 
@@ -68,7 +69,7 @@ def record_from_messages(messages: Iterable, origin: Origin, controller: str = "
     p_est[:, 3] = p_ref[:, 3] - error[:, 3]
     p_true = np.array(poses)
     # unwrap the true heading onto the reference's branch for the errors
-    p_true[:, 3] = p_ref[:, 3] - ((p_ref[:, 3] - p_true[:, 3] + math.pi) % (2 * math.pi) - math.pi)
+    p_true[:, 3] = p_ref[:, 3] - ssa(p_ref[:, 3] - p_true[:, 3])
     return RunRecord(
         controller=controller, scenario=scenario, t=column("mission_time")[:, 0],
         p_true=p_true, p_desired=p_ref, p_estimate=p_est, p_measured=None, v_c=column("v_c"),

@@ -6,10 +6,11 @@ computed the same way from both.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from uuv_core.gnc import ssa
 
 
 AXES_POSE = ("x", "y", "z", "psi")
@@ -35,7 +36,7 @@ class RunRecord:
     def tracking_error(self) -> np.ndarray:
         """(N, 4) e = p_d - p_true with the heading wrapped (eq. 10)."""
         e = self.p_desired - self.p_true
-        e[:, 3] = (e[:, 3] + math.pi) % (2 * math.pi) - math.pi
+        e[:, 3] = ssa(e[:, 3])
         return e
 
 
@@ -88,7 +89,7 @@ def estimation_errors(record: RunRecord, warmup_s: float = 5.0) -> dict:
     for label, data in (("estimate", estimate), ("measurement", measured)):
         err = data - truth
         position = err[fresh_position, :3]
-        heading = (err[fresh_heading, 3] + math.pi) % (2 * math.pi) - math.pi
+        heading = ssa(err[fresh_heading, 3])
         result[f"{label}_rms_position_m"] = float(np.sqrt(np.mean(np.sum(position ** 2, axis=1))))
         result[f"{label}_rms_heading_rad"] = float(np.sqrt(np.mean(heading ** 2)))
     return result

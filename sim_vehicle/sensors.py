@@ -60,7 +60,7 @@ from typing import ClassVar
 import numpy as np
 
 from uuv_core.config import Section
-from uuv_core.falcon import wrap_angle
+from uuv_core.gnc import ssa
 from uuv_core.underwater import depth_to_pressure_hpa
 
 #: The measurement kinds, in the order in which a suite samples them.
@@ -259,7 +259,7 @@ class HeadingSensor(Sensor):
         return p[3:4]
 
     def finish(self, value):
-        return np.array([wrap_angle(float(value[0]))])
+        return np.array([ssa(float(value[0]))])
 
 
 class VelocitySensor(Sensor):

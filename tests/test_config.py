@@ -1,5 +1,4 @@
 """Config loading: every bad value is a clear error naming the key."""
-import shutil
 
 import pytest
 

@@ -10,7 +10,8 @@ from autopilot.kinematic_control import KinematicController
 from autopilot.reference import Helix, Reference
 from autopilot.sliding_mode import SlidingModeController, SlidingModeSettings
 from autopilot.thrust_allocation import ThrustAllocator
-from uuv_core.falcon import Falcon, FalconParameters, J, wrap_angle
+from uuv_core.falcon import Falcon, FalconParameters, J
+from uuv_core.gnc import ssa
 
 V_M = np.array([0.1, 0.1, 0.05, 0.2])
 errors = st.floats(-1e4, 1e4, allow_nan=False)
@@ -225,5 +226,5 @@ def test_allocation_inverts_the_thruster_map(params):
 
 def test_heading_error_is_wrapped():
     e = KinematicController.pose_error(np.array([0, 0, 0, 3.1]), np.array([0, 0, 0, -3.1 + 4 * math.pi]))
-    assert e[3] == pytest.approx(wrap_angle(-6.2))
+    assert e[3] == pytest.approx(ssa(-6.2))
     assert abs(e[3]) < math.pi

@@ -1,5 +1,5 @@
 """Out of the loop and back (autopilot/engagement.py and its use in
-autopilot/app.py), in one process: the autopilot's ``control_step`` fed by
+autopilot/recovery.py), in one process: the autopilot's core fed by
 the simulator library's vehicle and sensors (studies.closed_loop.
 AutopilotLoop), with freewheel steps made as uuv-sim makes them (zero
 thrust, marked).  The same over real UDP: tests/test_recovery.py."""
@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot import app as app_module
+from autopilot import recovery as recovery_module
 from autopilot.configuration import AutopilotConfig
 from autopilot.engagement import PREDICTED_PEAK_LIMIT, Engagement, predicted_peak, realigned, rest_point
 from uuv_core.mavlink.modes import Mode
@@ -93,15 +93,7 @@ def test_predicted_peak_tells_a_gentle_resumption_from_a_saturating_one():
 # -- the autopilot, in process ---------------------------------------------------
 @pytest.fixture
 def loop():
-    made = []
-
-    def make(**kwargs) -> AutopilotLoop:
-        made.append(AutopilotLoop(**kwargs))
-        return made[-1]
-
-    yield make
-    for one in made:
-        one.close()
+    return AutopilotLoop
 
 
 def test_freewheel_in_the_approach_realigns_then_tracks(loop):
@@ -109,15 +101,15 @@ def test_freewheel_in_the_approach_realigns_then_tracks(loop):
     vehicle still 5 m off the path, closing it at full correction speed)."""
     lp = loop()
     paused_at, k0 = lp.freewheel_during_helix(20.0, 36)
-    ap = lp.ap
+    ap = lp.core
     # out of the loop: zero thrust, no controller, the reference paused
     assert all(not np.any(T) for _, _, T, out in lp.log[k0:] if out)
     assert lp.mission_time() == pytest.approx(paused_at, abs=1e-9)
     assert "simulator freewheeled: thrust zero" in lp.texts
-    assert ap.system_status() == mavlink.MAV_STATE_CRITICAL
+    assert ap.commander.system_status() == mavlink.MAV_STATE_CRITICAL
     # back in lockstep: resuming straight away would saturate, so it realigns
     lp.run(10)
-    assert not ap.engagement.interrupted and ap.realignment is not None
+    assert not ap.engagement.interrupted and ap.navigator.realignment is not None
     assert any(t.endswith("realigning") for t in lp.texts), lp.texts
     assert lp.mission_time() == pytest.approx(paused_at, abs=1e-9)  # still paused while realigning
     lp.until_mission_complete()
@@ -132,7 +124,7 @@ def test_freewheel_on_the_path_resumes_at_once(loop):
     lp = loop()
     paused_at, k0 = lp.freewheel_during_helix(50.0, 36)
     lp.run(10)
-    assert lp.ap.realignment is None and not lp.ap.engagement.interrupted
+    assert lp.core.navigator.realignment is None and not lp.core.engagement.interrupted
     assert any(t.endswith("mission resumed") and "control back after 0.7 s" in t for t in lp.texts), lp.texts
     # the mission goes on from where it was paused
     assert lp.mission_time() == pytest.approx(paused_at + 10 * DT, abs=1e-6)
@@ -148,36 +140,36 @@ def test_queued_freewheel_steps_are_estimated_not_controlled(loop):
     lp = loop()
     lp.start_helix()
     lp.run(int(30.0 / DT))
-    ap = lp.ap
+    ap = lp.core
     calls = []
-    real_update = ap.controller.update
-    ap.controller.update = lambda *a, **k: calls.append(1) or real_update(*a, **k)
+    real_update = ap.flight.controller.update
+    ap.flight.controller.update = lambda *a, **k: calls.append(1) or real_update(*a, **k)
     lp.freewheel(30)
-    assert calls == [] and not np.any(ap.T_applied)
+    assert calls == [] and not np.any(ap.state.T_applied)
     # the estimate followed the coasting vehicle through them
-    assert np.linalg.norm(ap.ekf.p[:3] - lp.vehicle.p[:3]) < 0.1
+    assert np.linalg.norm(ap.flight.ekf.p[:3] - lp.vehicle.p[:3]) < 0.1
 
 
 def test_a_long_outage_gives_the_mission_up_for_a_hold(loop):
     lp = loop()
     lp.start_helix()
     lp.run(int(30.0 / DT))
-    limit = lp.ap.settings.resume_limit
+    limit = lp.core.config.runtime.resume_limit
     lp.freewheel(int((limit + 1.0) / DT))
     lp.run(10)
-    assert lp.ap.mode is Mode.HOLD
+    assert lp.core.state.mode is Mode.HOLD
     assert any(t.startswith("mission paused") and t.endswith("holding") for t in lp.texts), lp.texts
-    assert lp.ap.system_status() == mavlink.MAV_STATE_ACTIVE
-    hold = lp.ap.trajectory
+    assert lp.core.commander.system_status() == mavlink.MAV_STATE_ACTIVE
+    hold = lp.core.navigator.trajectory
     assert isinstance(hold, HoldPose) and np.linalg.norm(np.array(hold.p_hold[:3]) - lp.vehicle.p[:3]) < 0.5
 
 
 def test_a_realignment_that_does_not_settle_ends_in_a_hold(loop, monkeypatch):
-    monkeypatch.setattr(app_module, "REALIGN_TIMEOUT", 0.5)
+    monkeypatch.setattr(recovery_module, "REALIGN_TIMEOUT", 0.5)
     lp = loop()
     lp.freewheel_during_helix(20.0, 36)
     lp.run(int(1.0 / DT))
-    assert lp.ap.mode is Mode.HOLD and lp.ap.realignment is None
+    assert lp.core.state.mode is Mode.HOLD and lp.core.navigator.realignment is None
     assert "mission paused: not realigned, holding" in lp.texts
 
 
@@ -185,7 +177,7 @@ def test_arming_is_refused_while_out_of_the_loop(loop):
     lp = loop()
     lp.run(25)
     lp.freewheel(3)
-    result, text = lp.ap.arm(True)
+    result, text = lp.core.commander.arm(True)
     assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and "freewheeling" in text
     lp.run(10)  # back in lockstep with a fresh estimate
-    assert lp.ap.arm(True)[0] == mavlink.MAV_RESULT_ACCEPTED
+    assert lp.core.commander.arm(True)[0] == mavlink.MAV_RESULT_ACCEPTED

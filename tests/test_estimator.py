@@ -20,8 +20,9 @@ from autopilot.estimator import (EstimatorSettings, FalconEKF, _ProcessNoise, dy
 from autopilot.reference import Helix
 from sim_vehicle.sensors import SensorSuite
 from sim_vehicle.vehicle import SimulatedFalcon
+from uuv_core.gnc import ssa
 from uuv_core.config import ConfigError, Section
-from uuv_core.falcon import Falcon, FalconParameters, wrap_angle
+from uuv_core.falcon import Falcon, FalconParameters
 
 DT = 0.02  # the 50 Hz control step
 
@@ -55,7 +56,7 @@ def converged_filter(settings, p=(0.0, 0.0, 5.0, 0.0), v=(0.0, 0.0, 0.0, 0.0), s
         ekf.predict(DT)
         ekf.update_position(p[0:2])
         ekf.update_depth(p[2])
-        ekf.update_heading(wrap_angle(p[3]))
+        ekf.update_heading(ssa(p[3]))
         ekf.update_velocity(v[0:3])
         ekf.update_yaw_rate(v[3])
     return ekf
@@ -346,11 +347,11 @@ def fly_helix(settings, model=None, seed=0, only=None, duration=100.0):
         if t < 5.0:
             continue
         est_p.append(np.linalg.norm(ekf.p[0:3] - ref.p[0:3]))
-        est_h.append(wrap_angle(ekf.p[3] - ref.p[3]))
+        est_h.append(ssa(ekf.p[3] - ref.p[3]))
         est_v.append(np.linalg.norm(ekf.v - ref.v))
         if any(m.kind == "position" for m in fresh):  # a fresh 3-D fix
             raw_p.append(np.linalg.norm(np.r_[last["position"].value, last["depth"].value] - ref.p[0:3]))
-        raw_h.append(wrap_angle(last["heading"].value[0] - ref.p[3]))
+        raw_h.append(ssa(last["heading"].value[0] - ref.p[3]))
     return {"ekf_pos": rms(est_p), "raw_pos": rms(raw_p), "ekf_heading": rms(est_h),
             "raw_heading": rms(raw_h), "ekf_vel": rms(est_v), "counters": ekf.counters}
 
@@ -406,7 +407,7 @@ def fly_thrust_square_wave(settings, model, duration=40.0, seed=0):
         ekf.handle_all(s.sample(t, sim.p, sim.v, sim.v_dot))
         if t >= 5.0:
             ep.append(np.linalg.norm(ekf.p[0:3] - sim.p[0:3]))
-            eh.append(wrap_angle(ekf.p[3] - sim.p[3]))
+            eh.append(ssa(ekf.p[3] - sim.p[3]))
             ev.append(np.linalg.norm(ekf.v - sim.v))
         demand = np.array([0.8 * math.sin(0.5 * t), 0.8 * math.sin(0.5 * t + 1), 0.6 * math.sin(0.3 * t + 2),
                            0.7 * math.sin(0.7 * t), 0.9 * math.sin(0.4 * t)])
@@ -448,7 +449,7 @@ class Meas:  # Measurement-like, as the sensors produce
 
 
 def full_batch(p, v, t=0.0):
-    return [Meas.of("position", p[0:2], t), Meas.of("depth", p[2], t), Meas.of("heading", wrap_angle(p[3]), t),
+    return [Meas.of("position", p[0:2], t), Meas.of("depth", p[2], t), Meas.of("heading"(p[3]), t),
             Meas.of("velocity", v[0:3], t), Meas.of("yaw_rate", v[3], t), Meas.of("accel", [0.0, 0.0, -9.81], t)]
 
 

@@ -4,8 +4,8 @@ import math
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from uuv_core.falcon import Falcon, J, wrap_angle
-from uuv_core.thrusters import ThrusterLayout
+from uuv_core.gnc import ssa
+from uuv_core.falcon import Falcon, J
 
 finite = st.floats(-3.0, 3.0, allow_nan=False)
 vectors = st.tuples(finite, finite, finite, finite).map(np.array)
@@ -142,9 +142,9 @@ def test_rk4_converges_at_fourth_order(falcon):
     assert 12 < e1 / e2 < 20  # 2^4 = 16
 
 
-def test_wrap_angle():
-    assert wrap_angle(math.pi + 0.1) == pytest_approx(-math.pi + 0.1)
-    assert wrap_angle(-math.pi - 0.1) == pytest_approx(math.pi - 0.1)
+def test_ssa():
+    assert ssa(math.pi + 0.1) == pytest_approx(-math.pi + 0.1)
+    assert ssa(-math.pi - 0.1) == pytest_approx(math.pi - 0.1)
 
 
 def pytest_approx(x):

@@ -15,7 +15,7 @@ before the thrusters.
 - A stray HEARTBEAT to the simulator (an exact copy of the autopilot's,
   from another port) does not cut the live autopilot off: a lost step's
   resend still reaches it.
-- The last line: ``Autopilot.control_step`` with controllers forced to demand
+- The last line: ``AutopilotCore.step`` with controllers forced to demand
   NaN, inf and 1e9, and a property test of ``saturate`` and
   ``SimLink.actuator_message``.
 
@@ -37,7 +37,6 @@ not an attack, and obeying it is correct.
 """
 from __future__ import annotations
 
-import io
 import math
 import os
 import random
@@ -54,7 +53,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import array_shapes, arrays
 
-from autopilot.app import Autopilot
+from autopilot.core import AutopilotCore
 from autopilot.configuration import AutopilotConfig
 from uuv_core.mavlink.modes import Mode
 from autopilot.reference import HoldPose, Reference
@@ -765,36 +764,42 @@ def _assert_safe_actuator(msg, armed: bool) -> None:
     assert bool(parsed.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed
 
 
+class CoreBench:
+    """The autopilot's core in process; ``sent``: every message it had for the simulator."""
+
+    def __init__(self):
+        self.core = AutopilotCore(AutopilotConfig.load(), Origin.load())
+        self.sent = []
+
+    def step(self, time_usec: int, dt: float) -> None:
+        self.sent += self.core.step(time_usec, dt, []).sim
+
+
 @pytest.fixture
-def autopilot():
-    sent = []
-    ap = Autopilot(AutopilotConfig.load(), Origin.load(), ("127.0.0.1", 9), [("127.0.0.1", 9)], out=io.StringIO())
-    ap.send_sim = sent.append
-    ap.send_gcs = lambda msg: None
-    ap.sent = sent
-    yield ap
-    for link in [ap.sim_link, *ap.gcs_links]:
-        link.conn.close()
+def bench():
+    return CoreBench()
 
 
 @pytest.mark.parametrize("mode", [Mode.HOLD, Mode.MISSION, Mode.SURFACE])
-def test_forced_controller_output_never_reaches_the_thrusters(autopilot, monkeypatch, mode):
-    ap = autopilot
+def test_forced_controller_output_never_reaches_the_thrusters(bench, monkeypatch, mode):
+    core = bench.core
     forced = ForcedController(HOSTILE_DEMANDS)
-    monkeypatch.setattr(ap, "build_controller", lambda: forced)
-    ap.armed = True
-    ap.last_tick_wall = ap.clock()
+    monkeypatch.setattr(core.flight, "build_controller", lambda: forced)
+    core.state.armed = True
+    core.state.last_tick_wall = core.clock()
     if mode is Mode.MISSION:  # a mission that does not end within the steps below
-        ap.mission.trajectory = HoldPose((0.0, 0.0, 5.0, 0.0))
-        ap.mission.waypoint_times = np.array([math.inf])
-        ap.mission.waypoint_seqs = [0]
-    ap.enter_mode(mode)
+        mission = core.navigator.mission
+        mission.trajectory = HoldPose((0.0, 0.0, 5.0, 0.0))
+        mission.waypoint_times = np.array([math.inf])
+        mission.waypoint_seqs = [0]
+    core.commander.enter_mode(mode)
     for k in range(3 * len(HOSTILE_DEMANDS)):
-        ap.control_step((k + 1) * DT_US, 0.02, [])
-        assert np.all(np.isfinite(ap.T_applied)) and np.all(np.abs(ap.T_applied) <= 1.0)
+        bench.step((k + 1) * DT_US, 0.02)
+        T = core.state.T_applied
+        assert np.all(np.isfinite(T)) and np.all(np.abs(T) <= 1.0)
     assert forced.calls == 3 * len(HOSTILE_DEMANDS)
-    assert len(ap.sent) == forced.calls
-    for msg in ap.sent:
+    assert len(bench.sent) == forced.calls
+    for msg in bench.sent:
         _assert_safe_actuator(msg, armed=True)
     # what the demands were: the saturation, not the controller, made them safe
     assert any(not np.all(np.isfinite(d)) or np.max(np.abs(d)) > 1 for d in HOSTILE_DEMANDS)
@@ -802,25 +807,24 @@ def test_forced_controller_output_never_reaches_the_thrusters(autopilot, monkeyp
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @pytest.mark.parametrize("armed", [True, False])
-def test_raw_demand_is_saturated_by_the_last_line(autopilot, monkeypatch, armed):
-    """compute_demand bypassed: the last line alone (and the manual path,
-    which has no finiteness filter of its own)."""
-    ap = autopilot
-    ap.armed = armed
+def test_raw_demand_is_saturated_by_the_last_line(bench, monkeypatch, armed):
+    """The demand computation bypassed: the last line alone (and the manual
+    path, which has no finiteness filter of its own)."""
+    core = bench.core
+    core.state.armed = armed
     demands = iter(HOSTILE_DEMANDS)
-    monkeypatch.setattr(ap, "compute_demand", lambda: np.array(next(demands), dtype=float))
+    monkeypatch.setattr(core, "_demand", lambda: np.array(next(demands), dtype=float))
     for k in range(len(HOSTILE_DEMANDS)):
-        ap.control_step((k + 1) * DT_US, 0.0, [])
+        bench.step((k + 1) * DT_US, 0.0)
     monkeypatch.undo()
-    ap.armed = armed
-    ap.mode = Mode.MANUAL
-    ap.last_tick_wall = ap.clock()
+    core.state.armed = armed
+    core.state.mode = Mode.MANUAL
     for k, value in enumerate((NAN, INF, -INF, 1e9, 1e308)):
-        ap.manual_input = np.array([value, -value, value, 1.0])
-        ap.manual_input_wall = ap.clock()
-        ap.control_step((100 + k) * DT_US, 0.02, [])
-    assert len(ap.sent) == len(HOSTILE_DEMANDS) + 5
-    for msg in ap.sent:
+        core.flight.manual_input = np.array([value, -value, value, 1.0])
+        core.flight.manual_input_wall = core.clock()
+        bench.step((100 + k) * DT_US, 0.02)
+    assert len(bench.sent) == len(HOSTILE_DEMANDS) + 5
+    for msg in bench.sent:
         _assert_safe_actuator(msg, armed=armed)
 
 

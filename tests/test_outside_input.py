@@ -42,7 +42,9 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from autopilot.app import ID_STREAMS, Autopilot, MissionState
+from autopilot.app import Autopilot
+from autopilot.navigator import MissionState
+from uuv_core.mavlink.protocol import ID_STREAMS
 from autopilot.configuration import AutopilotConfig
 from autopilot.mission_plan import mission_to_trajectory
 from uuv_core.mavlink.mission import MissionItem
@@ -123,19 +125,19 @@ class Bench:
 def bench():
     b = Bench()
     # a mission the commands can start: 10 s of the helix, as a ground station uploads it
-    items = [MissionItem.from_message(m) for m in helix_mission_items(b.ap.origin, duration=10.0)]
-    assert b.ap._mission_uploaded(items)[0] == M.MAV_MISSION_ACCEPTED
-    b.mission = b.ap.mission
-    b.ap.mission = MissionState()
+    items = [MissionItem.from_message(m) for m in helix_mission_items(b.ap.core.origin, duration=10.0)]
+    assert b.ap.core.upload_mission(items)[0] == M.MAV_MISSION_ACCEPTED
+    b.mission = b.ap.core.navigator.mission
+    b.ap.core.navigator.mission = MissionState()
     yield b
     b.close()
 
 
 def snapshot(ap: Autopilot) -> dict:
     """The vehicle state a refused input must leave as it was (objects by identity)."""
-    return {"armed": ap.armed, "mode": ap.mode, "mission": id(ap.mission), "mission_items": ap.missions.items,
-            "params": ap.params.values(), "config": id(ap.config), "intervals": dict(ap.streams.interval),
-            "controller": id(ap.controller), "trajectory": id(ap.trajectory)}
+    return {"armed": ap.core.state.armed, "mode": ap.core.state.mode, "mission": id(ap.core.navigator.mission), "mission_items": ap.core.navigator.missions.items,
+            "params": ap.core.params.values(), "config": id(ap.core.config), "intervals": dict(ap.core.telemetry.streams.interval),
+            "controller": id(ap.core.flight.controller), "trajectory": id(ap.core.navigator.trajectory)}
 
 
 def texts(replies) -> list[str]:
@@ -216,7 +218,7 @@ def _whole(x: float, lo: float, hi: float) -> bool:
 
 
 def expected_mode(main: int, sub: int) -> Mode | None:
-    """The mode DO_SET_MODE's param2/param3 name (autopilot/modes.py, app.do_set_mode_custom)."""
+    """The mode DO_SET_MODE's param2/param3 name (uuv_core/mavlink/modes.py, commands.do_set_mode_custom)."""
     if sub == 0 and main in ARDUSUB_MODES:
         return Mode[ARDUSUB_MODES[main]]
     custom = main if main >= 1 << 16 else (main << 16) | (sub << 24)
@@ -269,11 +271,11 @@ def expect(command: int, p: list, pre: dict, has_mission: bool, n_items: int) ->
 
 def _prepare(bench: Bench, armed: bool, mode: Mode, has_mission: bool) -> None:
     ap = bench.ap
-    ap.mission = bench.mission if has_mission else MissionState()
-    ap.armed, ap.mode = armed, mode
-    ap.controller = ap.trajectory = None
-    ap.streams.interval = dict(ap.streams.default_interval)
-    ap._last_command = None  # each example on its own (the retransmission is checked below)
+    ap.core.navigator.mission = bench.mission if has_mission else MissionState()
+    ap.core.state.armed, ap.core.state.mode = armed, mode
+    ap.core.flight.controller = ap.core.navigator.trajectory = None
+    ap.core.telemetry.streams.interval = dict(ap.core.telemetry.streams.default_interval)
+    ap.core.commands._last = None  # each example on its own (the retransmission is checked below)
 
 
 def _params(msg) -> list[float]:
@@ -364,14 +366,14 @@ def test_commands_are_answered_with_the_result_that_says_why(bench):
 def _interval(ap: Autopilot, sent) -> float | None:
     """The stream interval (s) SET_MESSAGE_INTERVAL asks for: -1 disables, 0 the default."""
     name, interval = ID_STREAMS[int(sent.param1)], sent.param2
-    return None if interval == -1 else ap.streams.default_interval.get(name) if interval == 0 else interval * 1e-6
+    return None if interval == -1 else ap.core.telemetry.streams.default_interval.get(name) if interval == 0 else interval * 1e-6
 
 
 # ------------------------------------------------------------------------------------------------
 # parameters
 # ------------------------------------------------------------------------------------------------
 def _param_names(ap: Autopilot) -> list[str]:
-    return [d.name for d in ap.params.definitions]
+    return [d.name for d in ap.core.params.definitions]
 
 
 @st.composite
@@ -407,7 +409,7 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
     the configuration rebuilt from it."""
     ap = bench.ap
     names = _param_names(ap)
-    defaults = ap.params.values()
+    defaults = ap.core.params.values()
     seen = Counter()
 
     @settings(max_examples=600, deadline=None, suppress_health_check=list(HealthCheck))
@@ -426,10 +428,11 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
     @example(msg=M.MAVLink_param_set_message(1, 1, b"MIS_SPEED", 0.5, REAL32), src=GCS)
     @given(msg=param_messages(names), src=st.tuples(st.integers(1, 255), st.integers(0, 255)))
     def check(msg, src):
-        for name, value in ap.params.values().items():  # each example from the configured values
+        for name, value in ap.core.params.values().items():  # each example from the configured values
             if value != defaults[name]:
-                assert ap.params.set(name, defaults[name]) is None
-        ap.params._stream_next = None
+                assert ap.core.params.set(name, defaults[name]) is None
+        ap.core.params._stream_next = None
+        ap.core.outbox.drain()  # what the resets above said
         frame = bench.pack(msg, src)
         sent = M.MAVLink(None).decode(bytearray(frame))
         pre = snapshot(ap)
@@ -442,7 +445,7 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
         kind = sent.get_type()
         if kind == "PARAM_REQUEST_LIST":
             seen["list: streamed"] += 1
-            assert ap.params.pending() == len(names) and snapshot(ap) == pre
+            assert ap.core.params.pending() == len(names) and snapshot(ap) == pre
             return
         name = str(sent.param_id).split("\x00", 1)[0]
         if kind == "PARAM_REQUEST_READ" and sent.param_index >= 0:
@@ -455,7 +458,7 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
             assert snapshot(ap) == pre
             return
         (value,) = values
-        d = ap.params.definitions[index]
+        d = ap.core.params.definitions[index]
         assert (value.param_id, value.param_index, value.param_count, value.param_type) == \
             (d.name, index, len(names), d.type)
         post = snapshot(ap)
@@ -478,7 +481,7 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
         assert f32(post["params"][d.name]) == wanted
         assert {k: v for k, v in post["params"].items() if k != d.name} == \
             {k: v for k, v in pre["params"].items() if k != d.name}
-        assert validate_autopilot_config(ap.params.config(), ap.config.section.path) is None
+        assert validate_autopilot_config(ap.core.params.config(), ap.core.config.section.path) is None
         assert (post["config"] != pre["config"]) == changed  # the configuration rebuilt from the new value
         assert {k: post[k] for k in ("armed", "mode", "mission", "mission_items")} == \
             {k: pre[k] for k in ("armed", "mode", "mission", "mission_items")}
@@ -601,7 +604,7 @@ def test_missions_are_answered_with_the_result_that_says_why(bench):
     refusal, the new one stored exactly on acceptance."""
     ap = bench.ap
     seen = Counter()
-    origin = ap.origin
+    origin = ap.core.origin
     previous = [MissionItem.from_message(m) for m in helix_mission_items(origin, duration=10.0)]
 
     @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
@@ -613,10 +616,10 @@ def test_missions_are_answered_with_the_result_that_says_why(bench):
         items, first_bad = case
         # float32 degrees cannot carry every out-of-range degE7 (90.0000001 is 90.0): those go as MISSION_ITEM_INT
         legacy = legacy and first_bad not in ("latitude out of range", "longitude out of range")
-        ap.armed, ap.mode = armed, mode
+        ap.core.state.armed, ap.core.state.mode = armed, mode
         acks, _ = upload(bench, previous)
         assert acks[-1].type == M.MAV_MISSION_ACCEPTED
-        old = ap.mission
+        old = ap.core.navigator.mission
         pre = snapshot(ap)
         acks, replies = upload(bench, items, legacy=legacy, ahead=ahead)
         assert len(acks) == 1, replies
@@ -631,8 +634,8 @@ def test_missions_are_answered_with_the_result_that_says_why(bench):
             received = [MissionItem.from_message(M.MAVLink(None).decode(bytearray(bench.pack(
                 it.to_float_message(*US) if legacy else it.to_int_message(*US))))) for it in items]
             try:
-                mission_to_trajectory(received, origin, ap.settings.default_speed,
-                                      ap.settings.default_vertical_speed, initial_heading=float(ap.ekf.p[3]))
+                mission_to_trajectory(received, origin, ap.core.config.runtime.default_speed,
+                                      ap.core.config.runtime.default_vertical_speed, initial_heading=float(ap.core.flight.ekf.p[3]))
                 expected, label = M.MAV_MISSION_ACCEPTED, "accepted"
             except ValueError:
                 expected, label = M.MAV_MISSION_ERROR, "impossible as a whole"
@@ -640,11 +643,11 @@ def test_missions_are_answered_with_the_result_that_says_why(bench):
         assert ack.type == expected, (label, ack.type, items)
         post = snapshot(ap)
         if expected != M.MAV_MISSION_ACCEPTED:
-            assert ap.mission is old and post == pre
+            assert ap.core.navigator.mission is old and post == pre
             assert texts(replies), "a refusal says why"
             return
-        assert all(a.same_as(b) for a, b in zip(ap.missions.items, received)) and len(ap.missions.items) == len(items)
-        assert ap.mission.trajectory is None if not items else len(ap.mission.items) == len(items)
+        assert all(a.same_as(b) for a, b in zip(ap.core.navigator.missions.items, received)) and len(ap.core.navigator.missions.items) == len(items)
+        assert ap.core.navigator.mission.trajectory is None if not items else len(ap.core.navigator.mission.items) == len(items)
         assert {k: post[k] for k in ("armed", "mode", "params", "config")} == \
             {k: pre[k] for k in ("armed", "mode", "params", "config")}
 
@@ -659,8 +662,8 @@ def test_ten_thousand_items_and_one_more(bench):
     the program's dispatch; 10,001 are refused at MISSION_COUNT with NO_SPACE
     and the 10,000 kept."""
     ap = bench.ap
-    ap.armed, ap.mode = False, Mode.HOLD
-    assert ap.settings.max_mission_items == 10_000
+    ap.core.state.armed, ap.core.state.mode = False, Mode.HOLD
+    assert ap.core.config.runtime.max_mission_items == 10_000
     items = []
     for seq in range(10_000):  # a lawnmower of 100 lanes, 100 waypoints each, 5 m apart
         lane, k = divmod(seq, 100)
@@ -671,12 +674,12 @@ def test_ten_thousand_items_and_one_more(bench):
     acks, _ = upload(bench, items)
     took = time.perf_counter() - start
     assert [a.type for a in acks] == [M.MAV_MISSION_ACCEPTED]
-    assert len(ap.missions.items) == 10_000 and len(ap.mission.waypoint_seqs) == 10_000
-    kept = ap.mission
+    assert len(ap.core.navigator.missions.items) == 10_000 and len(ap.core.navigator.mission.waypoint_seqs) == 10_000
+    kept = ap.core.navigator.mission
     replies = bench.send(M.MAVLink_mission_count_message(*US, 10_001, 0))
     assert [m.type for m in replies if m.get_type() == "MISSION_ACK"] == [M.MAV_MISSION_NO_SPACE]
-    assert ap.mission is kept and len(ap.missions.items) == 10_000 and texts(replies)
-    print(f"\n10,000 items uploaded in {took:.2f} s ({ap.mission.trajectory.duration:.0f} s of mission); "
+    assert ap.core.navigator.mission is kept and len(ap.core.navigator.missions.items) == 10_000 and texts(replies)
+    print(f"\n10,000 items uploaded in {took:.2f} s ({ap.core.navigator.mission.trajectory.duration:.0f} s of mission); "
           f"10,001 refused: NO_SPACE")
 
 
@@ -712,7 +715,7 @@ def test_other_messages_change_only_what_they_may(bench):
            has_mission=st.booleans())
     def check(msg, armed, mode, has_mission):
         _prepare(bench, armed, mode, has_mission)
-        ap.manual_input, ap.manual_input_wall = np.zeros(4), None
+        ap.core.flight.manual_input, ap.core.flight.manual_input_wall = np.zeros(4), None
         sent = M.MAVLink(None).decode(bytearray(bench.pack(msg)))
         pre = snapshot(ap)
         replies = bench.send(msg)
@@ -736,8 +739,8 @@ def test_other_messages_change_only_what_they_may(bench):
             taken = sent.target in (0, US[0]) and all(-1000 <= v <= 1000 for v in axes)
             seen[f"MANUAL_CONTROL {'taken' if taken else 'ignored'}"] += 1
             assert replies == [] and post == pre
-            assert (ap.manual_input_wall is not None) == taken
-            assert np.all(np.isfinite(ap.manual_input)) and np.all(np.abs(ap.manual_input) <= 1.0)
+            assert (ap.core.flight.manual_input_wall is not None) == taken
+            assert np.all(np.isfinite(ap.core.flight.manual_input)) and np.all(np.abs(ap.core.flight.manual_input) <= 1.0)
         else:
             answers = [m for m in replies if m.get_type() == "TIMESYNC"]
             seen[f"TIMESYNC {'request' if sent.tc1 == 0 else 'reply'}"] += 1

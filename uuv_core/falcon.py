@@ -70,11 +70,6 @@ class FalconParameters:
         )
 
 
-def wrap_angle(angle: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def J(psi: float) -> np.ndarray:
     """Eq. (1): rotation of body velocity into NED, 4x4."""
     c, s = math.cos(psi), math.sin(psi)
@@ -152,12 +147,50 @@ class Falcon:
                 mi[0] * (tau[0] - n[0]), mi[1] * (tau[1] - n[1]),
                 mi[2] * (tau[2] - n[2]), mi[3] * (tau[3] - n[3])]
 
-    # -- numpy interface -------------------------------------------------
+    def acceleration_jacobian_rows(self, u: float, vv: float, w: float, r: float) -> list[list[float]]:
+        """d v_dot / d v of eq. (2) (tau held) on floats, as rows of a 4x4:
+        -M^-1 (d(C(v) v)/dv + d(D(v) v)/dv), see :meth:`coriolis_jacobian`;
+        d(D(v) v)/dv = diag(d_l + 2 d_q |v|) (C^1 at v = 0)."""
+        m11, m22, mi = self._m11, self._m22, self._m_inv
+        dl, dq = self._d_l, self._d_q
+        m0, m1, m2, m3 = -mi[0], -mi[1], -mi[2], -mi[3]
+        d = m22 - m11
+        return [[m0 * (dl[0] + 2.0 * dq[0] * abs(u)), m0 * (-m22 * r), 0.0, m0 * (-m22 * vv)],
+                [m1 * (m11 * r), m1 * (dl[1] + 2.0 * dq[1] * abs(vv)), 0.0, m1 * (m11 * u)],
+                [0.0, 0.0, m2 * (dl[2] + 2.0 * dq[2] * abs(w)), 0.0],
+                [m3 * (d * vv), m3 * (d * u), 0.0, m3 * (dl[3] + 2.0 * dq[3] * abs(r))]]
+
+    # -- numpy interface (batched over leading axes) ----------------------
     def coriolis_force(self, v: np.ndarray) -> np.ndarray:
-        """C(v) v (without building the matrix)."""
+        """C(v) v = [-m22 v r, m11 u r, 0, (m22 - m11) u v] (Fossen eq. 6.43-6.44
+        restricted to 4 DOF), without building the matrix; v (..., 4)."""
+        v = np.asarray(v, dtype=float)
         m11, m22 = self._m11, self._m22
-        u, vv, r = float(v[0]), float(v[1]), float(v[3])
-        return np.array([-m22 * vv * r, m11 * u * r, 0.0, (m22 - m11) * u * vv])
+        u, vv, r = v[..., 0], v[..., 1], v[..., 3]
+        return np.stack([-m22 * vv * r, m11 * u * r, np.zeros_like(u), (m22 - m11) * u * vv], axis=-1)
+
+    def coriolis_jacobian(self, v: np.ndarray) -> np.ndarray:
+        """d(C(v) v)/dv = [[0, -m22 r, 0, -m22 v], [m11 r, 0, 0, m11 u], [0, 0, 0, 0],
+        [(m22 - m11) v, (m22 - m11) u, 0, 0]]; v (..., 4) -> (..., 4, 4)."""
+        v = np.asarray(v, dtype=float)
+        m11, m22 = self._m11, self._m22
+        u, vv, r = v[..., 0], v[..., 1], v[..., 3]
+        dC = np.zeros(v.shape[:-1] + (4, 4))
+        dC[..., 0, 1] = -m22 * r
+        dC[..., 0, 3] = -m22 * vv
+        dC[..., 1, 0] = m11 * r
+        dC[..., 1, 3] = m11 * u
+        dC[..., 3, 0] = (m22 - m11) * vv
+        dC[..., 3, 1] = (m22 - m11) * u
+        return dC
+
+    def acceleration_jacobian(self, v: np.ndarray) -> np.ndarray:
+        """d v_dot / d v of eq. (2), batched: -M^-1 (d(Cv)/dv + diag(d_l + 2 d_q |v|))."""
+        v = np.asarray(v, dtype=float)
+        dF = self.coriolis_jacobian(v)
+        idx = np.arange(4)
+        dF[..., idx, idx] += self.d_l + 2.0 * self.d_q * np.abs(v)
+        return -self.M_inv_diag[:, None] * dF
 
     def damping_force(self, v: np.ndarray) -> np.ndarray:
         """D(v) v."""
