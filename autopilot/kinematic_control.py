@@ -18,7 +18,7 @@ Two departures from the printed eq. (14), both required by its own proof
   u_d cos(psi + angle) - ..., which holds only for angle = psi_d - psi.
   For BSTT the two readings coincide; on the paper's helix v_d = 0.
 With these, Gamma_0_dot = -k e_x v_ex - k e_y v_ey - k_z e_z v_ez -
-k_psi e_psi v_epsi <= 0 exactly (tests/test_control_laws.py checks it).
+k_psi e_psi v_epsi <= 0 exactly (tests/unit/test_control_laws.py checks it).
 
 The time derivative v_c_dot that the sliding-mode law needs is computed
 analytically from the error dynamics e_dot = p_d_dot - J(psi) v.

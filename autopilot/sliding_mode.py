@@ -17,7 +17,7 @@ eq. (29) gives V_dot = s^T (M v_r_dot + C v_r + D v + g - tau) + ..., and
 eq. (30)-(33) conclude V_dot = -s^T (K1 s + K2 |s|^r sign(s)) + ..., which
 holds only for tau_c = +K1 s + K2 |s|^r sign(s) with e_v = v_c - v.  With the
 printed sign the switching term pushes v away from v_c
-(tests/test_control_laws.py shows the printed sign diverging).  This module
+(tests/unit/test_control_laws.py shows the printed sign diverging).  This module
 implements the sign the proof needs.
 
 **The k of e_v_ddot ~ -k e_v_dot** (eq. 21) is not given.  On the sliding

@@ -6,7 +6,7 @@ optional ``on_message`` callback, e.g. the MCAP logger) and sends the
 ground station's HEARTBEAT at 1 Hz; the protocol methods wait on what it
 received, with the MAVLink spec's timeouts and retries.
 
-The retry counts are sized for a lossy radio link (tests/test_lossy_links.py:
+The retry counts are sized for a lossy radio link (tests/hil/test_lossy_links.py:
 30 % of the datagrams lost each way, so an exchange succeeds 49 % of the
 time): ``retries`` consecutive failed tries of one exchange end it, 0.51 **
 (retries + 1) = 6e-4 for 10 retries.  Each exchange first drops from the inbox

@@ -27,7 +27,7 @@ from uuv_core.mavlink.modes import Mode
 from gcs_tools.mcap_log import read_log
 from gcs_tools.vehicle_link import helix_mission_items
 
-from hil_harness import HilSession, _env, free_udp_port, program
+from tests.support.hil_harness import HilSession, _env, free_udp_port, program
 
 pytestmark = pytest.mark.hil
 

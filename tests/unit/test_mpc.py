@@ -2,7 +2,7 @@
 
 The closed-loop tests run the paper's helix for 100 s at the study's rates
 (physics 10 ms, control 20 ms) with the true state as the estimate; they
-print the figures (run ``pytest -s tests/test_mpc.py`` to see them).
+print the figures (run ``pytest -s tests/unit/test_mpc.py`` to see them).
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 autopilot/recovery.py), in one process: the autopilot's core fed by
 the simulator library's vehicle and sensors (studies.closed_loop.
 AutopilotLoop), with freewheel steps made as uuv-sim makes them (zero
-thrust, marked).  The same over real UDP: tests/test_recovery.py."""
+thrust, marked).  The same over real UDP: tests/hil/test_recovery.py."""
 from __future__ import annotations
 
 import math

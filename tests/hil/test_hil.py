@@ -13,7 +13,7 @@ from gcs_tools.run_record import summarize
 from sim_vehicle.configuration import SimConfig
 from uuv_core.config import Section
 
-from hil_harness import HilSession
+from tests.support.hil_harness import HilSession
 
 pytestmark = pytest.mark.hil
 

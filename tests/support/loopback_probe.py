@@ -5,14 +5,14 @@ their local and remote addresses: the inodes of its ``/proc/PID/fd`` links
 matched against ``/proc/PID/net/{udp,udp6,tcp,tcp6}`` (the tables of that
 process's network namespace).
 
-Run as a script (``python tests/loopback_probe.py OUTDIR``), it starts
+Run as a script (``python tests/support/loopback_probe.py OUTDIR``), it starts
 ``uuv-sim``, ``uuv-autopilot`` and ``uuv-gcs log`` with their default
 arguments -- the ports and addresses of ``configs/`` and of the argument
 parsers -- lets them talk for a few seconds, prints one JSON line
 ``{program: [socket, ...], "talked": {...}}`` and stops them.  Under
 ``unshare --net`` the programs run in a network namespace of their own, so
 the default ports cannot collide with anything else on the machine
-(tests/test_loopback.py).
+(tests/hil/test_loopback.py).
 """
 from __future__ import annotations
 
@@ -86,7 +86,7 @@ def _loopback_up() -> None:
 
 
 def main(out_dir: str, settle: float = 4.0) -> int:
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     from gcs_tools.mcap_log import read_log
     from gcs_tools.processes import program
 

@@ -26,7 +26,7 @@ from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
 from uuv_core.underwater import mag_to_heading, pressure_hpa_to_depth
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 DT_US = 20_000
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 FORWARD = [1.0, 1.0, 1.0, 1.0, 0.0]  # the four vectored thrusters together: pure surge

@@ -4,7 +4,7 @@
 console scripts, or ``python -m`` when they are not on PATH) on free ports,
 opens a ground-station link (pymavlink, listening like QGroundControl) and
 records the telemetry the tests assert on; ``RelayedSession`` puts
-tests/lossy_relay.py relays between the autopilot and its peers.
+tests/support/lossy_relay.py relays between the autopilot and its peers.
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from gcs_tools.vehicle_link import VehicleLink, helix_mission_items
 from uuv_core.geodesy import Origin
 from uuv_core.signing import Signing
 
-from lossy_relay import LossyRelay
+from tests.support.lossy_relay import LossyRelay
 
 RECORDED = {"HIL_STATE_QUATERNION", "DEBUG_FLOAT_ARRAY", "STATUSTEXT", "HEARTBEAT", "SYS_STATUS",
             "SERVO_OUTPUT_RAW", "COMMAND_ACK", "MISSION_ITEM_REACHED", "MISSION_CURRENT"}
@@ -221,7 +221,7 @@ def _text(raw) -> str:
 def _env() -> dict:
     env = dict(os.environ)
     env.setdefault("PYTHONUNBUFFERED", "1")
-    root = str(Path(__file__).resolve().parent.parent)
+    root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
 

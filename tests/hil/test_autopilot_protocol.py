@@ -9,7 +9,7 @@ from uuv_core.mavlink.modes import Mode
 from gcs_tools.vehicle_link import change_speed_item, helix_mission_items, waypoint_item
 from uuv_core.mavlink.link import mavlink
 
-from hil_harness import HilSession
+from tests.support.hil_harness import HilSession
 
 pytestmark = pytest.mark.hil
 

@@ -27,7 +27,7 @@ from uuv_core.signing import (BAD_SIGNATURE, FUTURE, REPLAYED, SIM_LINK, TICKS_P
                               TimestampStore, generate_key, key_fingerprint, key_from_passphrase, load_key,
                               wall_timestamp, write_key)
 
-from hil_harness import HilSession, MavproxyConsole, _env, free_udp_port, mavproxy_path, program
+from tests.support.hil_harness import HilSession, MavproxyConsole, _env, free_udp_port, mavproxy_path, program
 
 GCS = (255, mavlink.MAV_COMP_ID_MISSIONPLANNER)
 

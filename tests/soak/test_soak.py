@@ -12,7 +12,7 @@ from gcs_tools.vehicle_link import helix_mission_items
 
 from uuv_core.signing import generate_key, write_key
 
-from hil_harness import HilSession
+from tests.support.hil_harness import HilSession
 
 pytestmark = [pytest.mark.soak, pytest.mark.hil]
 

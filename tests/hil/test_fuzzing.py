@@ -65,7 +65,7 @@ from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
 from uuv_core.thrusters import saturate
 
-from hil_harness import HilSession, _env, free_udp_port, program
+from tests.support.hil_harness import HilSession, _env, free_udp_port, program
 
 pytestmark = pytest.mark.hil
 

@@ -13,7 +13,7 @@ from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from gcs_tools.vehicle_link import helix_mission_items
 from uuv_core.mavlink.link import mavlink
 
-from hil_harness import HilSession
+from tests.support.hil_harness import HilSession
 
 pytestmark = pytest.mark.hil
 

@@ -1,4 +1,4 @@
-"""The programs over lossy links (tests/lossy_relay.py between them).
+"""The programs over lossy links (tests/support/lossy_relay.py between them).
 
 Ground-station link, 30 % of the datagrams dropped each way (plus 5 %
 duplicated and 5 % reordered): the parameter list downloads completely, a
@@ -42,8 +42,8 @@ from gcs_tools.vehicle_link import helix_mission_items
 from uuv_core.config import CONFIG_DIR
 from uuv_core.mavlink.link import mavlink
 
-from hil_harness import RelayedSession, _env, free_udp_port, helix_rms, program
-from lossy_relay import LossyRelay
+from tests.support.hil_harness import RelayedSession, _env, free_udp_port, helix_rms, program
+from tests.support.lossy_relay import LossyRelay
 
 pytestmark = pytest.mark.hil
 
@@ -218,7 +218,7 @@ class BackgroundFlight:
     #: default, raised here because on a loaded two-core machine a process
     #: can miss its turn for that long (0.3-0.5 s measured), which is not a
     #: lost datagram but looks like a dead autopilot.  The autopilot recovers
-    #: from such a freewheel (tests/test_recovery.py), but this test is about
+    #: from such a freewheel (tests/hil/test_recovery.py), but this test is about
     #: lost datagrams, which must never cost one (the assertion on
     #: ``freewheels`` below).  The resend timeout stays the default.
     SILENCE = 2.0

@@ -449,7 +449,7 @@ class Meas:  # Measurement-like, as the sensors produce
 
 
 def full_batch(p, v, t=0.0):
-    return [Meas.of("position", p[0:2], t), Meas.of("depth", p[2], t), Meas.of("heading"(p[3]), t),
+    return [Meas.of("position", p[0:2], t), Meas.of("depth", p[2], t), Meas.of("heading", ssa(p[3]), t),
             Meas.of("velocity", v[0:3], t), Meas.of("yaw_rate", v[3], t), Meas.of("accel", [0.0, 0.0, -9.81], t)]
 
 

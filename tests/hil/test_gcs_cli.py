@@ -9,7 +9,7 @@ import pytest
 from gcs_tools.flight_record import record_from_messages
 from autopilot.reference import Helix
 
-from hil_harness import HilSession, MavproxyConsole, _env, free_udp_port, mavproxy_path, program
+from tests.support.hil_harness import HilSession, MavproxyConsole, _env, free_udp_port, mavproxy_path, program
 
 pytestmark = pytest.mark.hil
 

@@ -7,7 +7,7 @@ readers and with :func:`read_log`: channels and schemas, JSON Schema
 validation of every message, value round trips, recovery after SIGKILL, the
 clean close on SIGTERM/SIGINT, and the logging throughput.
 
-Run as a script (``python tests/test_mcap_log.py child|signal PATH``) it is
+Run as a script (``python tests/hil/test_mcap_log.py child|signal PATH``) it is
 the logging process the crash and signal tests start.
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:  # run as a script by the subprocess tests
     sys.path.insert(0, str(REPO))
 

@@ -19,7 +19,7 @@ from sim_vehicle.configuration import SimConfig
 from uuv_core.config import Section
 from uuv_core.geodesy import Origin
 
-from hil_harness import _env, program
+from tests.support.hil_harness import _env, program
 
 pytestmark = pytest.mark.hil
 
@@ -29,7 +29,7 @@ def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     start = time.monotonic()
     # noise-free, so that the flight is deterministic and comparable with the
-    # in-process study (tests/test_hil.py covers the noisy flight)
+    # in-process study (tests/hil/test_hil.py covers the noisy flight)
     done = subprocess.run(program("uuv-gcs", "gcs_tools") + ["demo", "--out", str(out), "--no-noise"],
                           capture_output=True,
                           text=True, timeout=600, env=_env())

@@ -16,11 +16,11 @@ import pytest
 from uuv_core.config import CONFIG_DIR
 from uuv_core.mavlink.link import mavlink, parse_address, udp_client
 
-from hil_harness import _env
-from loopback_probe import is_loopback, sockets
+from tests.support.hil_harness import _env
+from tests.support.loopback_probe import is_loopback, sockets
 
 pytestmark = pytest.mark.hil
-PROBE = Path(__file__).resolve().parent / "loopback_probe.py"
+PROBE = Path(__file__).resolve().parents[1] / "support" / "loopback_probe.py"
 DEFAULT_PORTS = (4560, 14550, 14540)
 ADDRESS = re.compile(r"^(?:udp(?:in|out)?:)?([0-9A-Za-z_.\-]+|\[[0-9a-fA-F:]+\]):(\d+)$")
 

@@ -13,7 +13,7 @@ the time lost (autopilot/engagement.py): here, since flying the resumption
 ahead says it would saturate, after stopping the vehicle and turning it to
 the path.  The helix then tracks as if nothing had happened.
 
-The blackout is the relay's (tests/lossy_relay.py, every datagram both ways
+The blackout is the relay's (tests/support/lossy_relay.py, every datagram both ways
 dropped); the stall is SIGSTOP / SIGCONT of the autopilot, after which it
 reads the simulator's queued freewheel steps one dt apart -- told from
 lockstep steps only by the mark on the wire (docs/hil_protocol.md).
@@ -32,7 +32,7 @@ from uuv_core.mavlink.modes import Mode
 from gcs_tools.vehicle_link import helix_mission_items
 from uuv_core.mavlink.link import mavlink
 
-from hil_harness import RelayedSession, helix_rms
+from tests.support.hil_harness import RelayedSession, helix_rms
 
 pytestmark = pytest.mark.hil
 
