@@ -12,7 +12,7 @@ the shared machine's speed hits all three alike.  Prints
    repeats) with its parts: guidance sample, kinematic law (with and
    without the fuzzy rule), sliding-mode law, allocation.
 
-Usage: python bench/bench_controllers.py [--rounds 3] [--duration 100]
+Usage: python -m bench.bench_controllers [--rounds 3] [--duration 100]
 """
 from __future__ import annotations
 
@@ -20,17 +20,13 @@ import argparse
 import sys
 import time
 import timeit
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from autopilot.configuration import CONTROLLERS, AutopilotConfig  # noqa: E402
-from studies.closed_loop import HelixMission, fly_in_process  # noqa: E402
-from sim_vehicle.configuration import SimConfig  # noqa: E402
-from uuv_core.config import Section  # noqa: E402
-
+from autopilot.configuration import CONTROLLERS, AutopilotConfig
+from sim_vehicle.configuration import SimConfig
+from studies.closed_loop import HelixMission, fly_in_process
+from uuv_core.config import Section
 
 
 def closed_loop(rounds: int, duration: float, scenario: str):

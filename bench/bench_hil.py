@@ -12,7 +12,7 @@ uuv-gcs would), flies the paper's 100 s helix in lockstep and prints:
    (two loopback datagram hops, parsing) and the process switches;
 3. real-time mode (--speed 1): the simulator's step period jitter (p50, p99).
 
-Usage: python bench/bench_hil.py [--realtime-seconds 5]
+Usage: python -m bench.bench_hil [--realtime-seconds 5]
 """
 from __future__ import annotations
 
@@ -27,13 +27,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-from uuv_core.mavlink.ctrl import CTRL_LAYOUT  # noqa: E402
-from gcs_tools.flight_record import _name  # noqa: E402
-from hil_harness import HilSession  # noqa: E402
-from uuv_core.signing import generate_key, write_key  # noqa: E402
+from gcs_tools.flight_record import _name
+from tests.support.hil_harness import HilSession
+from uuv_core.mavlink.ctrl import CTRL_LAYOUT
+from uuv_core.signing import generate_key, write_key
 
 
 def _timing(log: str, label: str) -> tuple[float, float]:

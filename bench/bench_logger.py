@@ -6,10 +6,11 @@ every message to MCAP, lockstep at full speed) and compares, in that one
 run, the messages the autopilot sent to the ground station with those the
 log holds, per wall second, plus the sequence-number gaps the report found.
 
-Usage: python bench/bench_logger.py
+Usage: python -m bench.bench_logger
 """
 from __future__ import annotations
 
+import argparse
 import ast
 import json
 import re
@@ -19,13 +20,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from gcs_tools.mcap_log import read_log
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from gcs_tools.mcap_log import read_log  # noqa: E402
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    argparse.ArgumentParser(description=__doc__.splitlines()[1]).parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         start = time.monotonic()

@@ -11,7 +11,7 @@ from the freewheel on, the RMS 3-D error of the truth against the analytic
 helix over the last 50 s of the mission, and how much longer the mission
 took.  ~3 min for the default 24 cases on this machine.
 
-Usage: python bench/bench_recovery.py [--at 10 20 30 45 70 90] [--length 0.1 0.72 2 4] [--seed 7]
+Usage: python -m bench.bench_recovery [--at 10 20 30 45 70 90] [--length 0.1 0.72 2 4] [--seed 7]
 """
 from __future__ import annotations
 
@@ -21,9 +21,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from studies.closed_loop import DT, AutopilotLoop  # noqa: E402
+from studies.closed_loop import DT, AutopilotLoop
 
 
 def main() -> int:

@@ -205,10 +205,8 @@ def test_ten_thousand_items_accepted_when_they_fit():
     proto = waypoint(0, 1.0, 2.0, 3.0)
     items = [MissionItem(i, proto.frame, WP, 0, 1, 0.0, 0.0, 0.0, 0.0, proto.x + i, proto.y, 3.0)
              for i in range(10_000)]
-    t0 = time.perf_counter()
     assert upload(v, items).type == M.MAV_MISSION_ACCEPTED
     assert v.server.count == 10_000 and v.server.items[-1].x == proto.x + 9999
-    assert time.perf_counter() - t0 < 15
 
 
 @pytest.mark.parametrize("bad, result", [

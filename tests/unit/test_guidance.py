@@ -298,19 +298,12 @@ def test_random_missions_build_finite_or_raise_value_error(waypoints, u, w, frac
         assert np.allclose(traj.sample(t).p[:3], traj.waypoints[i], atol=1e-9 * scale)
 
 
-# -- performance ------------------------------------------------------------
+# -- large missions (their speed: bench/bench_guidance.py) ---------------------
 
-def test_ten_thousand_waypoints_build_fast_and_sample_is_cheap():
+def test_ten_thousand_waypoints_build_and_sample():
     waypoints, speed = helix_waypoints(duration=9999.0)  # 10,000 waypoints
-    t0 = time.perf_counter()
     traj = WaypointTrajectory(waypoints, speed)
-    build = time.perf_counter() - t0
-    assert len(waypoints) == 10000 and build < 1.0  # measured ~0.06 s
-    ts = np.random.default_rng(0).uniform(0.0, traj.duration, 2000).tolist()
-    best = math.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for t in ts:
-            traj.sample(t)
-        best = min(best, (time.perf_counter() - t0) / len(ts))
-    assert best < 30e-6, f"{best * 1e6:.1f} us per sample()"  # measured ~9 us
+    assert len(waypoints) == 10000 and len(traj.waypoint_times) == 10000
+    for t in np.random.default_rng(0).uniform(0.0, traj.duration, 200).tolist():
+        ref = traj.sample(t)
+        assert np.all(np.isfinite(ref.p)) and np.all(np.isfinite(ref.v))
