@@ -302,10 +302,11 @@ class Recorder:
     """Every received message to MCAP, from the link's receive thread."""
 
     def __init__(self, path: Path, origin: Origin):
+        from .foxglove_scene import SceneBuilder
         from .mcap_log import McapLogger
 
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.logger = McapLogger(path, origin=origin)
+        self.logger = McapLogger(path, origin=origin, scene=SceneBuilder(origin))
         self.count = 0
         self.mission_time = float("nan")
         self.texts: list[str] = []

@@ -53,6 +53,12 @@ topic                        schema                    from
 All poses are in frame ``ned`` (local NED metres from the origin; quaternions
 body FRD -> NED as MAVLink gives them, reordered to x, y, z, w).
 
+With ``scene=`` (a :class:`gcs_tools.foxglove_scene.SceneBuilder`) the log
+also has the 3-D scene, ``/scene/...`` channels of ``foxglove.SceneUpdate``
+in frame ``ned`` (see that module): these are protobuf (message encoding
+``protobuf``, the schema the foxglove-sdk class gives), the only channels
+that are not JSON; :meth:`LogContents.messages` reads the JSON channels.
+
 Durability: chunks are small (``chunk_size``) and the chunk in progress is
 forced out -- mcap's ``Writer.flush()``, which finalizes the open chunk and
 flushes the stream (on an mcap without it, the same two private steps) --
@@ -104,7 +110,7 @@ from uuv_core.geodesy import Origin
 from uuv_core.mavlink_link import mavlink
 
 __all__ = [
-    "McapLogger", "read_log", "LogContents", "ChannelInfo", "LoggedMessage", "mavlink_json_schema",
+    "McapLogger", "read_log", "LogContents", "ChannelInfo", "LoggedMessage", "mavlink_json_schema", "mavlink_record",
     "FOXGLOVE_SCHEMAS", "SEVERITY_TO_FOXGLOVE_LEVEL", "TOPIC_POSE_TRUTH", "TOPIC_POSE_ESTIMATE",
     "TOPIC_POSE_REFERENCE", "TOPIC_LOG", "TOPIC_TF", "FRAME_NED", "FRAME_WORLD", "FRAME_BASE_LINK",
 ]
@@ -392,6 +398,36 @@ def _kinds(cls) -> list[tuple[str, int, int]]:
     return out
 
 
+@functools.lru_cache(maxsize=None)
+def _type_spec(cls) -> _TypeSpec:
+    return _TypeSpec(cls)
+
+
+def mavlink_record(msg) -> tuple[dict, int | None]:
+    """The JSON record :class:`McapLogger` writes for a pymavlink message
+    (its fields, ``_seq``, ``_sysid``, ``_compid`` and ``_vehicle_time_us``
+    where the type has a time field; see the module docstring) and the
+    vehicle time in us (None without a time field).  Its schema is
+    :func:`mavlink_json_schema` of the message's class."""
+    cls = type(msg)
+    if not _is_mavlink_class(cls):
+        raise ValueError(f"not a MAVLink message: {msg!r}")
+    spec = _type_spec(cls)
+    rec = _encode_fields(msg, spec.kinds)
+    if cls is mavlink.MAVLink_setup_signing_message:
+        # a signing key is never written to a log (the MAVLink spec's key
+        # management rules): the message is kept, its secret zeroed
+        rec["secret_key"] = [0] * 32
+    vehicle_us = None
+    rec["_seq"] = int(msg.get_seq())
+    rec["_sysid"] = int(msg.get_srcSystem())
+    rec["_compid"] = int(msg.get_srcComponent())
+    if spec.time_field is not None:
+        name, scale = spec.time_field
+        vehicle_us = rec["_vehicle_time_us"] = int(getattr(msg, name)) * scale
+    return rec, vehicle_us
+
+
 def _encode_fields(msg, kinds) -> dict:
     rec = {}
     isfinite = math.isfinite
@@ -459,6 +495,8 @@ class McapLogger:
     :param compression: ``"zstd"``, ``"lz4"`` or ``"none"``.
     :param fsync: fsync the file after each forced flush (and on close).
     :param derived: write the Foxglove channels (``/vehicle/...``, ``/log``, ``/tf``).
+    :param scene: a :class:`gcs_tools.foxglove_scene.SceneBuilder` whose
+        scene messages are written too (``/scene/...``); None: no scene.
     :param metadata: extra ``str -> str`` for the file's ``falcon_uuv`` metadata record.
     :param max_backlog: :meth:`write` waits while this many messages are
         queued for the writer thread (back-pressure instead of unbounded memory).
@@ -475,12 +513,15 @@ class McapLogger:
 
     def __init__(self, path, origin: Origin | None = None, chunk_size: int = 32 * 1024,
                  flush_interval: float | None = 0.5, compression: str = "zstd", fsync: bool = True,
-                 derived: bool = True, metadata: dict[str, str] | None = None, max_backlog: int = 100_000):
+                 derived: bool = True, metadata: dict[str, str] | None = None, max_backlog: int = 100_000,
+                 scene=None):
         self.path = Path(path)
         self.origin = origin
         self.flush_interval = float(flush_interval) if flush_interval else None
         self._fsync = fsync
         self._derived = derived
+        self._scene = scene
+        self._scene_schemas: dict[str, tuple[str, str, bytes]] = {}  # scene topic -> (name, encoding, data)
         self._max_backlog = int(max_backlog)
         self._idle_sleep = min(0.01, self.flush_interval / 10) if self.flush_interval else 0.01
         self._lock = threading.RLock()  # the mcap Writer and the file
@@ -550,24 +591,19 @@ class McapLogger:
             if not _is_mavlink_class(cls):
                 self._skipped += 1
                 return False
-            spec = self._specs.setdefault(cls, _TypeSpec(cls))
+            spec = self._specs.setdefault(cls, _type_spec(cls))
         receive_ns = int(receive_time_ns)
         sysid, compid = int(msg.get_srcSystem()), int(msg.get_srcComponent())
-        rec = _encode_fields(msg, spec.kinds)
-        if cls is mavlink.MAVLink_setup_signing_message:
-            # a signing key is never written to a log (the MAVLink spec's key
-            # management rules): the message is kept, its secret zeroed
-            rec["secret_key"] = [0] * 32
-        vehicle_us = None
-        rec["_seq"] = int(msg.get_seq())
-        rec["_sysid"] = sysid
-        rec["_compid"] = compid
-        if spec.time_field is not None:
-            name, scale = spec.time_field
-            vehicle_us = rec["_vehicle_time_us"] = int(getattr(msg, name)) * scale
+        rec, vehicle_us = mavlink_record(msg)
         publish_ns = vehicle_us * 1000 if vehicle_us is not None and vehicle_us >= 0 else receive_ns
         publish_ns = min(publish_ns, 2**64 - 1)
         derived = self._derive(cls.msgname, msg, sysid, compid, receive_ns) if self._derived else []
+        if self._scene is not None:
+            for topic, scene_msg in self._scene.update(msg, receive_ns):
+                if topic not in self._scene_schemas:
+                    schema = type(scene_msg).get_schema()
+                    self._scene_schemas[topic] = (schema.name, schema.encoding, bytes(schema.data))
+                derived.append((topic, scene_msg.encode()))
         if len(self._queue) >= self._max_backlog:
             while len(self._queue) >= self._max_backlog and not self._closing and self._thread.is_alive():
                 time.sleep(0.001)
@@ -662,19 +698,25 @@ class McapLogger:
         for topic, data in item.derived:
             channel_id = self._channels.get(topic)
             if channel_id is None:
-                name = _DERIVED_TOPICS[topic]
-                schema_id = self._schema_ids.get(name)
+                scene_schema = self._scene_schemas.get(topic)
+                if scene_schema is not None:  # a foxglove-sdk message: its own schema and encoding
+                    name, key = scene_schema[0], ("sdk", scene_schema[0])
+                    schema, encoding = scene_schema, scene_schema[1]
+                else:
+                    name = key = _DERIVED_TOPICS[topic]
+                    schema, encoding = (name, "jsonschema", _dumps(FOXGLOVE_SCHEMAS[name])), "json"
+                schema_id = self._schema_ids.get(key)
                 if schema_id is None:
-                    schema_id = self._writer.register_schema(name, "jsonschema", _dumps(FOXGLOVE_SCHEMAS[name]))
-                    self._schema_ids[name] = schema_id
-                channel_id = self._register_channel(topic, topic, schema_id)
+                    schema_id = self._writer.register_schema(*schema)
+                    self._schema_ids[key] = schema_id
+                channel_id = self._register_channel(topic, topic, schema_id, encoding)
             self._add(channel_id, item.receive_ns, item.publish_ns, data)
             self._derived_messages += 1
         if self._pending_since is None or item.queued_at < self._pending_since:
             self._pending_since = item.queued_at
 
-    def _register_channel(self, key, topic: str, schema_id: int) -> int:
-        channel_id = self._writer.register_channel(topic, "json", schema_id)
+    def _register_channel(self, key, topic: str, schema_id: int, message_encoding: str = "json") -> int:
+        channel_id = self._writer.register_channel(topic, message_encoding, schema_id)
         self._channels[key] = channel_id
         self._topics[channel_id] = topic
         self._counts[channel_id] = 0
@@ -1013,11 +1055,12 @@ class LogContents:
         return self
 
     def messages(self, topics: Iterable[str] | str | None = None) -> Iterator[tuple[str, int, int, dict]]:
-        """(topic, log_time_ns, publish_time_ns, decoded JSON) in file order
-        (the order received), from every readable chunk."""
+        """(topic, log_time_ns, publish_time_ns, decoded JSON) of the JSON
+        channels in file order (the order received), from every readable
+        chunk (the protobuf scene channels are for Foxglove and mcap's readers)."""
         wanted = {topics} if isinstance(topics, str) else (set(topics) if topics is not None else None)
         for channel, message in _scan(self.path, _ScanState()):
-            if wanted is not None and channel.topic not in wanted:
+            if (wanted is not None and channel.topic not in wanted) or channel.message_encoding != "json":
                 continue
             yield channel.topic, message.log_time, message.publish_time, json.loads(message.data)
 
