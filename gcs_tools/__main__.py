@@ -11,6 +11,7 @@ sends, as QGroundControl does; --connect takes any pymavlink URL.
   uuv-gcs arm | disarm | start | mode NAME
   uuv-gcs param list | get NAME | set NAME VALUE
   uuv-gcs log OUT.mcap                  record everything received until Ctrl-C
+  uuv-gcs view [--port 8765]            serve the telemetry live to Foxglove (WebSocket) until Ctrl-C
   uuv-gcs fly [--mission FILE]          upload (or keep the current mission), arm, start, record, summarise
   uuv-gcs report LOG.mcap --out DIR     the paper's tables and figures from a flight log
   uuv-gcs demo [--signed]               start uuv-sim and uuv-autopilot, fly the helix, log, report
@@ -118,6 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
     log = sub.add_parser("log", help="record everything received to MCAP until interrupted")
     log.add_argument("out", type=Path)
     log.add_argument("--duration", type=float, help="stop after this many seconds")
+
+    view = sub.add_parser("view", help="serve the telemetry live to Foxglove over its WebSocket protocol "
+                          "(the log's channels and 3-D scene) until interrupted")
+    view.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    view.add_argument("--port", type=int, default=8765, help="TCP port (default 8765, Foxglove's usual; 0: any free)")
+    view.add_argument("--duration", type=float, help="stop after this many seconds")
 
     fly = sub.add_parser("fly", help="upload, arm, start, record to MCAP until the mission ends, summarise")
     fly.add_argument("--mission", type=Path, help="a .plan or WPL file (default: the vehicle's current mission)")
@@ -341,6 +348,12 @@ def cmd_log(args, origin: Origin) -> int:
     return 0
 
 
+def cmd_view(args, origin: Origin) -> int:
+    from .live_view import run_view
+
+    return run_view(lambda view: open_link(args, view), origin, args.host, args.port, args.duration, Stop)
+
+
 def fly(link: VehicleLink, recorder: Recorder, items, timeout: float, quiet: bool = False) -> dict:
     """Upload (if items), arm, start, wait for the end with a progress bar."""
     if items is not None:
@@ -496,6 +509,8 @@ def main(argv=None) -> int:
             return cmd_param(args)
         if args.command == "log":
             return cmd_log(args, origin)
+        if args.command == "view":
+            return cmd_view(args, origin)
         if args.command == "fly":
             return cmd_fly(args, origin)
         if args.command == "report":
