@@ -87,10 +87,13 @@ def test_log_is_complete_and_every_message_matches_its_schema(demo):
         assert {"/mavlink/1/1/HEARTBEAT", "/mavlink/1/1/DEBUG_FLOAT_ARRAY", "/mavlink/1/1/HIL_STATE_QUATERNION",
                 "/log"} <= topics
         assert any("pose" in t for t in topics)
-        validators = {sid: jsonschema.Draft202012Validator(json.loads(s.data)) for sid, s in schemas.items()}
+        assert {"/scene/vehicle", "/scene/truth", "/scene/paths"} <= topics  # the 3-D scene (protobuf)
+        validators = {sid: jsonschema.Draft202012Validator(json.loads(s.data)) for sid, s in schemas.items()
+                      if s.encoding == "jsonschema"}
         count = 0
         for schema, channel, message in reader.iter_messages():
-            validators[schema.id].validate(json.loads(message.data))
+            if channel.message_encoding == "json":
+                validators[schema.id].validate(json.loads(message.data))
             count += 1
         assert count == summary.statistics.message_count
 

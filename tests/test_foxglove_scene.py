@@ -112,6 +112,7 @@ def of(records, topic):
     return [(t, m) for top, t, m in records if top == topic]
 
 
+@pytest.mark.hil
 def test_the_log_reads_back_with_the_scene_channels_in_foxglove_schemas(flight):
     path, records, _ = flight
     with open(path, "rb") as f:
@@ -132,6 +133,7 @@ def test_the_log_reads_back_with_the_scene_channels_in_foxglove_schemas(flight):
     assert "/mavlink/1/1/LOCAL_POSITION_NED" in topics and not any(t.startswith("/scene/") for t in topics)
 
 
+@pytest.mark.hil
 def test_the_vehicle_is_a_falcon_box_at_the_logged_position_turned_to_the_logged_heading(flight):
     _, records, _ = flight
     attitude = None
@@ -158,6 +160,7 @@ def test_the_vehicle_is_a_falcon_box_at_the_logged_position_turned_to_the_logged
     assert max(yaws) - min(yaws) > 0.3  # the helix turned the vehicle: the check saw many headings
 
 
+@pytest.mark.hil
 def test_the_truth_is_a_translucent_box_at_the_simulators_pose(flight):
     _, records, origin = flight
     truth = {t: m for t, m in of(records, "/mavlink/1/1/HIL_STATE_QUATERNION")}
@@ -176,6 +179,7 @@ def test_the_truth_is_a_translucent_box_at_the_simulators_pose(flight):
         assert same_rotation(xyzw(cube.pose.orientation), (qx, qy, qz, qw))
 
 
+@pytest.mark.hil
 def test_the_paths_have_a_point_per_sample(flight):
     _, records, _ = flight
     positions, targets = [], []
@@ -264,6 +268,7 @@ def _mosaic_leaves(node) -> set[str]:
     return _mosaic_leaves(node["first"]) | _mosaic_leaves(node["second"])
 
 
+@pytest.mark.hil
 def test_the_shipped_layout_names_what_the_log_has(flight):
     _, records, _ = flight
     layout = json.loads(LAYOUT.read_text())

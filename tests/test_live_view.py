@@ -1,0 +1,235 @@
+"""`uuv-gcs view`: the flight live in Foxglove over the Foxglove WebSocket protocol.
+
+uuv-sim and uuv-autopilot run as processes; the real `uuv-gcs view` listens
+for the autopilot's telemetry on loopback UDP and serves it with
+foxglove-sdk's WebSocket server.  A websocket client (the `websockets`
+package) connects as Foxglove does, with the SDK's subprotocol
+``foxglove.sdk.v1``, reads serverInfo and the advertised channels,
+subscribes to the scene and to the CTRL array, and decodes the binary
+message frames: the scene's protobuf with the advertised schema, the
+MAVLink JSON against the logged message's fields.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import math
+import signal
+import socket
+import struct
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from mcap.records import Schema
+from mcap_protobuf.decoder import DecoderFactory
+from websockets.sync.client import connect
+
+from autopilot.telemetry import CTRL_LAYOUT
+from gcs_tools.foxglove_scene import ENTITY_VEHICLE, FRAME_NED, TOPIC_SCENE_PATHS, TOPIC_SCENE_VEHICLE
+
+from hil_harness import HilSession, _env, free_udp_port, program
+
+pytestmark = pytest.mark.hil
+
+SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk's WebSocket protocol (the server refuses foxglove.websocket.v1)
+OP_MESSAGE_DATA = 0x01
+
+
+def free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def listening_addresses(port: int) -> set[str]:
+    """The local addresses of the TCP sockets listening on ``port`` (from /proc/net/tcp*)."""
+    out = set()
+    for name, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
+        try:
+            lines = Path(name).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            address, hex_port = fields[1].split(":")
+            if int(hex_port, 16) == port and fields[3] == "0A":  # TCP_LISTEN
+                if width == 8:
+                    out.add(socket.inet_ntop(socket.AF_INET, bytes.fromhex(address)[::-1]))
+                else:
+                    words = bytes.fromhex(address)
+                    raw = b"".join(words[i:i + 4][::-1] for i in range(0, 16, 4))
+                    out.add(socket.inet_ntop(socket.AF_INET6, raw))
+    return out
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    """(session, view process, ws port): the vehicle flying its helix, watched live."""
+    workdir = tmp_path_factory.mktemp("live")
+    cli_port, ws_port = free_udp_port(), free_tcp_port()
+    session = HilSession(workdir, autopilot_args=["--gcs", f"127.0.0.1:{cli_port}"]).start()
+    view_out = open(workdir / "view.log", "w")
+    view = subprocess.Popen(program("uuv-gcs", "gcs_tools") + ["--connect", f"udpin:127.0.0.1:{cli_port}", "view",
+                                                                 "--port", str(ws_port), "--duration", "120"],
+                            stdout=view_out, stderr=subprocess.STDOUT, text=True, env=_env())
+    try:
+        from autopilot.modes import Mode
+        from gcs_tools.vehicle_link import helix_mission_items
+
+        assert session.link.upload_mission(helix_mission_items(session.origin)) == 0
+        session.arm_when_ready()
+        assert session.link.set_mode(Mode.MISSION) == 0
+        yield session, view, ws_port, workdir / "view.log"
+    finally:
+        if view.poll() is None:
+            view.terminate()
+            try:
+                view.wait(10)
+            except subprocess.TimeoutExpired:
+                view.kill()
+        view_out.close()
+        session.stop()
+
+
+def _open(port: int, timeout: float = 30.0):
+    """Connect as Foxglove does, retrying while the server starts."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5, max_size=None)
+        except (ConnectionRefusedError, OSError):
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+class Client:
+    """A Foxglove WebSocket client: the advertised channels, subscriptions, decoded message frames."""
+
+    def __init__(self, ws):
+        self.ws = ws
+        self.server_info = None
+        self.channels: dict[str, dict] = {}  # topic -> advertised channel
+        self.subscriptions: dict[int, dict] = {}  # subscription id -> channel
+        self._decoders: dict[int, object] = {}
+
+    def pump(self, timeout: float):
+        """Handle one frame: control (JSON text) or message data; yields (channel, log time, payload)."""
+        frame = self.ws.recv(timeout=timeout)
+        if isinstance(frame, str):
+            op = json.loads(frame)
+            if op["op"] == "serverInfo":
+                self.server_info = op
+            elif op["op"] == "advertise":
+                for channel in op["channels"]:
+                    self.channels[channel["topic"]] = channel
+            elif op["op"] == "unadvertise":
+                self.channels = {t: c for t, c in self.channels.items() if c["id"] not in op["channelIds"]}
+            return None
+        assert frame[0] == OP_MESSAGE_DATA, frame[:1]
+        sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+        return self.subscriptions[sub_id], log_time, bytes(frame[13:])
+
+    def wait_channels(self, topics, timeout: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not set(topics) <= set(self.channels):
+            assert time.monotonic() < deadline, f"not advertised: {set(topics) - set(self.channels)}"
+            try:
+                self.pump(1.0)
+            except TimeoutError:
+                pass
+
+    def subscribe(self, topics) -> None:
+        subs = []
+        for topic in topics:
+            sub_id = len(self.subscriptions) + 1
+            self.subscriptions[sub_id] = self.channels[topic]
+            subs.append({"id": sub_id, "channelId": self.channels[topic]["id"]})
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+    def decode(self, channel: dict, payload: bytes):
+        if channel["encoding"] == "json":
+            return json.loads(payload)
+        assert channel["encoding"] == "protobuf" and channel["schemaEncoding"] == "protobuf"
+        decoder = self._decoders.get(channel["id"])
+        if decoder is None:  # protobuf schemas are advertised base64-encoded (a FileDescriptorSet)
+            schema = Schema(id=channel["id"], name=channel["schemaName"], encoding="protobuf",
+                            data=base64.b64decode(channel["schema"]))
+            decoder = self._decoders[channel["id"]] = DecoderFactory().decoder_for("protobuf", schema)
+        return decoder(payload)
+
+    def collect(self, wanted: dict[str, int], timeout: float = 60.0) -> dict[str, list]:
+        """At least ``wanted[topic]`` decoded messages per subscribed topic."""
+        got: dict[str, list] = {topic: [] for topic in wanted}
+        deadline = time.monotonic() + timeout
+        while any(len(got[t]) < n for t, n in wanted.items()):
+            assert time.monotonic() < deadline, {t: len(v) for t, v in got.items()}
+            try:
+                frame = self.pump(1.0)
+            except TimeoutError:
+                continue
+            if frame is not None and frame[0]["topic"] in got:
+                channel, log_time, payload = frame
+                got[channel["topic"]].append((log_time, self.decode(channel, payload)))
+        return got
+
+
+CTRL = "/mavlink/1/1/DEBUG_FLOAT_ARRAY"
+
+
+def test_a_client_subscribes_to_the_scene_and_decodes_it(live):
+    session, view, port, _ = live
+    with _open(port) as ws:
+        assert ws.subprotocol == SUBPROTOCOL
+        client = Client(ws)
+        client.wait_channels([TOPIC_SCENE_VEHICLE, TOPIC_SCENE_PATHS, CTRL, "/tf"])
+        assert client.server_info is not None and client.server_info["name"] == "uuv-gcs"
+        vehicle = client.channels[TOPIC_SCENE_VEHICLE]
+        assert (vehicle["encoding"], vehicle["schemaName"]) == ("protobuf", "foxglove.SceneUpdate")
+        assert client.channels[CTRL]["schemaName"] == "mavlink.DEBUG_FLOAT_ARRAY"
+        assert client.channels[CTRL]["schemaEncoding"] == "jsonschema"
+        client.subscribe([TOPIC_SCENE_VEHICLE, TOPIC_SCENE_PATHS, CTRL])
+        got = client.collect({TOPIC_SCENE_VEHICLE: 20, TOPIC_SCENE_PATHS: 2, CTRL: 20})
+    now = time.time_ns()
+    for log_time, update in got[TOPIC_SCENE_VEHICLE]:
+        (entity,) = update.entities
+        assert entity.id == ENTITY_VEHICLE and entity.frame_id == FRAME_NED
+        assert entity.timestamp.seconds * 10**9 + entity.timestamp.nanos == log_time  # stamped with the log time
+        assert 0 < now - log_time < 600 * 10**9  # the receive time (wall clock), not the vehicle's
+        (cube,) = entity.cubes
+        assert (cube.size.x, cube.size.y, cube.size.z) == pytest.approx((1.0, 0.6, 0.5), abs=1e-12)
+        q = cube.pose.orientation
+        assert math.isclose(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0, rel_tol=1e-9)
+    # the path updates grow: the travelled path gains the samples received in between
+    lengths = [len(e.lines[0].points) for _, u in got[TOPIC_SCENE_PATHS] for e in u.entities
+               if e.id == "path/travelled"]
+    assert len(lengths) >= 2 and lengths[-1] > lengths[0] >= 2
+    # the MAVLink channels are the log's JSON records
+    for _, record in got[CTRL]:
+        assert record["name"] == "CTRL" and len(record["data"]) == 58
+        assert record["_sysid"] == 1 and record["_compid"] == 1
+    armed = [r for _, r in got[CTRL] if r["data"][CTRL_LAYOUT["mission_time"].start] is not None]
+    assert armed, "no CTRL array of the mission arrived"
+
+
+def test_the_server_listens_on_loopback_only(live):
+    _, view, port, _ = live
+    with _open(port):
+        pass
+    assert listening_addresses(port) == {"127.0.0.1"}
+
+
+def test_ctrl_c_stops_the_view_cleanly(live):
+    session, view, port, log_path = live
+    with _open(port):
+        pass
+    view.send_signal(signal.SIGINT)
+    assert view.wait(20) == 0
+    text = log_path.read_text()
+    assert "Foxglove live view on ws://127.0.0.1:" in text
+    served = int(text.rsplit("served ", 1)[1].split()[0])
+    assert served > 100
+    with pytest.raises(OSError):
+        connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5).close()
