@@ -21,8 +21,9 @@ topic                  content (all ``foxglove.SceneUpdate``)
                        the builder an origin: the same box, translucent, one update per message
 ``/scene/paths``       the reference path (a line strip through every POSITION_TARGET_LOCAL_NED
                        x, y, z received) and the travelled path (a line strip through every
-                       LOCAL_POSITION_NED x, y, z received); published at most once per
-                       ``path_period`` of log time, each update with the whole paths
+                       LOCAL_POSITION_NED x, y, z received; thinned beyond
+                       ``max_path_points``); published at most once per ``path_period`` of
+                       log time, each update with the whole paths
 ``/scene/current``     the ocean current at the vehicle: an arrow along the current's
                        direction, ``arrow_seconds`` of drift long; only when
                        ``current`` gives one (see :func:`no_current`)
@@ -182,13 +183,15 @@ class SceneBuilder:
         (default :func:`no_current`: none).
     :param path_period: the paths are published at most this often, s of log time.
     :param max_path_points: a path longer than this is thinned to every other
-        point (so an update stays bounded on a long flight).
+        point, the first and the newest kept, so that an update stays bounded
+        on a long flight (2000 points are 10 Hz samples for 200 s, more than
+        the paper's helix; both paths whole are then about 116 kB a second).
     :param sysid: only messages from this MAVLink system are drawn (None: any).
     """
 
     def __init__(self, origin: Origin | None = None, size: VehicleSize | None = None,
                  current: Callable[[object], tuple[float, float] | None] = no_current, path_period: float = 1.0,
-                 max_path_points: int = 20_000, arrow_seconds: float = 10.0, sysid: int | None = None):
+                 max_path_points: int = 2000, arrow_seconds: float = 10.0, sysid: int | None = None):
         if not (math.isfinite(path_period) and path_period >= 0.0):
             raise ValueError(f"path_period must be a finite number >= 0, got {path_period}")
         if max_path_points < 2:

@@ -243,6 +243,27 @@ def test_a_current_is_an_arrow_along_it_at_the_vehicle():
     assert arrow.shaft_length + arrow.head_length == pytest.approx(0.5 * builder.arrow_seconds)
 
 
+def test_a_long_path_is_thinned_keeping_its_ends():
+    builder = SceneBuilder(max_path_points=10, path_period=0.0)  # paths with every sample
+    t0 = 1_700_000_000_000_000_000
+    updates = []
+    for k in range(25):
+        out = builder.update(_wire(mavlink.MAVLink_local_position_ned_message(k, float(k), 0.0, 0.0, 0, 0, 0)), t0 + k)
+        updates += [m for topic, m in out if topic == TOPIC_SCENE_PATHS]
+    assert len(updates) == 24  # from the second sample on, one per sample
+    lengths = [len(_decoded(u)[ENTITY_TRAVELLED_PATH]) for u in updates]
+    assert lengths[:9] == list(range(2, 11)) and max(lengths) <= 10
+    xs = [p.x for p in _decoded(updates[-1])[ENTITY_TRAVELLED_PATH]]
+    assert xs[0] == 0.0 and xs[-1] == 24.0 and xs == sorted(xs)
+
+
+def _decoded(update) -> dict:
+    schema = type(update).get_schema()
+    decode = DecoderFactory().decoder_for("protobuf", Schema(id=1, name=schema.name, encoding=schema.encoding,
+                                                             data=bytes(schema.data)))
+    return {e.id: e.lines[0].points for e in decode(update.encode()).entities}
+
+
 # ----------------------------------------------------------------------------------------------
 # The shipped layout
 # ----------------------------------------------------------------------------------------------
