@@ -27,17 +27,13 @@ surface (int e_v = -e_v / lambda, s(0) = 0, autopilot/sliding_mode.py), no
 adaptive term, a cold MPC.
 
 A mission does not always pick up at once.  Unpowered, the Falcon does not
-coast straight: drag takes ~1.8 m/s^2 off its 1 m/s surge, and the Munk
-moment of its sideslip turns it (measured: 0.8 s at zero thrust 20 s into
-the helix leave it at 0.4 m/s with a yaw rate of 0.33 rad/s instead of 0.1,
-0.2 rad ahead of the paused reference).  Tracking the moving reference from
-there makes the kinematic law crab (its feed-forward R(e_psi) [u_d, v_d]
-puts ~sin(e_psi) of the path speed into sway), sway is the weakest axis, the
-thrusters saturate and the clipped allocation loses the heading: FBSTT then
-settles, saturated, 1 rad off with RMS ~5 m.  Whether that happens depends
-on how much thrust the mission already takes: the same freewheel 45 s into
-the helix, on the path, is shrugged off (peak 0.75); at 20 s, still closing
-the paper's 10 m start offset at u_c = 1.23 m/s (demand 0.78), it is not.
+coast straight: drag slows its surge, and the Munk moment of its sideslip
+turns it off the path while the reference waits.  Tracking the moving
+reference from there makes the kinematic law crab (its feed-forward
+R(e_psi) [u_d, v_d] puts ~sin(e_psi) of the path speed into sway), sway is
+the weakest axis, the thrusters saturate and the clipped allocation can lose
+the heading.  Whether that happens depends on how much thrust the mission
+already takes when it is interrupted (docs/reliability.md has the figures).
 
 So before a cascade controller (FBSTT, BSTT) takes the mission up again, the
 autopilot flies the resumption ahead on its own model (:func:`predicted_peak`:
@@ -49,17 +45,12 @@ controller holds the vehicle where it comes to rest, turned to the paused
 reference's heading, until it has stopped and faces the path
 (:func:`realigned`); the mission then resumes from rest and on heading --
 the situation of a mission start, for which the controller is designed (the
-paper's start: at rest, on heading, 10 m off).  Measured in process
-(bench/bench_recovery.py: the program's step, the paper's noise, freewheels
-of 0.1-4 s at 10-90 s into the helix, 24 cases): peak demand <= 0.84 and
-RMS over the last 50 s <= 0.15 m in all; the mission simply resumed
-instead (paused reference, fresh controller) gave ~1.7 and ~5.5 m from a
-0.4 s freewheel 20 s in.  The MPC is not flown ahead
+paper's start: at rest, on heading, 10 m off).  The MPC is not flown ahead
 (its QP per step makes that cost seconds, and it keeps |T_bar| <= 1 by
 construction): it resumes at once.
 
 This module is the bookkeeping only (plain data in, plain data out); the
-program (autopilot/app.py) decides what the vehicle does on re-engagement.
+core (autopilot/recovery.py) decides what the vehicle does on re-engagement.
 """
 from __future__ import annotations
 
@@ -71,18 +62,13 @@ import numpy as np
 from uuv_core.gnc import ssa
 from uuv_core.thrusters import saturate
 
-#: simulation seconds the resumption is flown ahead: the failures seen
-#: saturate within ~2 s of resuming; 8 s also covers the slower build-up of a
-#: crab (400 steps, ~17 ms on this machine, once per re-engagement)
+#: simulation seconds the resumption is flown ahead: a saturating resumption
+#: saturates within a few seconds; 8 s also covers the slower build-up of a crab
 PREDICTION_HORIZON = 8.0
-#: largest predicted demanded |T_bar| for resuming at once.  The prediction
-#: has no noise and starts from the estimate: flown with the paper's noise,
-#: the peak came out up to 0.07 above the predicted one, and near the edge
-#: the two part ways (a resumption predicted at 0.93 ended saturated at 1.7
-#: 10 s into the helix), so a margin, not the limit: 0.85 keeps the flown
-#: peak below ~0.92.  The steady helix needs ~0.75, so on the path every
-#: resumption seen passes; a start from rest 10 m off needs 0.86 -- a
-#: realigned resumption is not asked to pass (it is the designed-for start)
+#: largest predicted demanded |T_bar| for resuming at once: a margin under the
+#: limit, since the prediction has no noise and starts from the estimate (the
+#: flown peak comes out above the predicted one).  The steady helix needs
+#: ~0.75; a realigned resumption is not asked to pass (it is the designed-for start)
 PREDICTED_PEAK_LIMIT = 0.85
 #: realigned: speed |[u, v, w]| (m/s), |r| (rad/s) and heading error (rad)
 #: below these.  Stopped within the DVL's resolution of a hover (its noise is
@@ -92,8 +78,8 @@ REALIGNED_SPEED = 0.1
 REALIGNED_YAW_RATE = 0.05
 REALIGNED_HEADING = 0.1
 #: simulation seconds a realignment may take before the mission is given up
-#: for a hold (the fuzzy heading loop turns <= 0.2 rad/s: ~10 s for 0.5 rad
-#: measured, so 60 s means something else is wrong)
+#: for a hold (the fuzzy heading loop turns at most v_m = 0.2 rad/s, so 60 s
+#: means something else is wrong)
 REALIGN_TIMEOUT = 60.0
 
 

@@ -1,4 +1,4 @@
-"""The autopilot's state estimator: an extended Kalman filter (DESIGN.md section 5).
+"""The autopilot's state estimator: an extended Kalman filter (docs/paper.md).
 
 Built on :class:`filterpy.kalman.ExtendedKalmanFilter`.  It never sees the
 truth: it fuses the measurements the autopilot receives (acoustic position,
@@ -76,7 +76,7 @@ The heading residual is wrapped against the prior psi rather than the psi
 the earlier measurements of the step moved: the same 2 pi branch unless the
 residual is within that (tiny) move of +-pi.  The result equals sequential
 :meth:`FalconEKF.handle` calls up to float rounding (tested to 1e-9 over
-40 s of the helix with initialisation and resets; ~1e-12 seen).  Resets are
+40 s of the helix with initialisation and resets).  Resets are
 not Kalman updates: the accepted measurements before a reset in the batch
 are fused first, so the order of the sequence is kept.  The one difference
 from one-by-one handling: sequential calls gate (and report ``last_nis``)
@@ -86,19 +86,9 @@ handle_all against the prediction, independently of the order in the batch.
 it (e.g. the DVL after the compass), and a gating decision differs only when
 the two values straddle the threshold.
 
-Cost (measured side by side, 3000 steps of the helix with the full sensor
-suite: on average 3.4 fused measurements and an ignored accelerometer sample
-per step; Python 3.11, numpy 2.4, scipy 1.17, filterpy 2.0, 2-core machine):
-kinematic prediction, before (``handle`` per measurement + ``predict``)
-~85 + 19 = ~104 us per step; now ``handle_all`` + ``predict`` ~30 + 11 =
-~41 us (``handle`` one by one, now: ~70 + 11 us).  Dynamic prediction:
-~89 + 43 = ~131 us before, ~31 + 18 = ~49 us now.  About 25 us of the
-update is filterpy's ``update`` itself (half of it its ``scipy.linalg.inv``),
-now paid once per step instead of once per measurement; the process model
-runs on Python floats into preallocated F and Q (numpy's per-call overhead
-dominates on 4- and 8-vectors).  Timed with perf_counter around the update
-calls and around predict, measurements generated beforehand, best of 5 runs,
-the previous version of this module run alongside in the same process.
+The process model runs on Python floats into preallocated F and Q (numpy's
+per-call overhead dominates on 4- and 8-vectors), and filterpy's ``update``
+runs once per step for the whole batch rather than once per measurement.
 """
 from __future__ import annotations
 

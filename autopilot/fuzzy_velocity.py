@@ -12,7 +12,7 @@ so |v_e,i| <= v_m,i whatever the error, and e_i v_e,i >= 0 (eq. 16's
 argument).  BSTT is the same cascade with :class:`RawError`, v_e = e.
 
 Both classes also give d v_e / d e (element-wise) so that the kinematic law
-can be differentiated analytically (DESIGN.md section 2: no finite
+can be differentiated analytically (docs/paper.md: no finite
 differences of noisy signals).  The derivative of the dead-zone and
 saturation steps is taken as zero (their Dirac parts are not representable
 in a sampled controller).

@@ -1,12 +1,12 @@
 """Waypoint guidance: a smooth, time-parameterised reference through waypoints.
 
-A mission (DESIGN.md section 4) is an ordinary list of waypoints plus
+A mission (docs/architecture.md) is an ordinary list of waypoints plus
 MAV_CMD_DO_CHANGE_SPEED items.  :class:`WaypointTrajectory` turns it into a
 :class:`~autopilot.reference.Trajectory` for trajectory tracking, as in the
 paper: the reference starts at the first waypoint when the mission starts and
 moves along a C2 path through every waypoint with the commanded speed.
 
-Speed semantics (DESIGN.md section 4)
+Speed semantics (docs/architecture.md)
 -------------------------------------
 * The commanded speed is the *ground speed*: the speed along the horizontal
   projection of the path (MAV_CMD_DO_CHANGE_SPEED, speed type 1).  Depth
@@ -286,7 +286,7 @@ class WaypointTrajectory:
     The reference starts at ``waypoints[0]`` at t = 0 (mission start) and
     reaches ``waypoints[-1]`` at t = ``duration``; ``sample(t)`` clamps t to
     [0, duration] and holds the last waypoint with zero velocity after the
-    end.  Speeds follow DESIGN.md section 4 (see the module docstring):
+    end.  Speeds follow docs/architecture.md (see the module docstring):
     ``horizontal_speed`` is the ground speed along the path's horizontal
     projection, depth follows the path geometry, and ``vertical_speed`` is
     used only on purely vertical legs.

@@ -3,7 +3,7 @@
 :func:`mission_to_trajectory` turns the items that
 :class:`autopilot.mission_protocol.MissionServer` accepted into the
 :class:`autopilot.guidance.WaypointTrajectory` the controller tracks
-(DESIGN.md section 4), and the mission seq of each waypoint (for
+(docs/architecture.md), and the mission seq of each waypoint (for
 MISSION_ITEM_REACHED / MISSION_CURRENT as the reference passes them).
 
 Positions

@@ -1,4 +1,4 @@
-"""Model predictive control baseline (DESIGN.md section 7).
+"""Model predictive control baseline (docs/paper.md).
 
 A constraint-aware trajectory-tracking MPC on the same 4-DOF Falcon model as
 the cascade controllers (paper eq. 1-2 with the allocation of eq. 7), so that

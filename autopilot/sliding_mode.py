@@ -32,7 +32,7 @@ v_dot is itself the response to tau: eq. (24) defines tau *implicitly*.
 Evaluating it with a measured or previous-step acceleration closes a loop of
 gain ~ (K1 + dK2|s|^r/ds) / M per step -- for yaw K1 / (I_z + N_rdot) ~ 6 --
 which limit-cycles at the sample rate (and a finite difference of noisy v
-explodes, DESIGN.md section 2).  Instead the law is solved exactly, per axis,
+explodes, docs/paper.md).  Instead the law is solved exactly, per axis,
 with v_dot = a = M_hat^-1 (tau - C_hat v - D_hat v - g_hat), the acceleration
 that tau produces on the autopilot's model (the implicit discretisation of
 sliding-mode control, Acary & Brogliato 2010).  With c = k_e / (2 lambda) = 1/2
@@ -58,7 +58,7 @@ back the start-up lag, which on the Falcon's heave axis (0.5 m/s of a 0.61
 m/s top speed) takes the thruster to its limit.  The lag left over is the
 kinematic law's to remove.
 
-**Anti-windup** (DESIGN.md section 2): conditional integration.  On a step
+**Anti-windup** (docs/paper.md): conditional integration.  On a step
 whose demanded thrust saturates any thruster, an axis' integrators (int e_v
 and tau_est) are frozen when integrating would grow them further; they may
 always unwind.  FBSTT and BSTT share this class, so the comparison is fair.

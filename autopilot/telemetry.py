@@ -152,7 +152,7 @@ def _upper_triangle(P: np.ndarray, index: tuple) -> list[float]:
 
 
 def odometry(s: Snapshot) -> object:
-    """The EKF's estimate with its covariance (DESIGN.md section 5)."""
+    """The EKF's estimate with its covariance (docs/paper.md)."""
     # upper triangles of the 6x6 covariances over (x, y, z, roll, pitch, yaw)
     # and (u, v, w, p, q, r); roll and pitch are not estimated: NaN variance
     pose_cov = _upper_triangle(s.P, (0, 1, 2, None, None, 3))

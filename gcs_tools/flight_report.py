@@ -1,5 +1,5 @@
 """The report of a flight log: the paper's tables and figures from an MCAP
-file (DESIGN.md section 6), with truth-based errors and link statistics.
+file (docs/architecture.md), with truth-based errors and link statistics.
 
 The figures of merit come from the same :func:`gcs_tools.run_record.summarize`
 the in-process study uses, on the :class:`RunRecord` that

@@ -58,7 +58,7 @@ from scipy.spatial.transform import Rotation
 
 from uuv_core.config import Section
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 __all__ = [
     "SceneBuilder", "VehicleSize", "vehicle_size", "no_current", "current_arrow", "quaternion_from_euler",

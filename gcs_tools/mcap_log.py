@@ -1,4 +1,4 @@
-"""MAVLink telemetry logged to MCAP that Foxglove opens (DESIGN.md section 6).
+"""MAVLink telemetry logged to MCAP that Foxglove opens (docs/architecture.md).
 
 Writing: :class:`McapLogger`
 ----------------------------

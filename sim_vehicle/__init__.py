@@ -1,2 +1,2 @@
 """The Falcon vehicle simulator: true physics, thruster saturation and noisy
-underwater sensors.  It knows nothing of control (DESIGN.md section 1)."""
+underwater sensors.  It knows nothing of control (docs/architecture.md)."""

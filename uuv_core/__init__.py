@@ -1,7 +1,7 @@
 """Shared library of the Falcon UUV emulator.
 
 What the simulator and the autopilot need alike lives here once, so that the
-two programs never import each other (DESIGN.md section 1):
+two programs never import each other (docs/architecture.md):
 
 - :mod:`uuv_core.config`   -- TOML loading with validation and clear errors;
 - :mod:`uuv_core.thrusters` -- thruster geometry and the allocation matrix B;

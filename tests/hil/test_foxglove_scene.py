@@ -32,7 +32,7 @@ from gcs_tools.foxglove_scene import (
 )
 from gcs_tools.mcap_log import read_log
 from gcs_tools.vehicle_link import helix_mission_items
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
 from tests.support.hil_harness import HilSession, _env, free_udp_port, program
 

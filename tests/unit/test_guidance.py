@@ -1,5 +1,5 @@
 """Waypoint guidance (autopilot.guidance): the reference built from waypoints
-plus speeds (DESIGN.md section 4) must reproduce the paper's helix, fly
+plus speeds (docs/architecture.md) must reproduce the paper's helix, fly
 straight legs, vertical legs and speed changes as commanded, and reject bad
 missions with ValueError."""
 from __future__ import annotations

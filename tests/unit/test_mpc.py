@@ -1,4 +1,4 @@
-"""Tests of the MPC baseline (autopilot/mpc.py, DESIGN.md section 7).
+"""Tests of the MPC baseline (autopilot/mpc.py, docs/paper.md).
 
 The closed-loop tests run the paper's helix for 100 s at the study's rates
 (physics 10 ms, control 20 ms) with the true state as the estimate; they
