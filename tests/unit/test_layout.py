@@ -55,7 +55,7 @@ def test_nothing_refers_outside_the_repository():
         if path.suffix not in {".py", ".md", ".toml", ".json", ".txt", ""} or not path.is_file():
             continue
         text = path.read_text(errors="replace")
-        for needle in ("DESIGN" + ".md", "../" + "shared", "/work/"):
+        for needle in ("DESIGN" + ".md", "../" + "shared", "/" + "work/"):
             if needle in text:
                 hits.append(f"{name}: {needle}")
     assert hits == []
