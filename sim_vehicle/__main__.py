@@ -37,11 +37,14 @@ wall clock instead (--speed X times real time) with the latest command.
 """
 
 EPILOG = """\
-Defaults come from configs/sim.toml ([hil], [initial], [sensors]).
+Defaults come from configs/sim.toml ([hil], [initial], [sensors], [current],
+[true_vehicle]).
 Examples:
   uuv-sim                         lockstep on 127.0.0.1:4560, the paper's noise
   uuv-sim --no-noise --duration 100
   uuv-sim --realtime --speed 2 --initial-pose 0 -10 0 0
+  uuv-sim --current 0.2 90        a 0.2 m/s current flowing east
+  uuv-sim --set true_vehicle.thruster_efficiency=[0.8,1,1,1,1]
 """
 
 
@@ -112,6 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="sign and verify MAVLink 2 on the link with the key in FILE (64 hex digits, mode "
                         "0600; the autopilot's key); unsigned or badly signed actuator commands are then refused "
                         "and counted (default: [signing] key_file, empty = off)")
+    parser.add_argument("--current", type=_finite, nargs=2, metavar=("SPEED", "DIRECTION_DEG"), default=None,
+                        help="ocean current: mean speed (m/s) and the direction it flows to (deg from north, "
+                        "clockwise; --current 0.2 90 flows east at 0.2 m/s); the rest of [current] as configured")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override a key of the config file (a TOML value: --set current.speed=0.2, "
+                        "--set initial.pose=[0,-10,0,0]), validated like the file; repeatable, applied "
+                        "after --current")
     parser.add_argument("--quiet", action="store_true",
                         help="no periodic status line (events and the final counters are still printed)")
     return parser
@@ -130,7 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     from .hil import HilSimulator, UdpLink
 
     try:
-        config = SimConfig.load(args.config)
+        overrides = [] if args.current is None else [f"current.speed={args.current[0]!r}",
+                                                      f"current.direction={args.current[1]!r}"]
+        config = SimConfig.load(args.config, overrides + args.set)
         if config.hil is None:
             raise ConfigError(f"{args.config}: no [hil] table: the simulator needs one")
         settings = config.hil
@@ -166,6 +178,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"uuv-sim: Falcon at {np.array2string(sim.vehicle.p, precision=3)}, "
           f"{'real time x%g' % speed if realtime else 'lockstep'}, dt {settings.dt:g} s, noise {noise}, "
           f"origin {sim.origin.latitude:.6f}, {sim.origin.longitude:.6f}", flush=True)
+    if sim.vehicle.current is not None:
+        speed_c, direction_c = config.current.speed, config.current.direction
+        print(f"uuv-sim: ocean current {speed_c.mean:g} m/s flowing to {math.degrees(direction_c.mean):g} deg "
+              f"(noise {speed_c.noise:g} m/s/sqrt(s), {math.degrees(direction_c.noise):g} deg/sqrt(s)), "
+              f"in the truth as WIND_COV", flush=True)
     if signing is not None:
         print(f"uuv-sim: MAVLink 2 signing on, key {signing.fingerprint}, timestamps kept in {signing.store.path}",
               flush=True)

@@ -1,8 +1,9 @@
 """Build the simulated vehicle and its sensors from configs/sim.toml."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -10,8 +11,9 @@ from uuv_core.config import Section
 from uuv_core.falcon import FalconParameters
 from uuv_core.geodesy import Origin
 
+from .current import CurrentSettings
 from .sensors import SensorSuite
-from .vehicle import PhysicsSettings, SimulatedFalcon
+from .vehicle import IDEAL_THRUSTERS, PhysicsSettings, SimulatedFalcon, ThrusterResponse
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,38 @@ class HilSettings:
         )
 
 
+@dataclass(frozen=True)
+class TrueVehicleSettings:
+    """The ``[true_vehicle]`` table: how the simulated vehicle differs from the
+    parameter file (the model the autopilot is given).  All 1 and 0: it is
+    the file's vehicle."""
+
+    rigid_body: float = 1.0  #: scale of M_RB (mass and I_z)
+    added_mass: float = 1.0  #: scale of M_A
+    linear_damping: float = 1.0  #: scale of D_l
+    quadratic_damping: float = 1.0  #: scale of D_q
+    net_buoyancy: float = 1.0  #: scale of B - W
+    thrusters: ThrusterResponse = field(default_factory=lambda: IDEAL_THRUSTERS)
+
+    @classmethod
+    def from_config(cls, section: Section) -> "TrueVehicleSettings":
+        return cls(
+            rigid_body=section.number("rigid_body_scale", gt=0.0),
+            added_mass=section.number("added_mass_scale", ge=0.0),
+            linear_damping=section.number("linear_damping_scale", ge=0.0),
+            quadratic_damping=section.number("quadratic_damping_scale", ge=0.0),
+            net_buoyancy=section.number("net_buoyancy_scale"),
+            thrusters=ThrusterResponse(section.vector("thruster_efficiency", 5, ge=0.0, le=2.0),
+                                       section.number("thruster_time_constant", ge=0.0, le=10.0)),
+        )
+
+    def apply(self, params: FalconParameters) -> FalconParameters:
+        """The true parameters from the file's."""
+        return params.scaled(rigid_body=self.rigid_body, added_mass=self.added_mass,
+                             linear_damping=self.linear_damping, quadratic_damping=self.quadratic_damping,
+                             buoyancy=self.net_buoyancy)
+
+
 @dataclass
 class SimConfig:
     section: Section
@@ -69,13 +103,21 @@ class SimConfig:
     seed: int
     #: the [hil] table (None when the file has none: in-process use only)
     hil: HilSettings | None = None
+    #: the [current] table (None when the file has none: still water)
+    current: CurrentSettings | None = None
+    #: the [true_vehicle] table (default when the file has none: the parameter file's vehicle)
+    true_vehicle: TrueVehicleSettings = field(default_factory=TrueVehicleSettings)
 
     @classmethod
-    def load(cls, name: str | Path = "sim.toml") -> "SimConfig":
-        section = Section.load(name)
+    def load(cls, name: str | Path = "sim.toml", overrides: Sequence[str] = ()) -> "SimConfig":
+        """Load and validate ``name``; ``overrides``: ``SECTION.KEY=VALUE``
+        strings applied to the file first (:meth:`Section.with_overrides`)."""
+        section = Section.load(name).with_overrides(overrides)
         base = section.path.parent if section.path else None
         vehicle = section.section("vehicle")
-        params = FalconParameters.from_config(Section.load(vehicle.string("file"), base))
+        true_vehicle = (TrueVehicleSettings.from_config(section.section("true_vehicle"))
+                        if section.has("true_vehicle") else TrueVehicleSettings())
+        params = true_vehicle.apply(FalconParameters.from_config(Section.load(vehicle.string("file"), base)))
         initial = section.section("initial")
         sensors = section.section("sensors")
         physics = PhysicsSettings.from_config(section.section("physics"))
@@ -90,6 +132,8 @@ class SimConfig:
             noise=sensors.boolean("noise"),
             seed=sensors.integer("seed", ge=0),
             hil=hil,
+            current=CurrentSettings.from_config(section.section("current")) if section.has("current") else None,
+            true_vehicle=true_vehicle,
         )
 
     def load_origin(self) -> Origin:
@@ -102,7 +146,9 @@ class SimConfig:
 
     def build_vehicle(self, initial_pose: np.ndarray | None = None) -> SimulatedFalcon:
         pose = self.initial_pose if initial_pose is None else initial_pose
-        return SimulatedFalcon(self.params, pose, self.initial_velocity, self.physics.dt)
+        current = None if self.current is None else self.current.build()
+        return SimulatedFalcon(self.params, pose, self.initial_velocity, self.physics.dt, current=current,
+                               thrusters=self.true_vehicle.thrusters)
 
     def build_sensors(self, noise: bool | None = None, seed: int | None = None) -> SensorSuite:
         rng = np.random.default_rng(self.seed if seed is None else seed)

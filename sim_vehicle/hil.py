@@ -63,8 +63,15 @@ Choices the contract leaves open, made here:
   apart, exactly like lockstep steps.  A resent batch is the same bytes, flag
   included.
 - HIL_STATE_QUATERNION ``xacc..zacc`` = true specific force (mG),
-  ``ind_airspeed`` = ``true_airspeed`` = speed through the water |[u, v, w]|
-  (cm/s; there is no current).  Integer fields are clipped to their ranges.
+  ``ind_airspeed`` = ``true_airspeed`` = speed through the water |[u_r, v_r,
+  w_r]| (cm/s; = |[u, v, w]| in still water).  Integer fields are clipped to
+  their ranges.
+- The ocean current is truth too: when the simulator has one, each batch
+  carries a WIND_COV right after HIL_STATE_QUATERNION with the water's
+  velocity in NED (``wind_x``, ``wind_y``, ``wind_z``, m/s, the direction it
+  flows to), ``wind_alt`` = the vehicle's altitude (m), ``var_horiz`` =
+  ``var_vert`` = NaN (no estimate of variability) and ``horiz_accuracy`` =
+  ``vert_accuracy`` = 0 (exact).  In still water there is no WIND_COV.
 """
 from __future__ import annotations
 
@@ -651,6 +658,8 @@ class HilSimulator:
                 float(m.value[0]), float(m.value[1]), float(m.value[2]),
                 NAN, NAN, NAN, [NAN] * 21, cov, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 0))
         out.append(self._truth_message(usec, p, v, v_dot))
+        if self.vehicle.current is not None:
+            out.append(self._current_message(usec, p))
         out.append(self._sensor_message(usec, fresh, freewheel))
         return out
 
@@ -662,7 +671,8 @@ class HilSimulator:
         alt_mm = (self.origin.altitude - z) * 1000.0
         north, east = u * c - vv * s, u * s + vv * c
         f = (float(v_dot[0]) - vv * r, float(v_dot[1]) + u * r, float(v_dot[2]) - GRAVITY)
-        speed = math.sqrt(u * u + vv * vv + w * w) * 100.0
+        u_r, v_r, w_r = (float(a) for a in self.vehicle.v_relative[:3])
+        speed = math.sqrt(u_r * u_r + v_r * v_r + w_r * w_r) * 100.0
         i16, i32 = (-32768, 32767), (-2**31, 2**31 - 1)
         return mavlink.MAVLink_hil_state_quaternion_message(
             usec, [math.cos(psi / 2.0), 0.0, 0.0, math.sin(psi / 2.0)], 0.0, 0.0, r,
@@ -670,6 +680,12 @@ class HilSimulator:
             _clip_int(north * 100.0, *i16), _clip_int(east * 100.0, *i16), _clip_int(w * 100.0, *i16),
             _clip_int(speed, 0, 65535), _clip_int(speed, 0, 65535),
             *(_clip_int(a / _STANDARD_G * 1000.0, *i16) for a in f))
+
+    def _current_message(self, usec: int, p: np.ndarray):
+        """WIND_COV with the true ocean current (module docstring)."""
+        north, east, down = (float(a) for a in self.vehicle.current_ned)
+        return mavlink.MAVLink_wind_cov_message(usec, north, east, down, NAN, NAN,
+                                                self.origin.altitude - float(p[2]), 0.0, 0.0)
 
     def _sensor_message(self, usec: int, fresh: dict, freewheel: bool = False):
         bits = FREEWHEEL_BIT if freewheel else 0

@@ -65,6 +65,21 @@ class Section:
     def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> "Section":
         return cls(data, source, "")
 
+    def with_overrides(self, overrides: Iterable[str]) -> "Section":
+        """A copy with ``SECTION.KEY=VALUE`` overrides applied (a program's
+        ``--set``), to be validated by the same getters as the file.
+
+        The dotted key must name a key the file has (an unknown one is an
+        error naming it and listing the table's keys), and a table cannot be
+        replaced by a value.  VALUE is read as a TOML value (``0.2``, ``true``,
+        ``[0, -10, 0, 0]``, ``"text"``); what is not a TOML value is taken as a
+        string (``mpc``), which the getters then accept or refuse.
+        """
+        data = self._data
+        for text in overrides:
+            data = _override(data, self.source, self.prefix, text)
+        return Section(data, self.source, self.prefix, self.path)
+
     # -- helpers ----------------------------------------------------------
     def _key(self, key: str) -> str:
         return f"{self.prefix}.{key}" if self.prefix else key
@@ -170,3 +185,41 @@ class Section:
                 if item not in choices:
                     raise self.error(key, f"items must be among {', '.join(choices)}, got {item!r}")
         return list(value)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``SECTION.KEY=VALUE`` -> (["SECTION", "KEY"], value read as TOML)."""
+    key, sep, raw = text.partition("=")
+    parts = key.strip().split(".")
+    if not sep or not all(part.strip() for part in parts):
+        raise ConfigError(f"--set {text!r}: expected SECTION.KEY=VALUE")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"value = {raw}")["value"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return [part.strip() for part in parts], value
+
+
+def _override(data: dict[str, Any], source: str, prefix: str, text: str) -> dict[str, Any]:
+    """``data`` with one override applied; the tables on the key's path are copied."""
+    parts, value = parse_override(text)
+    root = dict(data)
+    table = root
+    for depth, part in enumerate(parts):
+        dotted = ".".join(([prefix] if prefix else []) + parts[:depth + 1])
+        if part not in table:
+            where = ".".join(([prefix] if prefix else []) + parts[:depth]) or "the file"
+            known = ", ".join(sorted(table)) or "nothing"
+            raise ConfigError(f"{source}: {dotted}: unknown key (--set {text}); {where} has {known}")
+        if depth == len(parts) - 1:
+            if isinstance(table[part], dict):
+                raise ConfigError(f"{source}: {dotted}: is a table; set one of its keys "
+                                  f"({', '.join(sorted(table[part]))})")
+            table[part] = value
+        else:
+            if not isinstance(table[part], dict):
+                raise ConfigError(f"{source}: {dotted}: is not a table, got {table[part]!r}")
+            table[part] = dict(table[part])
+            table = table[part]
+    return root

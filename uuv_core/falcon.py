@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -57,15 +58,22 @@ class FalconParameters:
     def load(cls, name: str = "falcon.toml") -> "FalconParameters":
         return cls.from_config(Section.load(name))
 
-    def scaled(self, inertia: float = 1.0, damping: float = 1.0, buoyancy: float = 1.0) -> "FalconParameters":
-        """A copy with multiplicative model errors (for the autopilot's estimate)."""
+    def scaled(self, inertia: float = 1.0, damping: float = 1.0, buoyancy: float = 1.0, *,
+               rigid_body: float = 1.0, added_mass: float = 1.0, linear_damping: float = 1.0,
+               quadratic_damping: float = 1.0) -> "FalconParameters":
+        """A copy with multiplicative model errors: the autopilot's estimate
+        (``inertia``, ``damping``, ``buoyancy``) or the simulator's true
+        vehicle.  ``inertia`` scales M_RB and M_A together, ``rigid_body`` and
+        ``added_mass`` each on top of it; ``damping`` scales D_l and D_q,
+        ``linear_damping`` and ``quadratic_damping`` each on top of it;
+        ``buoyancy`` scales the net buoyancy B - W."""
         return replace(
             self,
-            mass=self.mass * inertia,
-            I_z=self.I_z * inertia,
-            added_mass=self.added_mass * inertia,
-            linear_damping=self.linear_damping * damping,
-            quadratic_damping=self.quadratic_damping * damping,
+            mass=self.mass * inertia * rigid_body,
+            I_z=self.I_z * inertia * rigid_body,
+            added_mass=self.added_mass * inertia * added_mass,
+            linear_damping=self.linear_damping * damping * linear_damping,
+            quadratic_damping=self.quadratic_damping * damping * quadratic_damping,
             net_buoyancy=self.net_buoyancy * buoyancy,
         )
 
@@ -203,3 +211,96 @@ class Falcon:
         if a == 0.0:
             return -c / b
         return (-b + math.sqrt(b * b - 4 * a * c)) / (2 * a)
+
+    # -- eq. (2) in an ocean current --------------------------------------
+    # Fossen (2011), sec. 8.3: in a current the hydrodynamic terms (added
+    # mass and damping) act on the velocity relative to the water,
+    # v_r = v - v_c, and the rigid-body terms on v:
+    #
+    #   M_RB v_dot + C_RB(v) v + M_A v_r_dot + C_A(v_r) v_r + D(v_r) v_r + g = tau
+    #
+    # For a current that is constant and irrotational in NED (Fossen's
+    # Property 8.1), its body-frame velocity v_c = [R(psi)^T v_c^n; 0]
+    # changes only through the vehicle's rotation, v_c_dot = [-S(omega) v_c; 0]
+    # with omega = [0, 0, r], so with M = M_RB + M_A
+    #
+    #   M v_dot = tau - C_RB(v) v - C_A(v_r) v_r - D(v_r) v_r - g + M_A v_c_dot.
+    #
+    # C(v) = C_RB(v) + C_A(v) of the still-water form is split here.  With
+    # the origin at the centre of gravity and C_RB in the parametrisation
+    # independent of the linear velocity (Fossen 2011, sec. 3.3: the form
+    # Property 8.1 assumes), C_RB(v) v = [m S(omega) v_1; 0] = [-m v r, m u r,
+    # 0, 0] in 4 DOF, and C_A(v_r) v_r = [-A_v v_r r, A_u u_r r, 0,
+    # (A_v - A_u) u_r v_r] (eq. 6.43/6.44 with v_r) with the added masses
+    # A = [X_udot, Y_vdot, Z_wdot, N_rdot] as positive magnitudes.
+    # The state stays [p, v] with v over the ground, so eq. (1) is unchanged.
+    # With v_c^n = 0 this is eq. (2) term by term (to rounding).
+
+    @cached_property
+    def _added_mass(self) -> list[float]:
+        """Diagonal of M_A as floats: [A_u, A_v, A_w, A_r]."""
+        return [float(a) for a in self.params.added_mass]
+
+    def _nonlinear_forces_in_current(self, v: list[float], v_r: list[float]) -> list[float]:
+        """C_RB(v) v + C_A(v_r) v_r + D(v_r) v_r + g, element by element."""
+        u, vv, _, r = v
+        ur, vr, wr = v_r
+        m = self.params.mass
+        au, av = self._added_mass[0], self._added_mass[1]
+        dl, dq, gz = self._d_l, self._d_q, self._g_z
+        return [-m * vv * r - av * vr * r + (dl[0] + dq[0] * abs(ur)) * ur,
+                m * u * r + au * ur * r + (dl[1] + dq[1] * abs(vr)) * vr,
+                (dl[2] + dq[2] * abs(wr)) * wr + gz,
+                (av - au) * ur * vr + (dl[3] + dq[3] * abs(r)) * r]
+
+    def _state_derivative_in_current(self, x: list[float], tau: list[float],
+                                     v_c_ned: list[float]) -> list[float]:
+        """d/dt [p, v] in the current v_c^n = [N, E, D] (m/s), constant over the step."""
+        psi, u, vv, w, r = x[3], x[4], x[5], x[6], x[7]
+        c, s = math.cos(psi), math.sin(psi)
+        # v_c = R(psi)^T v_c^n (eq. 1's rotation, transposed)
+        u_c = c * v_c_ned[0] + s * v_c_ned[1]
+        v_c = -s * v_c_ned[0] + c * v_c_ned[1]
+        n = self._nonlinear_forces_in_current([u, vv, w, r], [u - u_c, vv - v_c, w - v_c_ned[2]])
+        # M_A v_c_dot with v_c_dot = -S(omega) v_c = [r v_c, -r u_c, 0, 0]
+        au, av = self._added_mass[0], self._added_mass[1]
+        mi = self._m_inv
+        return [c * u - s * vv, s * u + c * vv, w, r,
+                mi[0] * (tau[0] - n[0] + au * r * v_c), mi[1] * (tau[1] - n[1] - av * r * u_c),
+                mi[2] * (tau[2] - n[2]), mi[3] * (tau[3] - n[3])]
+
+    def derivatives_in_current(self, p: np.ndarray, v: np.ndarray, tau: np.ndarray,
+                               v_c_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(p_dot, v_dot) in the ocean current v_c^n (NED, m/s; v is over the ground)."""
+        d = self._state_derivative_in_current(p.tolist() + v.tolist(), tau.tolist(),
+                                              [float(c) for c in v_c_ned])
+        return np.array(d[:4]), np.array(d[4:])
+
+    def rk4_step_in_current(self, p: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float,
+                            v_c_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One classical Runge-Kutta step in the current v_c^n, tau and v_c^n held constant."""
+        v_c = [float(c) for c in v_c_ned]
+        tau_l = tau.tolist()
+
+        def f(x):
+            return self._state_derivative_in_current(x, tau_l, v_c)
+
+        x_next = _rk4(f, p.tolist() + v.tolist(), dt)
+        return np.array(x_next[:4]), np.array(x_next[4:])
+
+
+def relative_velocity(psi: float, v: np.ndarray, v_c_ned: np.ndarray) -> np.ndarray:
+    """v_r = v - [R(psi)^T v_c^n; 0]: the body velocity through the water."""
+    c, s = math.cos(psi), math.sin(psi)
+    n, e, d = (float(a) for a in v_c_ned)
+    return np.asarray(v, dtype=float) - np.array([c * n + s * e, -s * n + c * e, d, 0.0])
+
+
+def _rk4(f, x: list[float], dt: float) -> list[float]:
+    """One classical Runge-Kutta step of x_dot = f(x)."""
+    k1 = f(x)
+    k2 = f([a + 0.5 * dt * b for a, b in zip(x, k1)])
+    k3 = f([a + 0.5 * dt * b for a, b in zip(x, k2)])
+    k4 = f([a + dt * b for a, b in zip(x, k3)])
+    h6 = dt / 6.0
+    return [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
