@@ -54,13 +54,16 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "and simulator) with the key in FILE (64 hex digits, mode 0600; uuv-gcs signing keygen FILE); "
                         "unsigned or badly signed commands, parameter writes and mission changes are then "
                         "refused and counted.  Default: [signing] key_file, empty = off")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override a key of the config file (a TOML value: --set control.dt=0.02), "
+                        "validated like the file; repeatable")
     return parser.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
-        section = Section.load(args.config)
+        section = Section.load(args.config).with_overrides(args.set)
         if args.controller:
             data = section.to_dict()
             data["control"] = dict(data["control"], controller=args.controller)

@@ -44,11 +44,22 @@ once per call: if calls are sparser than its rate it fires once and skips the
 missed times (a sensor can never report more often than it is asked).  The
 measurement is stamped with the call time t, at which the truth is given.
 
+Beyond the paper's noise.  The acoustic fix may have ``noise =
+"gaussian_range"``: N(0, sigma(R)^2) per axis with sigma(R) = sigma_0 + k R,
+R the slant range from the vehicle to the acoustic beacon (a USBL's
+transducer or an LBL array's centre; USBL accuracy is quoted as a fraction
+of the slant range), and the fix's ``variance`` is sigma(R)^2.  Any sensor may
+have a ``dropout`` probability: a due sample is then lost with that
+probability (a fix drowned by multipath, a DVL losing bottom lock); a lost
+sample is not returned and its schedule moves on.  Both are off by default.
+
 Determinism: all noise is drawn from the one ``numpy.random.Generator`` given
 to :meth:`SensorSuite.from_config`, in a fixed order (the order of the table
-above), and only for the sensors that fire, so a seeded generator reproduces
-a run exactly.  ``noise=False`` gives the exact truth (the paper's noise-free
-scenario); the measurements' ``variance`` is then zero.
+above), and only for the sensors that fire (a dropout draw, when the sensor
+has a dropout probability, before its noise), so a seeded generator
+reproduces a run exactly.  ``noise=False`` gives the exact truth (the paper's
+noise-free scenario): no noise, no dropouts, and the measurements'
+``variance`` is zero.
 """
 from __future__ import annotations
 
@@ -153,13 +164,48 @@ class GaussianNoise(NoiseModel):
         return self.sigma ** 2
 
 
+@dataclass(frozen=True)
+class RangeGaussianNoise(NoiseModel):
+    """N(0, sigma(R)^2), sigma(R) = sigma_0 + k R with R the slant range from
+    the vehicle to ``beacon`` (NED, m): an acoustic fix (module docstring).
+    :attr:`variance` is the variance at the beacon; :meth:`sigma_at` the
+    spread at a pose."""
+
+    sigma_0: float
+    per_metre: float  #: k, m of sigma per m of range
+    beacon: tuple[float, float, float]
+    name: ClassVar[str] = "gaussian_range"
+
+    def __post_init__(self) -> None:
+        if not all(math.isfinite(x) and x >= 0.0 for x in (self.sigma_0, self.per_metre)):
+            raise ValueError(f"sigma and sigma_per_m must be finite and >= 0, got {self.sigma_0}, {self.per_metre}")
+
+    def sigma_at(self, p: np.ndarray) -> float:
+        """sigma_0 + k R at the pose p = [x, y, z, psi]."""
+        return self.sigma_0 + self.per_metre * math.dist(self.beacon, [float(a) for a in p[:3]])
+
+    def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
+        return rng.normal(0.0, self.sigma_0, shape)
+
+    @property
+    def variance(self) -> float:
+        return self.sigma_0 ** 2
+
+
+NOISE_KINDS = ("uniform", "gaussian", "gaussian_range", "none")
+
+
 def noise_from_config(section: Section) -> NoiseModel:
-    """``noise = "uniform"`` + ``half_width``, ``"gaussian"`` + ``sigma``, or ``"none"``."""
-    kind = section.string("noise", choices=("uniform", "gaussian", "none"))
+    """``noise = "uniform"`` + ``half_width``, ``"gaussian"`` + ``sigma``,
+    ``"gaussian_range"`` + ``sigma``, ``sigma_per_m``, ``beacon``, or ``"none"``."""
+    kind = section.string("noise", choices=NOISE_KINDS)
     if kind == "uniform":
         return UniformNoise(section.number("half_width", ge=0.0))
     if kind == "gaussian":
         return GaussianNoise(section.number("sigma", ge=0.0))
+    if kind == "gaussian_range":
+        return RangeGaussianNoise(section.number("sigma", ge=0.0), section.number("sigma_per_m", ge=0.0),
+                                  tuple(float(x) for x in section.vector("beacon", 3)))
     return NoNoise()
 
 
@@ -171,9 +217,14 @@ class Sensor(ABC):
     kind: ClassVar[str]
     size: ClassVar[int]
 
-    def __init__(self, rate_hz: float, noise: NoiseModel):
+    def __init__(self, rate_hz: float, noise: NoiseModel, dropout: float = 0.0):
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
             raise ValueError(f"{self.kind}: rate_hz must be > 0, got {rate_hz}")
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"{self.kind}: dropout must be in [0, 1), got {dropout}")
+        #: probability that a due sample is lost
+        self.dropout = float(dropout)
+        self.dropped = 0
         self.rate_hz = float(rate_hz)
         self.period = 1.0 / self.rate_hz
         self.noise = noise
@@ -212,7 +263,12 @@ class Sensor(ABC):
     def measure(self, t: float, p: np.ndarray, v: np.ndarray, v_dot: np.ndarray,
                 rng: np.random.Generator, noise: bool) -> Measurement:
         value = np.array(self.truth(p, v, v_dot), dtype=float)
-        if noise:
+        if noise and isinstance(self.noise, RangeGaussianNoise):
+            sigma = self.noise.sigma_at(p)
+            value = value + rng.normal(0.0, sigma, self.size)
+            variance = np.full(self.size, sigma * sigma)
+            variance.setflags(write=False)
+        elif noise:
             value = value + self.noise.sample(rng, self.size)
             variance = self._variance
         else:
@@ -288,8 +344,8 @@ class Accelerometer(Sensor):
     kind = "accel"
     size = 3
 
-    def __init__(self, rate_hz: float, noise: NoiseModel, gravity: float = 9.81):
-        super().__init__(rate_hz, noise)
+    def __init__(self, rate_hz: float, noise: NoiseModel, gravity: float = 9.81, dropout: float = 0.0):
+        super().__init__(rate_hz, noise, dropout)
         self.gravity = float(gravity)
 
     def truth(self, p, v, v_dot):
@@ -310,11 +366,12 @@ _SENSOR_CLASSES: dict[str, type[Sensor]] = {
 def sensor_from_config(kind: str, section: Section) -> Sensor:
     rate = section.number("rate_hz", gt=0.0, le=10000.0)
     noise = noise_from_config(section)
-    if kind == "depth":
-        return DepthSensor(rate, noise)
+    if isinstance(noise, RangeGaussianNoise) and kind != "position":
+        raise section.error("noise", f"gaussian_range is for the acoustic position fix, not {kind}")
+    dropout = section.number("dropout", ge=0.0, lt=1.0, default=0.0)
     if kind == "accel":
-        return Accelerometer(rate, noise, gravity=section.number("gravity", gt=0.0))
-    return _SENSOR_CLASSES[kind](rate, noise)
+        return Accelerometer(rate, noise, gravity=section.number("gravity", gt=0.0), dropout=dropout)
+    return _SENSOR_CLASSES[kind](rate, noise, dropout)
 
 
 # -- the suite ----------------------------------------------------------------
@@ -381,6 +438,9 @@ class SensorSuite:
         out = []
         for sensor in self.sensors.values():
             if sensor.due(t):
-                out.append(sensor.measure(t, p, v, v_dot, self.rng, self.noise))
+                if self.noise and sensor.dropout and self.rng.random() < sensor.dropout:
+                    sensor.dropped += 1
+                else:
+                    out.append(sensor.measure(t, p, v, v_dot, self.rng, self.noise))
                 sensor._advance(t)
         return out
