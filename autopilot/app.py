@@ -810,6 +810,8 @@ class Autopilot:
         if name == "HIL_STATE_QUATERNION":
             if self.sim.truth is not None:
                 self.send_gcs(self.sim.truth.message)
+            if self.sim.current is not None:
+                self.send_gcs(self.sim.current.message)
             return
         if name == "MISSION_CURRENT":
             self.missions.send_current(self.current_seq())

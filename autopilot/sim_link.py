@@ -73,6 +73,8 @@ class SimLink:
         self._pending: list[Measurement] = []
         self._pending_time: int | None = None
         self.truth: Truth | None = None
+        #: the simulator's true ocean current (WIND_COV), relayed with the truth
+        self.current: Truth | None = None
         self.ticks = 0
         self.duplicates = 0
         self.restarts = 0
@@ -89,6 +91,8 @@ class SimLink:
             self._buffer(msg.time_usec, self._velocity(msg))
         elif kind == "HIL_STATE_QUATERNION":
             self.truth = Truth(msg, int(msg.time_usec))
+        elif kind == "WIND_COV":
+            self.current = Truth(msg, int(msg.time_usec))
         elif kind == "HIL_SENSOR":
             return self._tick(msg)
         return None

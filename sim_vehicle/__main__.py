@@ -20,7 +20,8 @@ whoever talks to it; it does not step before the first packet from an
 autopilot.  Each step (dt of simulation time, 20 ms by default) it sends, all stamped
 with the same time_usec: VISION_POSITION_ESTIMATE (acoustic x, y fix, when
 due), ODOMETRY (DVL body velocity, when due), HIL_STATE_QUATERNION (ground
-truth, for logging only) and, last, HIL_SENSOR (accelerometer, gyro, compass
+truth, for logging only), WIND_COV (the true ocean current, when there is
+one) and, last, HIL_SENSOR (accelerometer, gyro, compass
 as magnetometer, depth as abs_pressure).  The autopilot answers with
 HIL_ACTUATOR_CONTROLS echoing time_usec (controls[0..4] = T_bar_1..5 in
 [-1, 1], armed flag in mode; disarmed = zero thrust); ArduSub-style PWM

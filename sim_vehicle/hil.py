@@ -3,7 +3,8 @@
 One step k (period ``dt``, simulation time t_k = k dt, ``time_usec`` =
 round(t_k 1e6)) is a batch of messages, all stamped with that time and sent in
 this order: VISION_POSITION_ESTIMATE (when the acoustic fix fires), ODOMETRY
-(when the DVL fires), HIL_STATE_QUATERNION (truth, every step) and HIL_SENSOR
+(when the DVL fires), HIL_STATE_QUATERNION (truth, every step), WIND_COV
+(the true ocean current, every step when there is one) and HIL_SENSOR
 (every step, last: the tick).  The batch describes the state *at* t_k; the
 autopilot's reply for it (HIL_ACTUATOR_CONTROLS echoing ``time_usec``, or a
 SERVO_OUTPUT_RAW whose uint32 ``time_usec`` is t_k's low 32 bits) is the

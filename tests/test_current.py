@@ -231,3 +231,42 @@ def test_uuv_sim_with_a_current_reports_it_in_its_truth():
         proc.terminate()
         out, _ = proc.communicate(timeout=10)
     assert "ocean current 0.2 m/s flowing to 90 deg" in out
+
+
+@pytest.mark.hil
+def test_a_ground_station_receives_the_current_relayed_by_the_autopilot():
+    """uuv-sim --current 0.2 90 -> uuv-autopilot -> ground station: WIND_COV
+    arrives with the truth (HIL_STATE_QUATERNION), so a ground-station log has it."""
+    from gcs_tools.processes import program
+    from gcs_tools.vehicle_link import VehicleLink
+
+    sim_port, gcs_port = free_udp_port(), free_udp_port()
+    got: dict[str, list] = {"WIND_COV": [], "HIL_STATE_QUATERNION": []}
+
+    def record(msg):
+        if msg.get_type() in got:
+            got[msg.get_type()].append(msg)
+
+    sim = subprocess.Popen(program("uuv-sim", "sim_vehicle") + ["--port", str(sim_port), "--no-noise", "--quiet",
+                                                               "--current", "0.2", "90"],
+                           cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    autopilot = subprocess.Popen(program("uuv-autopilot", "autopilot") + [
+        "--sim", f"127.0.0.1:{sim_port}", "--gcs", f"127.0.0.1:{gcs_port}"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    link = VehicleLink(f"udpin:127.0.0.1:{gcs_port}", on_message=record)
+    try:
+        link.wait_heartbeat(20.0)
+        end = time.monotonic() + 20.0
+        while len(got["WIND_COV"]) < 20 and time.monotonic() < end:
+            time.sleep(0.05)
+    finally:
+        link.close()
+        for proc in (autopilot, sim):
+            proc.terminate()
+            proc.wait(10)
+    winds = got["WIND_COV"]
+    assert len(winds) >= 20 and got["HIL_STATE_QUATERNION"]
+    assert all((w.wind_x, w.wind_y, w.wind_z) == pytest.approx((0.0, 0.2, 0.0), abs=1e-6) for w in winds)
+    truth = got["HIL_STATE_QUATERNION"][-1]
+    assert {(w.get_srcSystem(), w.get_srcComponent()) for w in winds} == {(truth.get_srcSystem(),
+                                                                          truth.get_srcComponent())}
