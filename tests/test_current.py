@@ -208,10 +208,16 @@ def test_uuv_sim_with_a_current_reports_it_in_its_truth():
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     client = _Client(port)
     try:
-        time.sleep(0.5)
-        client.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0,
-                                  mavlink.MAV_STATE_ACTIVE)
-        batch = client.batch(after=-1)
+        batch = None
+        for _ in range(40):  # until the starting simulator hears us
+            client.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0,
+                                      mavlink.MAV_STATE_ACTIVE)
+            try:
+                batch = client.batch(after=-1, timeout=0.5)
+                break
+            except AssertionError:
+                assert proc.poll() is None, "uuv-sim exited"
+        assert batch is not None and batch[-1].time_usec == 0
         for _ in range(250):  # 5 s of zero thrust, armed
             usec = batch[-1].time_usec
             kinds = [m.get_type() for m in batch]
