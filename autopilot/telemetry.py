@@ -1,13 +1,12 @@
 """Telemetry: MAVLink messages built from one plain snapshot of the autopilot.
 
 Every builder is a pure function of a :class:`Snapshot`; the program decides
-when to send (:class:`StreamScheduler`, rates in *simulation* seconds, so a
+when to send (:class:`autopilot.streams.StreamScheduler`, rates in *simulation* seconds, so a
 log holds the same messages per simulated second at any lockstep speed) and
 over which links.  Timestamps (time_boot_ms, time_usec) are simulation time.
 
 The controller's internals travel as one DEBUG_FLOAT_ARRAY named ``CTRL``
-per control step, laid out as :data:`CTRL_LAYOUT` (the ground-station report
-reads it by these names).
+per control step, laid out as :data:`uuv_core.mavlink.ctrl.CTRL_LAYOUT`.
 """
 from __future__ import annotations
 
@@ -16,27 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uuv_core.gnc import ssa
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink_link import mavlink
+from uuv_core.mavlink.link import mavlink
 
-from .modes import Mode
-
-#: DEBUG_FLOAT_ARRAY "CTRL" layout: name -> slice of data[58]
-CTRL_LAYOUT = {
-    "T_demand": slice(0, 5),  # demanded normalised thrust, pre-saturation (Tables II/III)
-    "T_applied": slice(5, 10),  # what was sent to the thrusters
-    "v_c": slice(10, 14),  # commanded body velocity (Table I)
-    "error": slice(14, 18),  # p_d - p_estimate (heading wrapped)
-    "p_ref": slice(18, 22),  # the reference pose
-    "mission_time": slice(22, 23),  # s since mission start (NaN outside a mission)
-    "controller_us": slice(23, 24),  # controller compute time of the step, us
-    "position_std": slice(24, 27),  # EKF 1-sigma of x, y, z
-    "estimator_us": slice(27, 28),  # EKF predict + update time of the step, us
-    "autopilot_us": slice(28, 29),  # sensor tick processed -> HIL_ACTUATOR_CONTROLS built, us
-}
-CTRL_NAME = "CTRL"
-CTRL_ARRAY_ID = 1
-CONTROLLER_IDS = {"fbstt": 0, "bstt": 1, "mpc": 2}
+from uuv_core.mavlink.ctrl import CTRL_ARRAY_ID, CTRL_LAYOUT, CTRL_LENGTH, CTRL_NAME
+from uuv_core.mavlink.modes import Mode
 
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -88,10 +72,6 @@ def quaternion_from_yaw(psi: float) -> list[float]:
     return [math.cos(psi / 2), 0.0, 0.0, math.sin(psi / 2)]
 
 
-def wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
 def heartbeat(s: Snapshot) -> object:
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if s.armed:
@@ -115,7 +95,7 @@ def sys_status(s: Snapshot) -> object:
 
 
 def attitude(s: Snapshot) -> object:
-    return mavlink.MAVLink_attitude_message(s.time_boot_ms, 0.0, 0.0, wrap(s.p[3]), 0.0, 0.0, float(s.v[3]))
+    return mavlink.MAVLink_attitude_message(s.time_boot_ms, 0.0, 0.0, ssa(s.p[3]), 0.0, 0.0, float(s.v[3]))
 
 
 def local_position_ned(s: Snapshot) -> object:
@@ -153,7 +133,7 @@ def position_target_local_ned(s: Snapshot) -> object | None:
                     | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
     return mavlink.MAVLink_position_target_local_ned_message(
         s.time_boot_ms, mavlink.MAV_FRAME_LOCAL_NED, ignore_accel, *map(float, s.p_ref[:3]),
-        float(vel[0]), float(vel[1]), float(vel[2]), 0.0, 0.0, 0.0, wrap(float(s.p_ref[3])), float(vel[3]))
+        float(vel[0]), float(vel[1]), float(vel[2]), 0.0, 0.0, 0.0, ssa(float(s.p_ref[3])), float(vel[3]))
 
 
 def _upper_triangle(P: np.ndarray, index: tuple) -> list[float]:
@@ -184,11 +164,11 @@ def odometry(s: Snapshot) -> object:
 
 
 def ctrl_array(s: Snapshot) -> object:
-    data = [float("nan")] * 58
+    data = [float("nan")] * CTRL_LENGTH
     std = np.sqrt(np.maximum(np.diag(s.P)[:3], 0.0))
     error = (s.p_ref - s.p) if s.p_ref is not None else np.full(4, np.nan)
     if s.p_ref is not None:
-        error[3] = wrap(float(error[3]))
+        error[3] = ssa(float(error[3]))
     values = {
         "T_demand": s.T_demand, "T_applied": s.T_applied, "v_c": s.v_c, "error": error,
         "p_ref": s.p_ref if s.p_ref is not None else np.full(4, np.nan),
@@ -219,34 +199,3 @@ def gps_global_origin(origin: Origin, time_usec: int) -> object:
     return mavlink.MAVLink_gps_global_origin_message(int(round(origin.latitude * 1e7)),
                                                      int(round(origin.longitude * 1e7)),
                                                      int(round(origin.altitude * 1000)), int(time_usec))
-
-
-class StreamScheduler:
-    """Per-message intervals in simulation seconds; SET_MESSAGE_INTERVAL edits them."""
-
-    def __init__(self, rates_hz: dict[str, float]):
-        self.default_interval = {name: (1.0 / rate if rate > 0 else None) for name, rate in rates_hz.items()}
-        self.interval = dict(self.default_interval)
-        self._next: dict[str, float] = {}
-
-    def set_interval(self, name: str, interval_s: float | None) -> None:
-        """None disables the stream; a negative value restores the default."""
-        if interval_s is not None and interval_s < 0:
-            interval_s = self.default_interval.get(name)
-        self.interval[name] = interval_s
-        self._next.pop(name, None)
-
-    def due(self, t: float) -> list[str]:
-        names = []
-        for name, interval in self.interval.items():
-            if interval is None:
-                continue
-            nxt = self._next.get(name)
-            if nxt is None or t + 1e-9 >= nxt or t < nxt - 2 * interval:
-                names.append(name)
-                base = t if nxt is None or t < nxt - 2 * interval or t >= nxt + interval else nxt
-                self._next[name] = base + interval
-        return names
-
-    def reset(self) -> None:
-        self._next.clear()

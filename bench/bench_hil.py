@@ -12,7 +12,7 @@ uuv-gcs would), flies the paper's 100 s helix in lockstep and prints:
    (two loopback datagram hops, parsing) and the process switches;
 3. real-time mode (--speed 1): the simulator's step period jitter (p50, p99).
 
-Usage: python bench/bench_hil.py [--realtime-seconds 5]
+Usage: python -m bench.bench_hil [--realtime-seconds 5]
 """
 from __future__ import annotations
 
@@ -27,13 +27,11 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-from autopilot.telemetry import CTRL_LAYOUT  # noqa: E402
-from gcs_tools.flight_record import _name  # noqa: E402
-from hil_harness import HilSession  # noqa: E402
-from uuv_core.signing import generate_key, write_key  # noqa: E402
+from gcs_tools.flight_record import _name
+from tests.support.hil_harness import HilSession
+from uuv_core.mavlink.ctrl import CTRL_LAYOUT
+from uuv_core.signing import generate_key, write_key
 
 
 def _timing(log: str, label: str) -> tuple[float, float]:
@@ -121,7 +119,7 @@ def main(argv=None) -> int:
         print(f"| {name} | {value:.0f} | {100 * value / period:.0f} % |")
     print(f"| **step period** | **{period:.0f}** | 100 % |")
     print(f"\nSimulator step period in lockstep: p50 {r['period'][0]:.0f} us, p99 {r['period'][1]:.0f} us")
-    print(f"\n## Lockstep, simulator + autopilot only (telemetry sent, no ground-station process on the cores)\n")
+    print("\n## Lockstep, simulator + autopilot only (telemetry sent, no ground-station process on the cores)\n")
     print(f"- step period p50 {alone[0]:.0f} us, p99 {alone[1]:.0f} us: **{20000 / alone[0]:.0f}x real time** (at p50)")
     print("\n## MAVLink 2 signing on both ends of the simulator link and the telemetry (alone, as above)\n")
     print("| run | unsigned p50 (us) | signed p50 (us) | signed / unsigned |")

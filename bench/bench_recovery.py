@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Recovery after a freewheel, swept over when and how long (in process).
 
-The autopilot program's control step (gcs_tools.closed_loop.AutopilotLoop)
+The autopilot program's control step (studies.closed_loop.AutopilotLoop)
 flies the paper's helix as a waypoint mission with the paper's noise; at
 mission time AT the simulator freewheels for LENGTH seconds (zero thrust,
 each step marked, as uuv-sim does when the autopilot's replies stop coming),
@@ -11,7 +11,7 @@ from the freewheel on, the RMS 3-D error of the truth against the analytic
 helix over the last 50 s of the mission, and how much longer the mission
 took.  ~3 min for the default 24 cases on this machine.
 
-Usage: python bench/bench_recovery.py [--at 10 20 30 45 70 90] [--length 0.1 0.72 2 4] [--seed 7]
+Usage: python -m bench.bench_recovery [--at 10 20 30 45 70 90] [--length 0.1 0.72 2 4] [--seed 7]
 """
 from __future__ import annotations
 
@@ -21,9 +21,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from gcs_tools.closed_loop import DT, AutopilotLoop  # noqa: E402
+from studies.closed_loop import DT, AutopilotLoop
 
 
 def main() -> int:
@@ -41,15 +40,12 @@ def main() -> int:
     for at in args.at:
         for length in args.length:
             loop = AutopilotLoop(noise=True, seed=args.seed)
-            try:
-                _, k0 = loop.freewheel_during_helix(at, max(1, round(length / DT)))
-                loop.until_mission_complete(400.0)
-                peak, rms = loop.peak_demand(k0), loop.tracking()
-                realigned = [t for t in loop.texts if t.startswith("realigned in")]
-                how = f"realigned ({realigned[0].split()[2]} s)" if realigned else "at once"
-                longer = loop.k * DT - loop.ap.mission.trajectory.duration - 25 * DT
-            finally:
-                loop.close()
+            _, k0 = loop.freewheel_during_helix(at, max(1, round(length / DT)))
+            loop.until_mission_complete(400.0)
+            peak, rms = loop.peak_demand(k0), loop.tracking()
+            realigned = [t for t in loop.texts if t.startswith("realigned in")]
+            how = f"realigned ({realigned[0].split()[2]} s)" if realigned else "at once"
+            longer = loop.k * DT - loop.core.navigator.mission.trajectory.duration - 25 * DT
             worst_peak, worst_rms = max(worst_peak, peak), max(worst_rms, rms)
             print(f"| {at:g} | {length:g} | {how} | {peak:.3f} | {rms:.4f} | {longer:.1f} |", flush=True)
     print(f"\nworst: peak {worst_peak:.3f}, RMS {worst_rms:.4f} m; {time.perf_counter() - start:.0f} s")

@@ -1,0 +1,226 @@
+"""The in-process closed loop: simulator library + autopilot library, no sockets.
+
+The studies are the one place that composes the two (docs/architecture.md).
+Each control period it does what the HIL programs do over MAVLink, in the
+same order:
+
+1. the simulator's sensors sample the true state (those due now);
+2. the autopilot's EKF takes the measurements (one batched update);
+3. the controller computes the demanded thrust from the estimate;
+4. the autopilot's actuator stage saturates it, the simulator applies it
+   (and saturates again) and integrates the physics over the period;
+5. the EKF predicts over the period with the applied generalised force.
+
+:class:`AutopilotLoop` does the same one level up, with the autopilot's
+core (:class:`autopilot.core.AutopilotCore`: mission, modes, failsafes,
+re-engagement after a freewheel) in place of the bare estimator and
+controller.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from autopilot.configuration import AutopilotConfig
+from autopilot.core import AutopilotCore
+from autopilot.guidance import WaypointTrajectory
+from uuv_core.helix import helix_waypoints
+from autopilot.reference import Helix, Trajectory
+from sim_vehicle.configuration import SimConfig
+from uuv_core.config import Section
+from uuv_core.geodesy import Origin
+from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.mission import MissionItem
+from uuv_core.mavlink.modes import Mode
+from uuv_core.thrusters import saturate
+
+from gcs_tools.run_record import RunRecord
+from gcs_tools.vehicle_link import helix_mission_items
+
+SCENARIOS = ("constrained", "noise")
+#: AutopilotLoop's step (s, us): the simulator's and the autopilot's default dt
+DT, DT_US = 0.02, 20_000
+#: where the raw pose measurements go in RunRecord.p_measured
+_POSE_COLUMNS = {"position": slice(0, 2), "depth": slice(2, 3), "heading": slice(3, 4)}
+
+
+@dataclass(frozen=True)
+class HelixMission:
+    """The helix as a waypoint mission plus its analytic definition."""
+
+    helix: Helix
+    waypoint_spacing: float
+
+    @classmethod
+    def from_config(cls, section: Section, duration: float) -> "HelixMission":
+        start = section.vector("start", 4)
+        helix = Helix(radius=section.number("radius", gt=0.0), omega=section.number("omega", gt=0.0),
+                      climb_rate=section.number("climb_rate"), duration=duration, start=tuple(start))
+        return cls(helix, section.number("waypoint_spacing", gt=0.0))
+
+    def waypoint_trajectory(self) -> WaypointTrajectory:
+        h = self.helix
+        waypoints, speed = helix_waypoints(h.radius, h.omega, h.climb_rate, h.duration,
+                                           spacing_s=self.waypoint_spacing, start=h.start)
+        return WaypointTrajectory(waypoints, speed, initial_heading=h.start[3])
+
+
+def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConfig, sim: SimConfig,
+                   trajectory: Trajectory, desired: Trajectory, duration: float,
+                   progress: Callable[[float], None] | None = None, seed: int | None = None) -> RunRecord:
+    """Fly one controller through one scenario; return the recorded time series."""
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
+    dt = autopilot.dt
+    steps = int(round(duration / dt))
+    vehicle = sim.build_vehicle()
+    sensors = sim.build_sensors(noise=(scenario == "noise"), seed=seed)
+    model = autopilot.model()
+    controller = autopilot.build_controller(controller_name, model)
+    ekf = autopilot.build_estimator(model)
+    thrusters = model.thrusters
+
+    n = steps + 1
+    t_log = np.arange(n) * dt
+    p_true = np.empty((n, 4))
+    v_true = np.empty((n, 4))
+    p_desired = np.empty((n, 4))
+    p_est = np.empty((n, 4))
+    p_meas = np.full((n, 4), np.nan)
+    v_c = np.empty((n, 4))
+    T_dem = np.empty((n, 5))
+    T_app = np.empty((n, 5))
+    step_time = np.empty(n)
+    clock = time.perf_counter
+
+    for k in range(n):
+        t = k * dt
+        fresh = sensors.sample(t, vehicle.p, vehicle.v, vehicle.v_dot)
+        ekf.handle_all(fresh)
+        for m in fresh:
+            if m.kind in _POSE_COLUMNS:
+                p_meas[k, _POSE_COLUMNS[m.kind]] = m.value
+        p_hat, v_hat = ekf.p, ekf.v
+        start = clock()
+        out = controller.update(t, p_hat, v_hat, trajectory)
+        step_time[k] = clock() - start
+        applied = saturate(out.T_bar)
+        p_true[k] = vehicle.p
+        v_true[k] = vehicle.v
+        p_desired[k] = desired.sample(t).p
+        p_est[k] = p_hat
+        v_c[k] = out.v_c
+        T_dem[k] = out.T_bar
+        T_app[k] = applied
+        if k == steps:
+            break
+        vehicle.step(applied, dt)
+        ekf.predict(dt, thrusters.forces(applied))
+        if progress is not None and k % 50 == 0:
+            progress(t)
+    extra = {}
+    counters = getattr(ekf, "counters", None)
+    if counters is not None:
+        extra["estimator_counters"] = counters
+    return RunRecord(controller_name, scenario, t_log, p_true, p_desired, p_est, p_meas, v_c, v_true,
+                     T_dem, T_app, step_time, extra)
+
+
+class AutopilotLoop:
+    """The autopilot's core driven by the simulator library, as the lockstep
+    link drives the program: one sensor batch per step, the reply applied
+    over the next dt -- or, on a freewheel step, zero thrust and the step
+    marked, as uuv-sim does (docs/hil_protocol.md).  The core's clock is the
+    simulation's.  Its STATUSTEXTs are collected in ``texts``; ``log``: per
+    step (mission time, true pose, demanded thrust, out of the loop or
+    realigning)."""
+
+    def __init__(self, noise: bool = False, seed: int = 7):
+        self.k = 0
+        self.core = AutopilotCore(AutopilotConfig.load(), Origin.load(), clock=lambda: self.k * DT)
+        self.texts: list[str] = []
+        sim = SimConfig.load("sim.toml")
+        self.vehicle = sim.build_vehicle()
+        self.sensors = sim.build_sensors(noise=noise, seed=seed)
+        self.log: list[tuple] = []
+        self.step()  # step 0: the simulator's first batch
+
+    def step(self, freewheel: bool = False) -> None:
+        """Deliver step k (``freewheel``: reached at zero thrust without the
+        autopilot); the core's reply is what the next step applies."""
+        core, v = self.core, self.vehicle
+        fresh = self.sensors.sample(self.k * DT, v.p, v.v, v.v_dot)
+        out = core.step(self.k * DT_US, DT if self.k else 0.0, fresh, freewheel)
+        self.texts += out.statustexts
+        self.reply = core.state.T_applied.copy()
+        self.log.append((core.navigator.mission_time(), v.p.copy(), core.state.T_demand.copy(),
+                         core.engagement.interrupted or core.navigator.realignment is not None))
+
+    def advance(self, T_bar) -> None:
+        self.vehicle.step(np.asarray(T_bar, dtype=float), DT)
+        self.k += 1
+
+    def run(self, steps: int) -> None:
+        """Lockstep: each step integrated with the reply to the one before."""
+        for _ in range(steps):
+            self.advance(self.reply)
+            self.step()
+
+    def freewheel(self, steps: int) -> None:
+        """The simulator went on without us for ``steps`` steps (our replies
+        lost or late): zero thrust, each step marked.  Our (zero) reply to the
+        last one is what the simulator resumes lockstep with."""
+        for _ in range(steps):
+            self.advance(np.zeros(5))
+            self.step(freewheel=True)
+
+    def freewheel_during_helix(self, at: float, steps: int) -> tuple[float, int]:
+        """Fly the helix to mission time ``at``, then freewheel ``steps``
+        steps: (mission time when the freewheel began, its first log row)."""
+        self.start_helix()
+        self.run(int(at / DT))
+        paused_at, k0 = self.mission_time(), len(self.log)
+        self.freewheel(steps)
+        return paused_at, k0
+
+    def peak_demand(self, since: int = 0) -> float:
+        """The largest demanded |T_bar| in the log from row ``since`` on."""
+        return max(float(np.max(np.abs(T))) for _, _, T, _ in self.log[since:])
+
+    def start_helix(self) -> None:
+        """Upload the helix as a ground station does, let the estimator
+        converge, arm and start the mission."""
+        core = self.core
+        items = [MissionItem.from_message(m) for m in helix_mission_items(core.origin)]
+        result, reason = core.upload_mission(items)
+        if result != mavlink.MAV_MISSION_ACCEPTED:
+            raise RuntimeError(f"helix refused: {reason}")
+        self.run(25)
+        result, reason = core.commander.arm(True)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"arming refused: {reason}")
+        core.commander.enter_mode(Mode.MISSION)
+
+    def mission_time(self) -> float:
+        return self.core.navigator.mission_time()
+
+    def until_mission_complete(self, limit_s: float = 200.0) -> None:
+        for _ in range(int(limit_s / DT)):
+            if self.core.navigator.mission.complete:
+                return
+            self.run(1)
+        raise RuntimeError(f"the mission did not complete; {self.texts[-8:]}")
+
+    def tracking(self) -> float:
+        """RMS 3-D error of the truth against the analytic helix over the
+        last 50 s of the mission (steps in the loop only)."""
+        helix = Helix()
+        rows = [(t, p, T) for t, p, T, out in self.log if math.isfinite(t) and not out]
+        t = np.array([r[0] for r in rows])
+        e = np.array([helix.sample(ti).p[:3] - r[1][:3] for ti, r in zip(t, rows)])
+        last = t >= t[-1] - 50.0
+        return float(np.sqrt(np.mean(np.sum(e[last] ** 2, axis=1))))
