@@ -26,6 +26,7 @@ import numpy as np
 from autopilot.configuration import CONTROLLERS, AutopilotConfig
 from sim_vehicle.configuration import SimConfig
 from studies.closed_loop import HelixMission, fly_in_process
+from studies.results import results_argument, run_with_results
 from uuv_core.config import Section
 
 
@@ -80,7 +81,12 @@ def main(argv=None) -> int:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--duration", type=float, default=100.0)
     parser.add_argument("--scenario", default="constrained", choices=("constrained", "noise"))
+    results_argument(parser)
     args = parser.parse_args(argv)
+    return run_with_results("controllers", "Controller step time, side by side (bench_controllers)", _run, args)
+
+
+def _run(args) -> int:
 
     print(f"Closed loop: {args.rounds} rounds x 3 controllers, {args.duration:.0f} s helix, "
           f"scenario {args.scenario}", file=sys.stderr)

@@ -13,6 +13,7 @@ import numpy as np
 
 from autopilot.guidance import WaypointTrajectory
 from autopilot.mission_protocol import MissionServer
+from studies.results import results_argument, run_with_results
 from uuv_core.helix import helix_waypoints
 from uuv_core.mavlink.link import mavlink as M
 from uuv_core.mavlink.mission import MissionItem
@@ -52,7 +53,13 @@ def upload(n: int) -> float:
 
 
 def main(argv=None) -> int:
-    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args(argv)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    results_argument(parser)
+    args = parser.parse_args(argv)
+    return run_with_results("guidance", "Large missions (bench_guidance)", _run, args)
+
+
+def _run(args) -> int:
     print("| mission | build (s) | sample() (us) | upload (s) |")
     print("|---|---|---|---|")
     rows = {}

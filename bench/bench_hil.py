@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from studies.results import results_argument, run_with_results
+
 ROOT = Path(__file__).resolve().parent.parent
 
 from gcs_tools.flight_record import _name
@@ -92,7 +94,12 @@ def realtime(workdir: Path, seconds: float) -> tuple[float, float]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--realtime-seconds", type=float, default=5.0)
+    results_argument(parser)
     args = parser.parse_args(argv)
+    return run_with_results("hil", "Lockstep HIL speed and latency (bench_hil)", _run, args)
+
+
+def _run(args) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         print("flying the helix in lockstep ...", file=sys.stderr)
         r = lockstep(Path(tmp))

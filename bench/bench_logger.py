@@ -21,12 +21,19 @@ import time
 from pathlib import Path
 
 from gcs_tools.mcap_log import read_log
+from studies.results import results_argument, run_with_results
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def main(argv=None) -> int:
-    argparse.ArgumentParser(description=__doc__.splitlines()[1]).parse_args(argv)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    results_argument(parser)
+    args = parser.parse_args(argv)
+    return run_with_results("logger", "The MCAP logger against the loop (bench_logger)", _run, args)
+
+
+def _run(args) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         start = time.monotonic()

@@ -23,16 +23,22 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 from studies.closed_loop import DT, AutopilotLoop
+from studies.results import results_argument, run_with_results
 
 
-def main() -> int:
+def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--at", type=float, nargs="+", default=[10, 20, 30, 45, 70, 90],
                         help="mission times of the freewheel (s)")
     parser.add_argument("--length", type=float, nargs="+", default=[0.1, 0.72, 2.0, 4.0],
                         help="freewheel lengths (s of simulation time)")
     parser.add_argument("--seed", type=int, default=7, help="sensor noise seed")
-    args = parser.parse_args()
+    results_argument(parser)
+    args = parser.parse_args(argv)
+    return run_with_results("recovery", "Recovery after freewheels along the helix (bench_recovery)", _run, args)
+
+
+def _run(args) -> int:
     print("| at (s) | freewheel (s) | came back | peak demanded \\|T_bar\\| after | RMS last 50 s (m) | mission longer by (s) |")
     print("|---|---|---|---|---|---|")
     worst_peak = worst_rms = 0.0

@@ -28,18 +28,17 @@ import numpy as np
 from autopilot.configuration import AutopilotConfig
 from autopilot.core import AutopilotCore
 from autopilot.guidance import WaypointTrajectory
-from uuv_core.helix import helix_waypoints
 from autopilot.reference import Helix, Trajectory
+from gcs_tools.run_record import RunRecord
+from gcs_tools.vehicle_link import helix_mission_items
 from sim_vehicle.configuration import SimConfig
 from uuv_core.config import Section
 from uuv_core.geodesy import Origin
+from uuv_core.helix import helix_waypoints
 from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.mission import MissionItem
 from uuv_core.mavlink.modes import Mode
 from uuv_core.thrusters import saturate
-
-from gcs_tools.run_record import RunRecord
-from gcs_tools.vehicle_link import helix_mission_items
 
 SCENARIOS = ("constrained", "noise")
 #: AutopilotLoop's step (s, us): the simulator's and the autopilot's default dt

@@ -18,14 +18,14 @@ import sys
 from pathlib import Path
 
 from autopilot.configuration import CONTROLLERS, AutopilotConfig
-from sim_vehicle.configuration import SimConfig
-from uuv_core.config import ConfigError, Section
-
 from gcs_tools.paper_report import running_time_figure, tables_markdown, tracking_figure
 from gcs_tools.progress import ProgressBar
 from gcs_tools.run_record import summarize
+from sim_vehicle.configuration import SimConfig
+from uuv_core.config import ConfigError, Section
 
 from .closed_loop import SCENARIOS, HelixMission, fly_in_process
+from .results import write_section
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -41,6 +41,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--duration", type=float, help="mission length in seconds (default: from the config, 100)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--results", type=Path, metavar="FILE",
+                        help="also write the tables into FILE's 'study' section (docs/results.md)")
     return parser.parse_args(argv)
 
 
@@ -77,7 +79,12 @@ def run_study(args: argparse.Namespace) -> dict:
         },
     }
     (out / "summary.json").write_text(json.dumps(result, indent=2, default=float))
-    (out / "tables.md").write_text(tables_markdown(summaries))
+    tables = tables_markdown(summaries)
+    (out / "tables.md").write_text(tables)
+    if args.results is not None:
+        write_section(args.results, "study", "The paper's study (uuv-study)", tables,
+                      f"uuv-study --out {out} --results {args.results}" + (f" --duration {duration:g}"
+                                                                          if args.duration else ""))
     if not args.no_figures:
         for scenario, figure in (("constrained", "fig6_constrained.png"), ("noise", "fig7_noise.png")):
             chosen = [r for r in records if r.scenario == scenario]
