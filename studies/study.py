@@ -83,7 +83,7 @@ def run_study(args: argparse.Namespace) -> dict:
     (out / "tables.md").write_text(tables)
     if args.results is not None:
         write_section(args.results, "study", "The paper's study (uuv-study)", tables,
-                      f"uuv-study --out {out} --results {args.results}" + (f" --duration {duration:g}"
+                      f"uuv-study --out {out.name} --results {args.results}" + (f" --duration {duration:g}"
                                                                           if args.duration else ""))
     if not args.no_figures:
         for scenario, figure in (("constrained", "fig6_constrained.png"), ("noise", "fig7_noise.png")):
