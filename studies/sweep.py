@@ -154,7 +154,8 @@ def security_from(ca_file: str | None, cert: str | None, key: str | None):
 def dask_client(workers: int | None = None, scheduler: str | None = None, security=None) -> Iterator[Any]:
     """A Dask client: on ``scheduler``'s cluster, or on a local cluster of
     ``workers`` single-threaded worker processes (default one per core)
-    bound to loopback, dashboard off."""
+    bound to loopback: the dashboard off, the scheduler's HTTP health
+    routes on a free loopback port."""
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -164,7 +165,8 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, securi
     n = workers or os.cpu_count() or 1
     extra = {"security": security, "protocol": "tls"} if security is not None else {}
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, **extra) as cluster, Client(cluster, security=security) as client:
+                      dashboard_address=None,
+                      scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"}, **extra) as cluster, Client(cluster, security=security) as client:
         yield client
 
 

@@ -211,10 +211,25 @@ class SweepSpec:
             identity[program] = {"name": name, "data": section.to_dict()}
         return identity
 
+    def extremes(self, runs: list[Run]) -> list[Run]:
+        """The first run with each draw at each end of its range (``low``,
+        ``high``, every ``values`` entry), so a range that reaches an invalid
+        value fails on load even when no draw of this seed lands there."""
+        probes = []
+        for draw in self.draws:
+            ends = draw.params["values"] if draw.distribution == "choice" else [
+                draw.params[end] for end in ("low", "high") if end in draw.params]
+            for value in ends:
+                run = runs[0]
+                probes.append(Run(**(run.to_dict() | {
+                    "values": run.values | {draw.key: value},
+                    "overrides": run.overrides | {draw.key: draw.as_override(value)}})))
+        return probes
+
     def validate_runs(self, runs: list[Run]) -> None:
         """Build each distinct run's configs once, so a bad value fails now, naming the key."""
         seen: set[tuple] = set()
-        for run in runs:
+        for run in self.extremes(runs) + runs:
             signature = tuple(sorted((k, json.dumps(v)) for k, v in run.overrides.items() if k != "sim.current.seed"))
             if signature in seen:
                 continue
@@ -276,6 +291,16 @@ def load_spec(path: str | Path) -> SweepSpec:
 
 
 def parse_spec(data: dict[str, Any], source: str = "<spec>") -> SweepSpec:
+    """Validate a spec's data; every error is a :class:`SpecError` naming ``source`` and the key."""
+    try:
+        return _parse_spec(data, source)
+    except SpecError:
+        raise
+    except ConfigError as exc:
+        raise SpecError(str(exc)) from exc
+
+
+def _parse_spec(data: dict[str, Any], source: str) -> SweepSpec:
     def error(key: str, message: str) -> SpecError:
         return SpecError(f"{source}: {key}: {message}")
 
