@@ -140,3 +140,39 @@ def test_a_worker_killed_mid_sweep_loses_no_run(cluster, local_table):
     pd.testing.assert_frame_equal(table, local_table)
     ids = [json.loads(line)["id"] for line in (out / "runs.jsonl").read_text().splitlines()]
     assert len(ids) == len(set(ids)) == RUNS
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl to make a certificate")
+def test_a_tls_cluster_runs_the_sweep_with_the_users_certificates(tmp_path):
+    key, cert = tmp_path / "key.pem", tmp_path / "cert.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out",
+                    str(cert), "-days", "1", "-subj", "/CN=localhost", "-addext",
+                    "subjectAltName=IP:127.0.0.1,DNS:localhost"], check=True, capture_output=True)
+    tls = ["--tls-ca-file", str(cert), "--tls-cert", str(cert), "--tls-key", str(key)]
+    scheduler_file = tmp_path / "scheduler.json"
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--protocol", "tls",
+                               "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                               "--scheduler-file", str(scheduler_file)] + tls,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        _wait_for(lambda: scheduler_file.exists() and "address" in scheduler_file.read_text(), 60,
+                  "the scheduler address")
+        address = json.loads(scheduler_file.read_text())["address"]
+        assert address.startswith("tls://127.0.0.1:")
+        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads",
+                                       "1", "--no-nanny", "--host", "127.0.0.1", "--no-dashboard"] + tls,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        (tmp_path / "tiny.toml").write_text('name = "tiny"\nduration = 5.0\ncontrollers = ["fbstt"]\nseeds = 2\n')
+        done = subprocess.run(_sweep_command() + [str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "out"),
+                                                  "--scheduler", address, "--no-figures", "--quiet"] + tls,
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        table = pd.read_csv(tmp_path / "out" / "runs.csv")
+        assert len(table) == 2 and table["completed"].all()
+    finally:
+        for proc in reversed(procs):
+            proc.terminate()
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
