@@ -41,6 +41,7 @@ class Commander:
         s = self.state
         previous = s.mode
         s.mode = mode
+        s.reported_mode = None
         if self.navigator.set_reference(mode, self.flight.ekf.p, capture):
             self.flight.restart_controller()
         elif mode is Mode.MANUAL:
@@ -58,10 +59,22 @@ class Commander:
             return mavlink.MAV_RESULT_FAILED, "mission mode: no mission uploaded"
         if mode is not self.state.mode:
             self.enter_mode(mode)
+        # QGroundControl confirms a mode change by HEARTBEAT.custom_mode: report the PX4 mode asked for
+        px4 = custom_mode >= 1 << 16
+        self.state.reported_mode = custom_mode if px4 and custom_mode != mode.custom_mode else None
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
+    def hold_at(self, pose: tuple[float, float, float, float], reason: str) -> None:
+        """HOLD at ``pose`` (a reposition) rather than where the vehicle is."""
+        self.enter_mode(Mode.HOLD, reason=reason)
+        self.navigator.hold_at(pose)
+        self.flight.restart_controller()
+
     # -- arming ----------------------------------------------------------------
-    def arm(self, arm: bool) -> tuple[int, str]:
+    def arm(self, arm: bool, force: bool = False) -> tuple[int, str]:
+        """Arm or disarm.  Disarming is always allowed; ``force`` arms
+        without waiting for the estimator to converge (never without sensor
+        data or out of the loop: no controller could run)."""
         s = self.state
         if not arm:
             s.armed = False
@@ -69,7 +82,7 @@ class Commander:
             return mavlink.MAV_RESULT_ACCEPTED, ""
         if s.armed:
             return mavlink.MAV_RESULT_ACCEPTED, ""
-        reason = self.arming_check()
+        reason = self.arming_check(force)
         if reason:
             return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, f"arming refused: {reason}"
         s.armed = True
@@ -77,11 +90,12 @@ class Commander:
         self.enter_mode(s.mode, reason="armed")  # a fresh reference from the current pose
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
-    def arming_check(self) -> str:
+    def arming_check(self, force: bool = False) -> str:
+        """Why the vehicle cannot arm now ("" if it can)."""
         s = self.state
         if s.last_tick_wall is None or s.sensors_lost:
             return "no sensor data"
-        if not self.flight.ekf.converged:
+        if not self.flight.ekf.converged and not force:
             return "estimator not converged"
         if self.engagement.interrupted:
             return "simulator freewheeling without us"

@@ -27,6 +27,13 @@ from .vehicle_state import Outbox
 
 #: wall seconds within which a COMMAND_LONG retransmission is answered, not re-executed
 COMMAND_REPEAT_WINDOW = 5.0
+#: ARM_DISARM param2 that forces arming or disarming (common.xml)
+FORCE_MAGIC = 21196.0
+INT32_MAX = 2**31 - 1
+NAN = float("nan")
+#: commands a ground station sends to find out what the vehicle has: their refusals are not warnings
+PROBES = frozenset({mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
+                    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION})
 
 A, D, T, U, F = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
                  mavlink.MAV_RESULT_UNSUPPORTED, mavlink.MAV_RESULT_FAILED)
@@ -52,8 +59,11 @@ class Commands:
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         if msg.get_type() == "COMMAND_LONG":
             p += [msg.param5, msg.param6, msg.param7]
+            frame = mavlink.MAV_FRAME_GLOBAL
         else:
-            p += [msg.x, msg.y, msg.z]
+            # x, y: degE7 in a global frame, INT32_MAX for "not given"
+            frame = msg.frame
+            p += [NAN if msg.x == INT32_MAX else msg.x * 1e-7, NAN if msg.y == INT32_MAX else msg.y * 1e-7, msg.z]
         # NaN != NaN: compare the parameters' bit patterns, so that a
         # retransmission with NaN in its unused parameters is recognised too
         key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.command, struct.pack("<7d", *p))
@@ -63,49 +73,64 @@ class Commands:
                 and now - last[2] < COMMAND_REPEAT_WINDOW):
             self._ack(msg, last[1])
             return
-        result, text = self.execute(msg.command, p)
+        result, text = self.execute(msg.command, p, frame)
         self._last = (key, result, now)
         self._ack(msg, result)
         if text:
-            self.outbox.status(mavlink.MAV_SEVERITY_WARNING if result != A else mavlink.MAV_SEVERITY_INFO, text)
+            # a probe's refusal (a message this vehicle does not have) is for
+            # the log: ground stations probe at connect and speak warnings
+            quiet = result == A or msg.command in PROBES
+            self.outbox.status(mavlink.MAV_SEVERITY_INFO if quiet else mavlink.MAV_SEVERITY_WARNING, text)
 
     def _ack(self, msg, result: int) -> None:
         self.outbox.to_gcs(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
                                                                msg.get_srcComponent()))
 
-    def execute(self, command: int, p: list) -> tuple[int, str]:
-        """(MAV_RESULT, reason) of one command."""
-        finite = all(isinstance(x, (int, float)) and math.isfinite(x) for x in p[:2])
+    def execute(self, command: int, p: list, frame: int = mavlink.MAV_FRAME_GLOBAL) -> tuple[int, str]:
+        """(MAV_RESULT, reason) of one command.  Each command reads only the
+        parameters common.xml defines for it; what it leaves undefined or
+        reserved may hold anything (MAVSDK sends NaN, QGroundControl 0)."""
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if not finite or p[0] not in (0.0, 1.0):
-                return D, "arm: param1 must be 0 or 1"
-            return self.commander.arm(p[0] == 1.0)
+            # param1: 0 disarm, 1 arm; param2: 21196 forces it, anything else (0, NaN) does not
+            arm = whole(p[0], 0, 1)
+            if arm is None:
+                return D, "arm: param1 must be 0 (disarm) or 1 (arm)"
+            return self.commander.arm(bool(arm), force=p[1] == FORCE_MAGIC)
         if command == mavlink.MAV_CMD_DO_SET_MODE:
-            base, main, sub = whole(p[0], 0, 255), whole(p[1], 0, 2**32 - 1), whole(p[2], 0, 255)
+            # param1: MAV_MODE flags; param2: custom mode (PX4: main mode); param3: custom sub mode (NaN: 0)
+            base, main = whole(p[0], 0, 255), whole(p[1], 0, 2**32 - 1)
+            sub = 0 if _unset(p[2]) else whole(p[2], 0, 255)
             if base is None or main is None or sub is None:
                 return D, "mode: parameters must be whole mode numbers"
             return self.commander.set_mode_request(base, do_set_mode_custom(main, sub))
         if command == mavlink.MAV_CMD_MISSION_START:
+            # param1: first item, param2: last item (NaN: the defaults, 0 and the last)
             mission = self.navigator.mission
             if mission.trajectory is None:
                 return F, "mission start: no mission uploaded"
-            if not finite:
+            first = 0.0 if _unset(p[0]) else p[0]
+            last = -1.0 if _unset(p[1]) else p[1]
+            if not (math.isfinite(first) and math.isfinite(last)):
                 return D, "mission start: non-finite parameters"
-            if p[0] != 0.0 or (p[1] not in (0.0, -1.0) and p[1] < len(mission.items) - 1):
+            if first != 0.0 or (last not in (0.0, -1.0) and last < len(mission.items) - 1):
                 return D, "mission start: only the whole mission (first item 0) is supported"
             self.commander.enter_mode(Mode.MISSION, reason="mission start")
             return A, ""
-        if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:  # no parameters
             if not self.commander.state.armed:
                 return F, "surface: not armed"
             self.commander.enter_mode(Mode.SURFACE, reason="return to launch")
             return A, ""
+        if command == mavlink.MAV_CMD_DO_REPOSITION:
+            return self.reposition(p, frame)
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            # param1: message id; param2: interval (us, -1 off, 0 default); param3-7 not used here
             msg_id = whole(p[0], 0, MAX_MESSAGE_ID)
             if msg_id is None or not math.isfinite(p[1]):
                 return D, "message interval: bad message id or interval"
             return self.telemetry.set_interval(msg_id, p[1])
         if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            # param1: message id; param2-7 message-specific (none of ours takes any)
             msg_id = whole(p[0], 0, MAX_MESSAGE_ID)
             if msg_id is None:
                 return D, "request message: bad message id"
@@ -113,7 +138,46 @@ class Commands:
         if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self.outbox.to_gcs(telemetry.autopilot_version(self.telemetry.uid))
             return A, ""
+        if command == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            self.outbox.to_gcs(telemetry.protocol_version())
+            return A, ""
         return U, ""
+
+    def reposition(self, p: list, frame: int) -> tuple[int, str]:
+        """MAV_CMD_DO_REPOSITION: hold at a position (param5-7: latitude,
+        longitude, altitude; NaN keeps the current one) with a heading
+        (param4; NaN keeps the current one).  QGroundControl's "Pause" is a
+        reposition with every position NaN: hold where the vehicle is.
+        param1 (speed) and param3 (loiter radius) have no meaning for a
+        vehicle that holds a pose; param2 (flags) is accepted as given."""
+        if not self.commander.state.armed:
+            return F, "reposition: not armed"
+        if frame not in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                         mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            return D, f"reposition: frame {frame} not supported (use a global frame)"
+        values = p[3:7]
+        if any(not _unset(v) and not math.isfinite(v) for v in values):
+            return D, "reposition: non-finite yaw or position"
+        lat, lon, alt = p[4], p[5], p[6]
+        if not _unset(lat) and not -90.0 <= lat <= 90.0 or not _unset(lon) and not -180.0 <= lon <= 180.0:
+            return D, "reposition: latitude or longitude out of range"
+        pose = [float(x) for x in self.commander.flight.ekf.p]
+        origin = self.navigator.origin
+        if not (_unset(lat) or _unset(lon)):
+            north, east, _ = origin.to_local(lat, lon, origin.altitude)
+            pose[0], pose[1] = north, east
+        if not _unset(alt):
+            relative = frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            pose[2] = max(0.0, -alt if relative else origin.altitude - alt)
+        if not _unset(p[3]):
+            pose[3] = math.radians(p[3])
+        self.commander.hold_at(tuple(pose), reason="reposition")
+        return A, ""
+
+
+def _unset(value) -> bool:
+    """A parameter left at its default: NaN (common.xml: NaN for optional parameters)."""
+    return isinstance(value, float) and math.isnan(value)
 
 
 def whole(value: float, lo: int, hi: int) -> int | None:
@@ -128,15 +192,15 @@ def whole(value: float, lo: int, hi: int) -> int | None:
 def do_set_mode_custom(param2: int, param3: int) -> int:
     """The custom_mode meant by MAV_CMD_DO_SET_MODE's param2/param3.
 
-    PX4 tools (MAVSDK) send the main mode in param2 and the sub mode in
-    param3; ArduPilot-style tools send the whole custom mode in param2, and
-    MAVProxy, seeing MAV_TYPE_SUBMARINE, uses ArduSub's numbers ("mode AUTO"
-    = 3).  An ArduSub number with param3 = 0 is read as ArduSub's: the one
-    clash is 3, PX4's POSCTL (sub mode 0), which a submarine ground station
-    does not send -- MAVSDK's missions use AUTO (4) / MISSION (4).
+    PX4 tools (MAVSDK, MAVProxy for a PX4 vehicle) send the main mode in
+    param2 and the sub mode in param3; ArduPilot-style tools send the whole
+    custom mode in param2, and tools that number a submarine's modes as
+    ArduSub does send ArduSub's number with param3 = 0.  A PX4 main mode of
+    ours is read as PX4's (3 is POSCTL, not ArduSub's AUTO); other numbers
+    with param3 = 0 as ArduSub's.
     """
-    if param3 == 0 and param2 in ARDUSUB_MODES:
-        return param2
     if param2 >= 1 << 16:
         return param2  # a whole custom_mode
-    return (param2 << 16) | (param3 << 24)
+    if Mode.from_px4(param2, param3) is not None or not (param3 == 0 and param2 in ARDUSUB_MODES):
+        return (param2 << 16) | (param3 << 24)
+    return param2

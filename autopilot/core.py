@@ -62,14 +62,16 @@ class AutopilotCore:
         self.sim = SimLink()
         self.engagement = Engagement(config.dt)
         self.flight = FlightControl(config, self.state)
-        self.navigator = Navigator(settings, origin, self.state, self.outbox, clock, self.upload_mission,
+        self.navigator = Navigator(settings, origin, self.state, self.outbox, self.engagement, clock,
+                                   self.upload_mission,
                                    system_id, component_id)
         self.commander = Commander(settings, self.state, self.outbox, self.flight, self.navigator,
                                    self.engagement, clock)
         self.recovery = Recovery(config, self.state, self.outbox, self.engagement, self.flight, self.navigator,
                                  self.commander, clock)
         self.telemetry = Telemetry(settings.rates, origin, self.state, self.outbox, self.flight, self.navigator,
-                                   self.sim, self.commander.system_status, UID)
+                                   self.sim, self.commander.system_status,
+                                   lambda: not self.commander.arming_check(), UID)
         self.commands = Commands(self.commander, self.navigator, self.telemetry, self.outbox, clock,
                                  system_id, component_id)
         self.params = ParameterServer.for_autopilot(config.section.to_dict(), self.outbox.to_gcs,
@@ -79,6 +81,7 @@ class AutopilotCore:
         self.next_heartbeat = 0.0
         self.next_sim_heartbeat = 0.0
         self.ticks = 0
+        self._announced = (self.state.armed, self.state.mode, self.state.reported_mode)
 
     # -- inputs ------------------------------------------------------------------
     def handle_sim(self, msg) -> Output:
@@ -90,7 +93,7 @@ class AutopilotCore:
                     self.outbox.to_sim(self.sim.last_actuator)
             else:
                 self._sensor_tick(tick)
-        return self.outbox.drain()
+        return self.output()
 
     def _sensor_tick(self, tick) -> None:
         s = self.state
@@ -113,7 +116,7 @@ class AutopilotCore:
         done by the caller): the actuator reply and the step's telemetry."""
         self.state.last_tick_wall = self.clock()
         self._control_step(time_usec, dt, measurements, freewheel)
-        return self.outbox.drain()
+        return self.output()
 
     def _control_step(self, time_usec: int, dt: float, measurements, freewheel: bool) -> None:
         """``freewheel``: the simulator reached this step at zero thrust
@@ -200,7 +203,7 @@ class AutopilotCore:
                 values = [msg.x, msg.y, msg.z, msg.r]
                 if all(isinstance(x, (int, float)) and -1000 <= x <= 1000 for x in values):
                     self.flight.set_manual(msg.x, msg.y, msg.z, msg.r, self.clock())
-        return self.outbox.drain()
+        return self.output()
 
     def tick(self, now: float) -> Output:
         """The wall-clock tasks: HEARTBEATs, failsafes, protocol timeouts, the parameter stream."""
@@ -227,6 +230,17 @@ class AutopilotCore:
         self.commander.check_gcs(now)
         self.navigator.missions.tick()
         self.params.tick()
+        return self.output()
+
+    def output(self) -> Output:
+        """What the input produced; a HEARTBEAT at once when armed or mode
+        changed (QGroundControl confirms an arm or a mode change by the
+        HEARTBEAT within 1 s)."""
+        s = self.state
+        now = (s.armed, s.mode, s.reported_mode)
+        if now != self._announced:
+            self._announced = now
+            self.telemetry.heartbeat()
         return self.outbox.drain()
 
     # -- missions ------------------------------------------------------------------

@@ -21,7 +21,7 @@ from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.modes import Mode
 
 from .configuration import RuntimeSettings
-from .engagement import Realignment
+from .engagement import Engagement, Realignment
 from .mission_plan import mission_to_trajectory
 from .mission_protocol import MissionServer
 from .reference import HoldPose, VerticalLine
@@ -41,11 +41,12 @@ class MissionState:
 
 class Navigator:
     def __init__(self, settings: RuntimeSettings, origin: Origin, state: VehicleState, outbox: Outbox,
-                 clock, on_upload, system_id: int, component_id: int):
+                 engagement: Engagement, clock, on_upload, system_id: int, component_id: int):
         self.settings = settings
         self.origin = origin
         self.state = state
         self.outbox = outbox
+        self.engagement = engagement
         self.mission = MissionState()
         #: the mission protocol; ``on_upload(items) -> (MAV_MISSION_RESULT, reason)`` decides on a complete upload
         self.missions = MissionServer(outbox.to_gcs, clock, on_upload, system_id, component_id,
@@ -85,6 +86,11 @@ class Navigator:
         self.trajectory = None  # MANUAL
         return False
 
+    def hold_at(self, pose: tuple[float, float, float, float]) -> None:
+        """The HOLD reference moved to ``pose``."""
+        self.trajectory = HoldPose(tuple(float(x) for x in pose))
+        self.t_ref0 = self.state.sim_time
+
     def pause(self, seconds: float) -> None:
         """Stop the reference clock for ``seconds`` of simulation time."""
         self.t_ref0 += seconds
@@ -112,7 +118,7 @@ class Navigator:
         m.t0 = self.state.sim_time
         self.t_ref0 = self.state.sim_time
         self.trajectory = m.trajectory
-        self.missions.send_current(m.waypoint_seqs[0] if m.waypoint_seqs else 0)
+        self.send_current(m.waypoint_seqs[0] if m.waypoint_seqs else 0)
         self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission started")
 
     def progress(self, t_ref: float) -> bool:
@@ -124,12 +130,35 @@ class Navigator:
             self.missions.reached(m.waypoint_seqs[m.next_waypoint])
             m.next_waypoint += 1
             if m.next_waypoint < len(times):
-                self.missions.send_current(m.waypoint_seqs[m.next_waypoint])
+                self.send_current(m.waypoint_seqs[m.next_waypoint])
         if t_ref >= m.trajectory.duration and not m.complete:
             m.complete = True
+            self.send_current()
             self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission complete: holding")
             return True
         return False
+
+    def mission_state(self) -> int:
+        """MISSION_CURRENT.mission_state: NO_MISSION, NOT_STARTED (uploaded, not
+        flown), ACTIVE (flying it), PAUSED (started, now out of MISSION mode,
+        disarmed, out of the loop or realigning), COMPLETE."""
+        m, s = self.mission, self.state
+        if m.trajectory is None:
+            return mavlink.MISSION_STATE_NO_MISSION
+        if m.complete:
+            return mavlink.MISSION_STATE_COMPLETE
+        if m.t0 is None:
+            return mavlink.MISSION_STATE_NOT_STARTED
+        if s.mode is Mode.MISSION and s.armed and self.realignment is None and not self.engagement.interrupted:
+            return mavlink.MISSION_STATE_ACTIVE
+        return mavlink.MISSION_STATE_PAUSED
+
+    def send_current(self, seq: int | None = None) -> None:
+        """MISSION_CURRENT with the mission's state; mission_mode 1 in MISSION mode, 2 otherwise."""
+        if seq is None:
+            seq = self.current_seq()
+        mode = 1 if self.state.mode is Mode.MISSION else 2
+        self.missions.send_current(seq, self.mission_state(), mode)
 
     def current_seq(self) -> int:
         m = self.mission

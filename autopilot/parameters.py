@@ -27,15 +27,13 @@ https://mavlink.io/en/services/parameter.html, as ground stations drive it:
 * Messages addressed to another system or component are ignored
   (target 0 = broadcast is accepted, e.g. QGroundControl's MAV_COMP_ID_ALL).
 
-Encoding: values travel in the float ``param_value`` field with a C cast
-(MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST, ArduPilot's convention): an
-INT32 parameter 2 is sent as 2.0 with param_type MAV_PARAM_TYPE_INT32, and an
-INT32 PARAM_SET must carry an integral float (a byte-wise encoded integer
-arrives as a tiny denormal and is refused with a reason saying so).  The
-autopilot's AUTOPILOT_VERSION must advertise PARAM_ENCODE_C_CAST.  A
-PARAM_SET whose param_type is REAL32 is accepted for an INT32 parameter when
-its value is integral (pymavlink's ``param_set_send`` defaults to REAL32);
-any other type mismatch is refused.  A received float32 is read back as the
+Encoding: byte-wise (:mod:`uuv_core.mavlink.param_encoding`, PX4's, as the
+autopilot's AUTOPILOT_VERSION advertises): an INT32 parameter 2 travels as
+the float whose bits are the int32 2, with param_type MAV_PARAM_TYPE_INT32,
+and an INT32 PARAM_SET is read the same way.  A PARAM_SET whose param_type
+is REAL32 is accepted for an INT32 parameter when its value is integral
+(pymavlink's ``param_set_send`` defaults to REAL32); any other type mismatch
+is refused.  A received float32 is read back as the
 shortest decimal that rounds to it (0.12f -> 0.12), so the configuration
 gets the number the user typed, and range checks at the bounds are exact.
 
@@ -57,6 +55,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.param_encoding import decode, encode
 
 from .configuration import CONTROLLERS, GCS_ACTIONS
 
@@ -96,6 +95,8 @@ class ParameterDefinition:
     key: str | None = None
     units: str = ""
     choices: tuple[str, ...] | None = None
+    #: the vehicle's own fact, not a setting: PARAM_SET is refused
+    read_only: bool = False
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not _NAME.match(self.name):
@@ -335,10 +336,10 @@ class ParameterServer:
         value = float(value)
         if not math.isfinite(value):
             return f"{name}: value must be finite, got {value}"
+        if d.read_only:
+            return f"{name}: read-only" if value != self._values[name] else None
         if d.is_integer and value != math.floor(value):
-            hint = " (byte-wise encoded? this vehicle uses C-cast encoding: send the integer as a float)" \
-                if 0.0 < abs(value) < 1e-30 else ""
-            return f"{name}: must be an integer, got {value!r}{hint}"
+            return f"{name}: must be an integer, got {value!r}"
         if not d.min <= value <= d.max:
             return f"{name}: {value:g} is outside [{d.min:g}, {d.max:g}]"
         if self.validator is not None:
@@ -414,8 +415,8 @@ class ParameterServer:
             self._reject(name, f"unknown parameter {name!r}")  # no current value to answer with
             return
         d = self.definition(name)
-        value = _wire_float(msg.param_value)
         ptype = int(msg.param_type)
+        value = decode(msg.param_value, INT32) if ptype == INT32 else _wire_float(msg.param_value)
         if ptype == d.type or (d.is_integer and ptype == REAL32):
             reason = self._store(name, value)
         else:
@@ -431,7 +432,7 @@ class ParameterServer:
     def _send_value(self, index: int) -> None:
         d = self.definitions[index]
         self._send(mavlink.MAVLink_param_value_message(
-            d.name.encode("ascii"), float(self._values[d.name]), d.type, len(self.definitions), index))
+            d.name.encode("ascii"), encode(self._values[d.name], d.type), d.type, len(self.definitions), index))
 
     # -- pacing the list stream ------------------------------------------------
     def pending(self) -> int:
@@ -503,4 +504,17 @@ def autopilot_parameters(config: Mapping[str, Any]) -> list[ParameterDefinition]
                 lo, hi = int(lo), int(hi)
             defs.append(ParameterDefinition(spec.name, kind, default, lo, hi, spec.description, key, spec.unit,
                                             spec.choices))
-    return defs
+    return defs + list(IDENTITY)
+
+
+#: Read-only facts QGroundControl's PX4 plugin reads when it checks that the
+#: vehicle is set up: the airframe class, the pilot input, the inertial and
+#: magnetic sensors' device ids (those of PX4's simulated sensors).
+IDENTITY = tuple(ParameterDefinition(name, INT32, value, value, value, description, read_only=True)
+                 for name, value, description in (
+    ("SYS_AUTOSTART", 60000, "Airframe: an underwater vehicle (PX4's 60000 series)"),
+    ("COM_RC_IN_MODE", 1, "Pilot input: MANUAL_CONTROL from the ground station (joystick), no RC"),
+    ("CAL_GYRO0_ID", 1310988, "Gyro device id (simulated)"),
+    ("CAL_ACC0_ID", 1310988, "Accelerometer device id (simulated)"),
+    ("CAL_MAG0_ID", 197388, "Magnetometer device id (simulated)"),
+))

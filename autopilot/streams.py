@@ -53,7 +53,7 @@ class Telemetry:
     """The vehicle's streams to the ground stations."""
 
     def __init__(self, rates_hz: dict[str, float], origin: Origin, state: VehicleState, outbox: Outbox,
-                 flight: FlightControl, navigator: Navigator, sim: SimLink, system_status, uid: int):
+                 flight: FlightControl, navigator: Navigator, sim: SimLink, system_status, armable, uid: int):
         self.streams = StreamScheduler(rates_hz)
         self.origin = origin
         self.state = state
@@ -62,6 +62,8 @@ class Telemetry:
         self.navigator = navigator
         self.sim = sim
         self.system_status = system_status
+        #: () -> bool: arming would pass its checks now
+        self.armable = armable
         self.uid = uid
 
     def snapshot(self) -> telemetry.Snapshot:
@@ -71,7 +73,8 @@ class Telemetry:
             p=ekf.p, v=ekf.v, P=ekf.P, T_applied=s.T_applied, T_demand=s.T_demand,
             v_c=s.v_c, p_ref=s.p_ref, v_ref_world=s.v_ref_world, mission_time=self.navigator.mission_time(),
             controller_us=s.controller_us, sensors_healthy=not s.sensors_lost,
-            estimator_us=s.estimator_us, autopilot_us=s.autopilot_us)
+            estimator_us=s.estimator_us, autopilot_us=s.autopilot_us, reported_mode=s.reported_mode,
+            estimate_converged=bool(ekf.converged), armable=self.armable())
 
     def heartbeat(self) -> None:
         self.outbox.to_gcs(telemetry.heartbeat(self.snapshot()))
@@ -99,7 +102,10 @@ class Telemetry:
                 self.outbox.to_gcs(self.sim.truth.message)
             return
         if name == "MISSION_CURRENT":
-            self.navigator.missions.send_current(self.navigator.current_seq())
+            self.navigator.send_current()
+            return
+        if name == "HOME_POSITION":
+            self.outbox.to_gcs(telemetry.home_position(self.origin, self.state.time_usec))
             return
         builder = {
             "SYS_STATUS": telemetry.sys_status, "ATTITUDE": telemetry.attitude,
@@ -107,7 +113,8 @@ class Telemetry:
             "GLOBAL_POSITION_INT": lambda s: telemetry.global_position_int(s, self.origin),
             "VFR_HUD": lambda s: telemetry.vfr_hud(s, self.origin), "SERVO_OUTPUT_RAW": telemetry.servo_output_raw,
             "POSITION_TARGET_LOCAL_NED": telemetry.position_target_local_ned, "ODOMETRY": telemetry.odometry,
-            "DEBUG_FLOAT_ARRAY": telemetry.ctrl_array,
+            "DEBUG_FLOAT_ARRAY": telemetry.ctrl_array, "EXTENDED_SYS_STATE": telemetry.extended_sys_state,
+            "ATTITUDE_QUATERNION": telemetry.attitude_quaternion,
         }[name]
         msg = builder(snap)
         if msg is not None:
@@ -133,12 +140,12 @@ class Telemetry:
         s = self.state
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self.outbox.to_gcs(telemetry.autopilot_version(self.uid))
-        elif msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-            self.outbox.to_gcs(telemetry.home_position(self.origin, s.time_usec))
         elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             self.outbox.to_gcs(telemetry.gps_global_origin(self.origin, s.time_usec))
         elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             self.heartbeat()
+        elif msg_id == mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION:
+            self.outbox.to_gcs(telemetry.protocol_version())
         elif msg_id in ID_STREAMS:
             self.send(ID_STREAMS[msg_id])
         else:

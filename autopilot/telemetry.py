@@ -21,18 +21,27 @@ from uuv_core.mavlink.link import mavlink
 
 from uuv_core.mavlink.ctrl import CTRL_ARRAY_ID, CTRL_LAYOUT, CTRL_LENGTH, CTRL_NAME
 from uuv_core.mavlink.modes import Mode
+from uuv_core.mavlink.protocol import AUTOPILOT_TYPE, FLIGHT_SW_VERSION, PROTOCOL_VERSION, VEHICLE_TYPE
 
-SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-           | mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-           | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-           | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION)
+_S = mavlink
+#: SYS_STATUS sensors: the acoustic position fix is reported as the global
+#: position (GPS bit: a position on the Earth, from the fix and the origin)
+#: and as vision position; PREARM_CHECK is healthy when arming would pass
+SENSORS = (_S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3D_ACCEL | _S.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | _S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | _S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+           | _S.MAV_SYS_STATUS_SENSOR_GPS | _S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | _S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | _S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | _S.MAV_SYS_STATUS_SENSOR_YAW_POSITION | _S.MAV_SYS_STATUS_PREARM_CHECK)
+#: unhealthy while the sensor stream is lost
+_STREAMED = (_S.MAV_SYS_STATUS_SENSOR_VISION_POSITION | _S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+             | _S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3D_MAG | _S.MAV_SYS_STATUS_SENSOR_GPS)
 
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT)
-#: flight_sw_version: major.minor.patch.type (type 255 = release)
-FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255
+#: MISSION_ITEM_INT and legacy items, COMMAND_INT, MAVLink 2, byte-wise
+#: parameter values (PX4's), mission fence and rally lists (stored empty)
+CAPABILITIES = (_S.MAV_PROTOCOL_CAPABILITY_MISSION_INT | _S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                | _S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | _S.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | _S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | _S.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | _S.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 
 
 @dataclass
@@ -57,6 +66,15 @@ class Snapshot:
     estimator_us: float = float("nan")
     autopilot_us: float = float("nan")
     comm_drop_rate: float = 0.0
+    #: HEARTBEAT.custom_mode: the PX4 mode last asked for that this mode serves (default: the mode's own)
+    reported_mode: int | None = None
+    estimate_converged: bool = True
+    #: arming would pass its checks now
+    armable: bool = True
+
+    @property
+    def custom_mode(self) -> int:
+        return self.mode.custom_mode if self.reported_mode is None else self.reported_mode
 
     @property
     def time_boot_ms(self) -> int:
@@ -82,14 +100,15 @@ def heartbeat(s: Snapshot) -> object:
         base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
         if s.mode is Mode.MISSION:
             base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_GENERIC,
-                                             base, s.mode.custom_mode, s.system_status, 3)
+    return mavlink.MAVLink_heartbeat_message(VEHICLE_TYPE, AUTOPILOT_TYPE, base, s.custom_mode, s.system_status, 3)
 
 
 def sys_status(s: Snapshot) -> object:
-    health = SENSORS if s.sensors_healthy else SENSORS & ~(
-        mavlink.MAV_SYS_STATUS_SENSOR_VISION_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-        | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG)
+    health = SENSORS if s.sensors_healthy else SENSORS & ~_STREAMED
+    if not s.estimate_converged:
+        health &= ~_S.MAV_SYS_STATUS_SENSOR_GPS
+    if not s.armable:
+        health &= ~_S.MAV_SYS_STATUS_PREARM_CHECK
     return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, 0, 65535, -1, -1,
                                               int(min(max(s.comm_drop_rate, 0.0), 1.0) * 10000), 0, 0, 0, 0, 0)
 
@@ -187,6 +206,27 @@ def statustext(severity: int, text: str) -> object:
 def autopilot_version(uid: int) -> object:
     return mavlink.MAVLink_autopilot_version_message(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
                                                      [0] * 8, 0, 0, uid, [0] * 18)
+
+
+def attitude_quaternion(s: Snapshot) -> object:
+    return mavlink.MAVLink_attitude_quaternion_message(s.time_boot_ms, *quaternion_from_yaw(ssa(float(s.p[3]))),
+                                                       0.0, 0.0, float(s.v[3]), [0.0] * 4)
+
+
+def extended_sys_state(s: Snapshot) -> object:
+    """The landed state of a submarine: ON_GROUND (at rest, disarmed), IN_AIR
+    (armed: under way in the water), LANDING (armed, surfacing)."""
+    if not s.armed:
+        landed = mavlink.MAV_LANDED_STATE_ON_GROUND
+    elif s.mode is Mode.SURFACE:
+        landed = mavlink.MAV_LANDED_STATE_LANDING
+    else:
+        landed = mavlink.MAV_LANDED_STATE_IN_AIR
+    return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+
+
+def protocol_version() -> object:
+    return mavlink.MAVLink_protocol_version_message(PROTOCOL_VERSION, 100, PROTOCOL_VERSION, [0] * 8, [0] * 8)
 
 
 def home_position(origin: Origin, time_usec: int) -> object:

@@ -26,6 +26,9 @@ NAN = float("nan")
 class VehicleState:
     armed: bool = False
     mode: Mode = Mode.HOLD
+    #: the PX4 custom_mode last asked for, when it names another PX4 mode this
+    #: mode serves (Position -> HOLD); HEARTBEAT reports it (None: the mode's own)
+    reported_mode: int | None = None
     #: simulation time of the last control step (s, and as HIL_SENSOR.time_usec)
     sim_time: float = 0.0
     time_usec: int = 0

@@ -317,6 +317,9 @@ class Recorder:
         self.count = 0
         self.mission_time = float("nan")
         self.texts: list[str] = []
+        #: MISSION_CURRENT: (seq, total, mission_state), and every mission_state seen in order
+        self.mission_current: tuple[int, int, int] | None = None
+        self.mission_states: list[int] = []
 
     def __call__(self, msg) -> None:
         self.logger.write(msg, time.time_ns())
@@ -326,6 +329,10 @@ class Recorder:
             self.mission_time = msg.data[CTRL_LAYOUT["mission_time"].start]
         elif kind == "STATUSTEXT":
             self.texts.append(_text(msg.text))
+        elif kind == "MISSION_CURRENT":
+            self.mission_current = (msg.seq, msg.total, msg.mission_state)
+            if not self.mission_states or self.mission_states[-1] != msg.mission_state:
+                self.mission_states.append(msg.mission_state)
 
     def close(self) -> None:
         self.logger.close()
@@ -365,35 +372,27 @@ def fly(link: VehicleLink, recorder: Recorder, items, timeout: float, quiet: boo
         if time.monotonic() > deadline:
             raise LinkError(f"arming refused: {_result(result)} ({'; '.join(recorder.texts[-2:])})")
         time.sleep(0.3)
-    start_texts = len(recorder.texts)
+    since = len(recorder.mission_states)
     result = link.set_mode(Mode.MISSION)
     if result != 0:
         raise LinkError(f"mission mode refused: {_result(result)}")
-    downloaded = items if items is not None else link.download_mission()
-    duration = _mission_duration_estimate(recorder, downloaded)
-    bar = ProgressBar(duration, "mission", enabled=not quiet)
+    total = len(items) if items is not None else len(link.download_mission())
+    bar = ProgressBar(total, "mission", enabled=not quiet, unit="items")
     end = time.monotonic() + timeout
+    active, complete = mavlink.MISSION_STATE_ACTIVE, mavlink.MISSION_STATE_COMPLETE
     while time.monotonic() < end:
-        if any("mission complete" in t for t in recorder.texts[start_texts:]):
+        states = recorder.mission_states[since:]
+        # MISSION_CURRENT.mission_state: ACTIVE once flown, COMPLETE at its end
+        if active in states and complete in states[states.index(active):]:
             break
-        if math.isfinite(recorder.mission_time):
-            bar.update(recorder.mission_time)
+        if recorder.mission_current is not None:
+            bar.update(recorder.mission_current[0])
         time.sleep(0.05)
     else:
         raise LinkError("the mission did not complete in time")
     bar.close()
     link.arm(False)
     return {"messages": recorder.count}
-
-
-def _mission_duration_estimate(recorder: Recorder, items) -> float:
-    for text in reversed(recorder.texts):
-        if text.startswith("mission:") and " s" in text:
-            try:
-                return float(text.rsplit(",", 1)[1].strip().rstrip("s").strip())
-            except ValueError:
-                break
-    return 100.0
 
 
 def _print_summary(summary: dict) -> None:

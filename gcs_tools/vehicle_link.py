@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 import select
 import socket
-import struct
 import threading
 import time
 from collections import deque
@@ -30,6 +29,7 @@ from uuv_core.mavlink.link import DatagramReader, bind_to_route, mavlink, mavuti
 from uuv_core.helix import helix_waypoints
 from uuv_core.mavlink.mission import ITEM_TIMEOUT, MAX_RETRIES
 from uuv_core.mavlink.modes import Mode
+from uuv_core.mavlink.param_encoding import decode, encode
 from uuv_core.mavlink.protocol import GCS_COMPONENT_ID, GCS_SYSTEM_ID
 
 #: bytes of socket receive buffer asked for (the kernel may cap it)
@@ -229,7 +229,8 @@ class VehicleLink:
     @staticmethod
     def _param(msg) -> ParamValue:
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-        return ParamValue(name.rstrip("\x00"), msg.param_value, msg.param_type, msg.param_index, msg.param_count)
+        return ParamValue(name.rstrip("\x00"), decode(msg.param_value, msg.param_type), msg.param_type,
+                          msg.param_index, msg.param_count)
 
     def param_list(self, timeout: float = 60.0, retries: int = 10, quiet: float = 0.5) -> dict[str, ParamValue]:
         """Every parameter: PARAM_REQUEST_LIST, then, each time the stream has
@@ -305,12 +306,14 @@ class VehicleLink:
         is answered with another value once more."""
         if param_type is None:
             param_type = self.param_get(name).type
+        if param_type == mavlink.MAV_PARAM_TYPE_INT32 and float(value) != int(value):
+            raise LinkError(f"{name} is an integer parameter: {value!r} is not a whole number")
         self._drain_param(name)
-        wanted = struct.unpack("<f", struct.pack("<f", float(value)))[0]  # as PARAM_VALUE carries it
+        wanted = decode(encode(value, param_type), param_type)  # as PARAM_VALUE carries it
         refused = None
         for _ in range(retries + 1):
             self.send(mavlink.MAVLink_param_set_message(self.target_system, self.target_component, name.encode(),
-                                                        float(value), param_type))
+                                                        encode(value, param_type), param_type))
             msg = self.wait_type("PARAM_VALUE", timeout, where=lambda m: self._param(m).name == name)
             if msg is None:
                 continue

@@ -49,6 +49,7 @@ from autopilot.configuration import AutopilotConfig
 from autopilot.mission_plan import mission_to_trajectory
 from uuv_core.mavlink.mission import MissionItem
 from uuv_core.mavlink.modes import ARDUSUB_MODES, Mode
+from uuv_core.mavlink.param_encoding import decode, encode
 from autopilot.parameters import INT32, REAL32, validate_autopilot_config
 from gcs_tools.vehicle_link import helix_mission_items
 from uuv_core.geodesy import Origin
@@ -61,8 +62,8 @@ A, T, D, U, F = (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV
 RESULT_NAMES = {A: "ACCEPTED", T: "TEMPORARILY_REJECTED", D: "DENIED", U: "UNSUPPORTED", F: "FAILED"}
 HANDLED = (M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_MISSION_START,
            M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_REQUEST_MESSAGE,
-           M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES)
-ONE_SHOT = {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION", M.MAVLINK_MSG_ID_HOME_POSITION: "HOME_POSITION",
+           M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_DO_REPOSITION, M.MAV_CMD_REQUEST_PROTOCOL_VERSION)
+ONE_SHOT = {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION", M.MAVLINK_MSG_ID_PROTOCOL_VERSION: "PROTOCOL_VERSION",
             M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: "GPS_GLOBAL_ORIGIN", M.MAVLINK_MSG_ID_HEARTBEAT: "HEARTBEAT"}
 MAX_MSG_ID = 16777215  # common.xml: SET_MESSAGE_INTERVAL / REQUEST_MESSAGE param1 maxValue
 
@@ -218,53 +219,82 @@ def _whole(x: float, lo: float, hi: float) -> bool:
 
 
 def expected_mode(main: int, sub: int) -> Mode | None:
-    """The mode DO_SET_MODE's param2/param3 name (uuv_core/mavlink/modes.py, commands.do_set_mode_custom)."""
+    """The mode DO_SET_MODE's param2/param3 name (uuv_core/mavlink/modes.py,
+    commands.do_set_mode_custom): PX4's main/sub first, ArduSub's number with
+    sub 0 otherwise, or a whole custom_mode in param2."""
+    if main >= 1 << 16:
+        return Mode.from_px4((main >> 16) & 0xFF, (main >> 24) & 0xFF)
+    if Mode.from_px4(main, sub) is not None:
+        return Mode.from_px4(main, sub)
     if sub == 0 and main in ARDUSUB_MODES:
         return Mode[ARDUSUB_MODES[main]]
-    custom = main if main >= 1 << 16 else (main << 16) | (sub << 24)
-    if custom < 1 << 16:
-        return None
-    return Mode.from_px4((custom >> 16) & 0xFF, (custom >> 24) & 0xFF)
+    return None
 
 
-def expect(command: int, p: list, pre: dict, has_mission: bool, n_items: int) -> tuple[int, dict]:
-    """(MAV_RESULT, the state fields that change) that MAVLink asks for, from
-    the command, its parameters and the state before."""
-    finite = all(math.isfinite(x) for x in p[:2])
-    if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
-        if not finite or p[0] not in (0.0, 1.0):
+def _nan(x: float) -> bool:
+    return isinstance(x, float) and math.isnan(x)
+
+
+GLOBAL_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                 M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+
+
+def expect(command: int, p: list, pre: dict, has_mission: bool, n_items: int, frame: int | None = None
+           ) -> tuple[int, dict]:
+    """(MAV_RESULT, the state fields that change) that common.xml asks for,
+    from the command, the parameters it defines and the state before; the
+    parameters it leaves undefined may hold anything.  ``frame``: a
+    COMMAND_INT's (x, y then int32 degE7, INT32_MAX for none)."""
+    if command == M.MAV_CMD_COMPONENT_ARM_DISARM:  # param1 0/1; param2 21196 forces, else nothing
+        if not _whole(p[0], 0, 1):
             return D, {}
         if p[0] == 0.0:
             return A, {"armed": False}
         return (A, {}) if pre["armed"] else (T, {})  # no sensor data in process: arming waits
-    if command == M.MAV_CMD_DO_SET_MODE:
-        if not (_whole(p[0], 0, 255) and _whole(p[1], 0, 2 ** 32 - 1) and _whole(p[2], 0, 255)):
+    if command == M.MAV_CMD_DO_SET_MODE:  # param1 flags, param2 custom mode, param3 sub mode (NaN: 0)
+        sub = 0.0 if _nan(p[2]) else p[2]
+        if not (_whole(p[0], 0, 255) and _whole(p[1], 0, 2 ** 32 - 1) and _whole(sub, 0, 255)):
             return D, {}
-        mode = expected_mode(int(p[1]), int(p[2])) if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
+        mode = expected_mode(int(p[1]), int(sub)) if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
         if mode is None:
             return D, {}
         if mode is Mode.MISSION and not has_mission:
             return F, {}
         return A, {"mode": mode}
-    if command == M.MAV_CMD_MISSION_START:
+    if command == M.MAV_CMD_MISSION_START:  # param1 first item, param2 last item (NaN: defaults)
         if not has_mission:
             return F, {}
-        if not finite or p[0] != 0.0 or (p[1] not in (0.0, -1.0) and p[1] < n_items - 1):
+        first, last = (0.0 if _nan(p[0]) else p[0]), (-1.0 if _nan(p[1]) else p[1])
+        if not (math.isfinite(first) and math.isfinite(last)) or first != 0.0 or \
+                (last not in (0.0, -1.0) and last < n_items - 1):
             return D, {}
         return A, {"mode": Mode.MISSION}
-    if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+    if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:  # no parameters
         return (A, {"mode": Mode.SURFACE}) if pre["armed"] else (F, {})
-    if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+    if command == M.MAV_CMD_DO_REPOSITION:  # param4 yaw, param5-7 position (NaN: keep)
+        if not pre["armed"]:
+            return F, {}
+        q = list(p)
+        if frame is not None:  # COMMAND_INT
+            if frame not in GLOBAL_FRAMES:
+                return D, {}
+            q[4], q[5] = (math.nan if v == 2 ** 31 - 1 else v * 1e-7 for v in (p[4], p[5]))
+        if any(not _nan(v) and not math.isfinite(v) for v in q[3:7]):
+            return D, {}
+        if (not _nan(q[4]) and not -90 <= q[4] <= 90) or (not _nan(q[5]) and not -180 <= q[5] <= 180):
+            return D, {}
+        return A, {"mode": Mode.HOLD}
+    if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:  # param1 id, param2 interval; param3-7 not used
         if not (_whole(p[0], 0, MAX_MSG_ID) and math.isfinite(p[1])) or int(p[0]) not in ID_STREAMS:
             return D, {}
         if p[1] < 0 and p[1] != -1.0:
             return D, {}
         return A, {"intervals": int(p[0])}
-    if command == M.MAV_CMD_REQUEST_MESSAGE:
+    if command == M.MAV_CMD_REQUEST_MESSAGE:  # param1 id
         if not _whole(p[0], 0, MAX_MSG_ID) or (int(p[0]) not in ID_STREAMS and int(p[0]) not in ONE_SHOT):
             return D, {}
         return A, {}
-    if command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+    if command in (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_REQUEST_PROTOCOL_VERSION):
         return A, {}
     return U, {}
 
@@ -276,6 +306,7 @@ def _prepare(bench: Bench, armed: bool, mode: Mode, has_mission: bool) -> None:
     ap.core.flight.controller = ap.core.navigator.trajectory = None
     ap.core.telemetry.streams.interval = dict(ap.core.telemetry.streams.default_interval)
     ap.core.commands._last = None  # each example on its own (the retransmission is checked below)
+    ap.core.output()  # what the changes above made the core say
 
 
 def _params(msg) -> list[float]:
@@ -323,7 +354,8 @@ def test_commands_are_answered_with_the_result_that_says_why(bench):
             seen["other target: no answer"] += 1
             assert replies == [] and snapshot(ap) == pre
             return
-        result, changes = expect(sent.command, _params(sent), pre, has_mission, len(bench.mission.items))
+        frame_int = sent.frame if sent.get_type() == "COMMAND_INT" else None
+        result, changes = expect(sent.command, _params(sent), pre, has_mission, len(bench.mission.items), frame_int)
         seen[f"{sent.get_type()} {RESULT_NAMES[result]}"] += 1
         assert len(acks) == 1, (sent, replies, bench.log.getvalue()[-500:])
         (ack,) = acks
@@ -390,6 +422,8 @@ def param_messages(draw, names):
     if kind == "set":
         value = draw(st.one_of(st.sampled_from(SPECIAL), st.integers(-3, 1100).map(float), st.floats(width=32)))
         ptype = draw(st.one_of(st.sampled_from([REAL32, INT32]), st.integers(0, 255)))
+        if ptype == INT32 and draw(st.booleans()):  # an integer as it travels, byte-wise
+            value = encode(draw(st.integers(-3, 1100)), INT32)
         return M.MAVLink_param_set_message(*target, name, value, ptype)
     if kind == "read_name":
         return M.MAVLink_param_request_read_message(*target, name, -1)
@@ -421,9 +455,10 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
     @example(msg=M.MAVLink_param_request_read_message(1, 1, b"", 32767), src=GCS)
     # accepted writes of each kind, whatever the random draw brings (the
     # count asserted below must not hang on the generator's distribution)
-    @example(msg=M.MAVLink_param_set_message(1, 1, b"MPC_HORIZON", 30.0, INT32), src=GCS)
-    @example(msg=M.MAVLink_param_set_message(1, 1, b"MPC_HORIZON", 40.0, REAL32), src=GCS)  # C-cast int as float
-    @example(msg=M.MAVLink_param_set_message(1, 1, b"FS_GCS_ACT", 2.0, INT32), src=GCS)
+    @example(msg=M.MAVLink_param_set_message(1, 1, b"MPC_HORIZON", encode(30, INT32), INT32), src=GCS)  # byte-wise
+    @example(msg=M.MAVLink_param_set_message(1, 1, b"MPC_HORIZON", 40.0, REAL32), src=GCS)  # an integer as a float
+    @example(msg=M.MAVLink_param_set_message(1, 1, b"MPC_HORIZON", 30.0, INT32), src=GCS)  # C-cast: out of range
+    @example(msg=M.MAVLink_param_set_message(1, 1, b"FS_GCS_ACT", encode(2, INT32), INT32), src=GCS)
     @example(msg=M.MAVLink_param_set_message(0, 0, b"KIN_K", 3.0, REAL32), src=GCS)  # broadcast target
     @example(msg=M.MAVLink_param_set_message(1, 1, b"MIS_SPEED", 0.5, REAL32), src=GCS)
     @given(msg=param_messages(names), src=st.tuples(st.integers(1, 255), st.integers(0, 255)))
@@ -462,12 +497,13 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
         assert (value.param_id, value.param_index, value.param_count, value.param_type) == \
             (d.name, index, len(names), d.type)
         post = snapshot(ap)
-        assert value.param_value == f32(post["params"][d.name])  # always the value now stored
+        assert decode(value.param_value, d.type) == f32(post["params"][d.name])  # always the value now stored
         if kind == "PARAM_REQUEST_READ":
             seen["read"] += 1
             assert post == pre
             return
-        wanted, ptype = f32(sent.param_value), sent.param_type
+        ptype = sent.param_type
+        wanted = decode(sent.param_value, INT32) if ptype == INT32 else f32(sent.param_value)
         must_refuse = (not math.isfinite(wanted) or not d.min <= wanted <= d.max
                        or not (ptype == d.type or (d.type == INT32 and ptype == REAL32))
                        or (d.type == INT32 and wanted != math.floor(wanted)))
@@ -749,3 +785,55 @@ def test_other_messages_change_only_what_they_may(bench):
 
     check()
     print(f"\nother messages: {sum(seen.values())} examples: " + ", ".join(f"{k} {v}" for k, v in sorted(seen.items())))
+
+
+def test_unused_parameters_may_be_nan_or_zero(bench):
+    """common.xml: a command reads only the parameters it defines.  Each
+    command handled, with valid used parameters, gets the same answer whether
+    the rest hold NaN (MAVSDK) or 0 (QGroundControl)."""
+    ap = bench.ap
+    nan = math.nan
+    # (command, used parameters by index, armed, a mission): each valid
+    calls = [
+        (M.MAV_CMD_COMPONENT_ARM_DISARM, {0: 0.0}, True, False),
+        (M.MAV_CMD_DO_SET_MODE, {0: float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), 1: 4.0, 2: 3.0}, True, False),
+        (M.MAV_CMD_MISSION_START, {}, False, True),
+        (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, {}, True, False),
+        (M.MAV_CMD_DO_REPOSITION, {}, True, False),
+        (M.MAV_CMD_SET_MESSAGE_INTERVAL, {0: float(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE), 1: 1e6}, False, False),
+        (M.MAV_CMD_REQUEST_MESSAGE, {0: float(M.MAVLINK_MSG_ID_HOME_POSITION)}, False, False),
+        (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, {0: 1.0}, False, False),
+        (M.MAV_CMD_REQUEST_PROTOCOL_VERSION, {0: 1.0}, False, False),
+    ]
+    for command, used, armed, mission in calls:
+        results = []
+        for filler in (nan, 0.0):
+            _prepare(bench, armed, Mode.HOLD, mission)
+            p = [used.get(i, filler) for i in range(7)]
+            replies = bench.send(M.MAVLink_command_long_message(1, 1, command, 0, *p))
+            (ack,) = [m for m in replies if m.get_type() == "COMMAND_ACK"]
+            results.append(ack.result)
+        assert results == [A, A], (command, [RESULT_NAMES[r] for r in results], bench.log.getvalue()[-300:])
+    # and arming with MAVSDK's NaN in param2 is an arming request, refused only for what arming needs
+    _prepare(bench, False, Mode.HOLD, False)
+    replies = bench.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, *[nan] * 6))
+    (ack,) = [m for m in replies if m.get_type() == "COMMAND_ACK"]
+    assert ack.result == T and any("no sensor data" in t for t in texts(replies))
+
+
+def test_probes_are_refused_without_a_spoken_warning(bench):
+    """QGroundControl asks at connect for messages a vehicle may lack
+    (COMPONENT_METADATA, AVAILABLE_MODES) and speaks every STATUSTEXT of
+    severity NOTICE or worse: a probe's refusal goes out at INFO."""
+    for msg_id in (397, 395, 435, 12345):  # COMPONENT_METADATA, COMPONENT_INFORMATION, AVAILABLE_MODES, none
+        _prepare(bench, False, Mode.HOLD, False)
+        replies = bench.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, float(msg_id),
+                                                            *[0.0] * 6))
+        (ack,) = [m for m in replies if m.get_type() == "COMMAND_ACK"]
+        assert ack.result == D
+        spoken = [m for m in replies if m.get_type() == "STATUSTEXT" and m.severity <= M.MAV_SEVERITY_NOTICE]
+        assert spoken == [] and any(m.get_type() == "STATUSTEXT" for m in replies)
+    replies = bench.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                        float(M.MAVLINK_MSG_ID_PROTOCOL_VERSION), *[0.0] * 6))
+    (version,) = [m for m in replies if m.get_type() == "PROTOCOL_VERSION"]
+    assert version.version == version.max_version == 200

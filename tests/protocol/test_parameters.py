@@ -17,6 +17,7 @@ from autopilot.parameters import (INT32, REAL32, ParameterDefinition, ParameterS
                                   autopilot_parameters, validate_autopilot_config)
 from uuv_core.config import Section
 from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.param_encoding import decode
 
 GCS = (255, 190)
 US = (1, 1)
@@ -123,7 +124,9 @@ def test_list_is_streamed_paced_with_index_and_count(config):
     assert [m.param_id for m in got] == [d.name for d in server.definitions]
     for m, d in zip(got, server.definitions):
         assert m.param_type == d.type
-        assert m.param_value == f32(server[d.name])  # C cast: an INT32 2 is sent as 2.0
+        assert decode(m.param_value, d.type) == f32(server[d.name])  # byte-wise: an INT32 2 travels as its bits
+        if d.type == INT32:
+            assert m.param_value == struct.unpack("<f", struct.pack("<i", server[d.name]))[0]
     # a new request restarts the stream from index 0
     server.handle(wire(mavlink.MAVLink_param_request_list_message(1, 1)))
     server.tick(3)
@@ -211,24 +214,25 @@ def test_set_unknown_name_answers_nothing(config):
     assert rejected == [("NOT_A_PARAM", "unknown parameter 'NOT_A_PARAM'")]
 
 
-def test_int32_c_cast_encoding(config):
+def test_int32_bytewise_encoding(config):
     server, link, rejected, changes = make(config)
-    server.handle(param_set("CTL_TYPE", 2.0, INT32))
+    bits = struct.unpack("<f", struct.pack("<i", 2))[0]  # the int32 2, byte-wise
+    server.handle(param_set("CTL_TYPE", bits, INT32))
     (m,) = link.take()
-    assert (m.param_value, m.param_type) == (2.0, INT32)
+    assert (m.param_value, m.param_type) == (bits, INT32)
     assert server["CTL_TYPE"] == 2 and isinstance(server["CTL_TYPE"], int)
     assert server.config()["control"]["controller"] == "mpc"
     # pymavlink's param_set_send defaults to REAL32: accepted for an integral value
     server.handle(param_set("CTL_TYPE", 1.0, REAL32))
-    assert link.take()[0].param_value == 1.0 and server.config()["control"]["controller"] == "bstt"
-    # refused: not integral, byte-wise encoded, out of the enum, another type
-    bytewise = struct.unpack("<f", struct.pack("<i", 2))[0]
-    for value, ptype in ((1.5, INT32), (bytewise, INT32), (3.0, INT32), (-1.0, INT32),
-                         (0.0, mavlink.MAV_PARAM_TYPE_UINT8)):
+    one = struct.unpack("<f", struct.pack("<i", 1))[0]
+    assert link.take()[0].param_value == one and server.config()["control"]["controller"] == "bstt"
+    # refused: not integral (as a float), C-cast 2.0 (the int32 1073741824), out of the enum, another type
+    for value, ptype in ((1.5, REAL32), (2.0, INT32), (struct.unpack("<f", struct.pack("<i", 3))[0], INT32),
+                         (struct.unpack("<f", struct.pack("<i", -1))[0], INT32), (0.0, mavlink.MAV_PARAM_TYPE_UINT8)):
         server.handle(param_set("CTL_TYPE", value, ptype))
-        assert link.take()[0].param_value == 1.0
+        assert link.take()[0].param_value == one
     assert server["CTL_TYPE"] == 1 and len(rejected) == 5
-    assert "byte-wise" in rejected[1][1]
+    assert "1.07374e+09 is outside" in rejected[1][1]
     # a REAL32 parameter refuses an INT32 typed set
     server.handle(param_set("SMC_K2", 3.0, INT32))
     assert link.take()[0].param_value == 50.0 and server["SMC_K2"] == 50.0

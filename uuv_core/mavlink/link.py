@@ -14,11 +14,54 @@ from __future__ import annotations
 import collections
 import os
 import socket
+import struct
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its wire version
 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+class ProtocolVersionMessage(mavlink.MAVLink_message):
+    """PROTOCOL_VERSION (id 300), which QGroundControl requests at connect;
+    the pymavlink dialect in use does not define it, so it is defined here
+    on pymavlink's own message machinery (fields and CRC extra as in
+    MAVLink's minimal.xml) and registered with the dialect."""
+
+    id = 300
+    msgname = "PROTOCOL_VERSION"
+    fieldnames = ["version", "min_version", "max_version", "spec_version_hash", "library_version_hash"]
+    ordered_fieldnames = fieldnames
+    fieldtypes = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: dict = {}
+    fieldenums_by_name: dict = {}
+    fieldunits_by_name: dict = {}
+    native_format = bytearray(b"<HHHBB")
+    orders = [0, 1, 2, 3, 4]
+    lengths = [1, 1, 1, 8, 8]
+    array_lengths = [0, 0, 0, 8, 8]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int, min_version: int, max_version: int, spec_version_hash, library_version_hash):
+        mavlink.MAVLink_message.__init__(self, ProtocolVersionMessage.id, ProtocolVersionMessage.msgname)
+        self._fieldnames = ProtocolVersionMessage.fieldnames
+        self._instance_field = None
+        self._instance_offset = -1
+        self.version, self.min_version, self.max_version = version, min_version, max_version
+        self.spec_version_hash, self.library_version_hash = list(spec_version_hash), list(library_version_hash)
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.version, self.min_version, self.max_version,
+                                                                  *self.spec_version_hash, *self.library_version_hash),
+                          force_mavlink1=force_mavlink1)
+
+
+if not hasattr(mavlink, "MAVLINK_MSG_ID_PROTOCOL_VERSION"):
+    mavlink.MAVLINK_MSG_ID_PROTOCOL_VERSION = ProtocolVersionMessage.id
+    mavlink.MAVLink_protocol_version_message = ProtocolVersionMessage
+    mavlink.mavlink_map[ProtocolVersionMessage.id] = ProtocolVersionMessage
 
 __all__ = ["mavlink", "mavutil", "udp_server", "udp_client", "receive", "parse_address", "DatagramReader",
            "bind_to_route"]
