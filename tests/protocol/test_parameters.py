@@ -287,13 +287,14 @@ def test_param_set_property(config, name, value, ptype):
     (m,) = out
     d = server.definition(name)
     assert m.param_id == name and m.param_type == d.type and m.param_count == len(server)
-    assert m.param_value == f32(server[name])  # always the value now stored
+    assert decode(m.param_value, d.type) == f32(server[name])  # always the value now stored
     after = server.values()
     if rejected:
         assert after == before and not changes
     else:  # accepted: in range, finite, integral for INT32, and the whole config validates
         assert math.isfinite(after[name]) and d.min <= after[name] <= d.max
-        assert f32(after[name]) == f32(value)
+        sent = decode(f32(value), INT32) if ptype == INT32 else f32(value)  # byte-wise for an INT32 set
+        assert f32(after[name]) == sent
         assert {k: v for k, v in after.items() if k != name} == {k: v for k, v in before.items() if k != name}
         assert ptype == d.type or (d.type == INT32 and ptype == REAL32)
         assert validate_autopilot_config(server.config()) is None

@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from gcs_tools.mcap_log import McapLogger, read_log
 from uuv_core.config import ConfigError
 from uuv_core.mavlink.link import DatagramReader, mavlink, mavutil
+from uuv_core.mavlink.param_encoding import decode
 from uuv_core.signing import (BAD_SIGNATURE, FUTURE, REPLAYED, SIM_LINK, TICKS_PER_SECOND, UNSIGNED, Signing,
                               TimestampStore, generate_key, key_fingerprint, key_from_passphrase, load_key,
                               wall_timestamp, write_key)
@@ -409,6 +410,7 @@ def test_signed_vehicle_refuses_unsigned_and_wrongly_signed_commands_params_and_
         # nothing happened: disarmed, parameter and mission as they were
         assert _param(session, "MPC_HORIZON") == horizon
         assert link.download_mission() == mission_before
+        link.drain()  # the HEARTBEATs queued since the arming above
         hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 3.0)
         assert hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         assert "PARAM_SET" in Path(session.ap_out.name).read_text()  # the log says which kinds
@@ -426,7 +428,8 @@ def test_a_replayed_signed_parameter_write_is_refused(tmp_path, key_file):
         captured = _param_set(horizon + 3).pack(other)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.sendto(captured, target)
-        assert link.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_value == horizon + 3, 3.0)
+        assert link.wait(lambda m: m.get_type() == "PARAM_VALUE" and decode(m.param_value, m.param_type) == horizon + 3,
+                         3.0)
         assert link.param_set("MPC_HORIZON", horizon).value == horizon  # put back by the operator
         since = time.monotonic()
         for _ in range(3):

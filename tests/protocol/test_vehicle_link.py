@@ -1,5 +1,5 @@
 """The ground-station client's parameter write against a scripted vehicle on
-loopback: a stale PARAM_VALUE (a late answer to an earlier read) must not be
+loopback (integers byte-wise, as the vehicle sends them): a stale PARAM_VALUE (a late answer to an earlier read) must not be
 taken for the write's answer, and a refusal is still reported as one."""
 import socket
 import threading
@@ -8,6 +8,7 @@ import pytest
 
 from gcs_tools.vehicle_link import VehicleLink
 from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.param_encoding import INT32, encode
 
 
 class ScriptedVehicle:
@@ -39,8 +40,7 @@ class ScriptedVehicle:
                 if msg.get_type() == "PARAM_SET":
                     value = self.answers[min(self.sets, len(self.answers) - 1)]
                     self.sets += 1
-                    reply = mavlink.MAVLink_param_value_message(b"MPC_HORIZON", value, mavlink.MAV_PARAM_TYPE_INT32,
-                                                                32, 16)
+                    reply = mavlink.MAVLink_param_value_message(b"MPC_HORIZON", encode(value, INT32), INT32, 32, 16)
                     self.sock.sendto(reply.pack(self.mav), peer)
 
     def close(self):
@@ -50,9 +50,9 @@ class ScriptedVehicle:
 
 
 @pytest.mark.parametrize("answers,expected,sets", [
-    ([25.0, 30.0], 30.0, 2),   # a stale answer first, then the write's own
-    ([30.0], 30.0, 1),         # answered at once
-    ([25.0, 25.0], 25.0, 2),   # refused: the old value twice
+    ([25, 30], 30, 2),   # a stale answer first, then the write's own
+    ([30], 30, 1),       # answered at once
+    ([25, 25], 25, 2),   # refused: the old value twice
 ])
 def test_param_set_tells_a_stale_answer_from_a_refusal(answers, expected, sets):
     vehicle = ScriptedVehicle(answers)
