@@ -100,6 +100,8 @@ class Telemetry:
         if name == "HIL_STATE_QUATERNION":
             if self.sim.truth is not None:
                 self.outbox.to_gcs(self.sim.truth.message)
+            if self.sim.current is not None:
+                self.outbox.to_gcs(self.sim.current.message)
             return
         if name == "MISSION_CURRENT":
             self.navigator.send_current()

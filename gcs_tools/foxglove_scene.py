@@ -26,7 +26,7 @@ topic                  content (all ``foxglove.SceneUpdate``)
                        log time, each update with the whole paths
 ``/scene/current``     the ocean current at the vehicle: an arrow along the current's
                        direction, ``arrow_seconds`` of drift long; only when
-                       ``current`` gives one (see :func:`no_current`)
+                       ``current`` gives one (default :func:`wind_cov_current`)
 =====================  ====================================================================
 
 Frames: every entity is in frame ``ned`` (local NED metres from the
@@ -61,7 +61,8 @@ from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
 
 __all__ = [
-    "SceneBuilder", "VehicleSize", "vehicle_size", "no_current", "current_arrow", "quaternion_from_euler",
+    "SceneBuilder", "VehicleSize", "vehicle_size", "no_current", "wind_cov_current", "current_arrow",
+    "quaternion_from_euler",
     "SCENE_TOPICS", "TOPIC_SCENE_VEHICLE", "TOPIC_SCENE_TRUTH", "TOPIC_SCENE_PATHS", "TOPIC_SCENE_CURRENT",
     "FRAME_NED", "ENTITY_VEHICLE", "ENTITY_TRUTH", "ENTITY_REFERENCE_PATH", "ENTITY_TRAVELLED_PATH",
     "ENTITY_CURRENT",
@@ -110,13 +111,18 @@ def vehicle_size(config: str = "falcon.toml") -> VehicleSize:
 
 
 def no_current(msg) -> tuple[float, float] | None:
-    """The ocean current (north, east) in m/s that a message tells, or None.
-
-    The stream carries no current yet, so this says None for every message;
-    the source to wire is a function of this signature, given to
-    :class:`SceneBuilder` as ``current``.  The builder keeps the latest value
-    a message gave; an arrow is drawn once there is one."""
+    """A current source that never gives one (a scene without the arrow)."""
     return None
+
+
+def wind_cov_current(msg) -> tuple[float, float] | None:
+    """The ocean current (north, east) in m/s that a message tells, or None:
+    the simulator's truth carries it as WIND_COV ``wind_x``, ``wind_y``
+    (docs/hil_protocol.md), relayed by the autopilot.  The builder keeps the
+    latest value a message gave; an arrow is drawn once there is one."""
+    if msg.get_type() != "WIND_COV":
+        return None
+    return float(msg.wind_x), float(msg.wind_y)
 
 
 def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -180,7 +186,7 @@ class SceneBuilder:
         (HIL_STATE_QUATERNION carries lat/lon/alt) is not drawn.
     :param size: the vehicle's box (default: configs/falcon.toml).
     :param current: ``msg -> (north, east) m/s or None``, the current's source
-        (default :func:`no_current`: none).
+        (default :func:`wind_cov_current`: the simulator's WIND_COV).
     :param path_period: the paths are published at most this often, s of log time.
     :param max_path_points: a path longer than this is thinned to every other
         point, the first and the newest kept, so that an update stays bounded
@@ -190,7 +196,8 @@ class SceneBuilder:
     """
 
     def __init__(self, origin: Origin | None = None, size: VehicleSize | None = None,
-                 current: Callable[[object], tuple[float, float] | None] = no_current, path_period: float = 1.0,
+                 current: Callable[[object], tuple[float, float] | None] = wind_cov_current,
+                 path_period: float = 1.0,
                  max_path_points: int = 2000, arrow_seconds: float = 10.0, sysid: int | None = None):
         if not (math.isfinite(path_period) and path_period >= 0.0):
             raise ValueError(f"path_period must be a finite number >= 0, got {path_period}")
