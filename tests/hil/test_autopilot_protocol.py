@@ -24,7 +24,7 @@ def session(tmp_path_factory):
 def test_heartbeat_identity(session):
     hb = session.link.wait_heartbeat(5)
     assert hb.type == mavlink.MAV_TYPE_SUBMARINE
-    assert hb.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
+    assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4  # QGroundControl's PX4 plugin, MAVSDK's PX4 path
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert Mode.from_custom(hb.custom_mode) is not None
 
@@ -35,8 +35,11 @@ def test_autopilot_version_capabilities(session):
     version = link.wait_type("AUTOPILOT_VERSION", 2)
     assert version is not None
     for cap in (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT, mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2,
-                mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST):
+                mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
+                mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY):
         assert version.capabilities & cap
+    assert not version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    assert version.flight_sw_version >> 8 >= (1 << 16) | (4 << 8) | 1  # QGroundControl: PX4 1.4.1 or later
     for msg_id, kind in ((mavlink.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION"),
                          (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, "GPS_GLOBAL_ORIGIN")):
         assert link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id) == 0
@@ -48,6 +51,7 @@ def test_parameter_list_read_set_roundtrip(session):
     link = session.link
     params = link.param_list()
     assert len(params) > 20
+    assert params["MPC_HORIZON"].value == 25 and params["CTL_TYPE"].value == 0  # INT32, byte-wise
     assert all(len(name) <= 16 for name in params)
     assert params["SMC_K1"].value == 50.0 and params["KIN_K"].value == 2.5
     assert {p.index for p in params.values()} == set(range(len(params)))

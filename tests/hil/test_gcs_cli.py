@@ -93,7 +93,10 @@ def test_mavproxy_flies_the_helix(tmp_path):
             mavproxy.say(f"wp load {tmp_path / 'helix.waypoints'}", 5.0)
             mavproxy.say("arm throttle", 2.0)
             start = time.monotonic()
-            mavproxy.say("mode AUTO", 0.1)
+            # MAVProxy's "mode MISSION" hands PX4's (base, main, sub) tuple to a
+            # setter that takes a name, and fails; its own DO_SET_MODE with
+            # PX4's numbers is what that setter means to send
+            mavproxy.say("long DO_SET_MODE 1 4 4", 0.1)
             assert session.wait_statustext("mission started", 20.0, since=start - 2.0) is not None, \
                 mavproxy.log()[-3000:]
             assert session.wait_statustext("mission complete", 240.0, since=start) is not None
