@@ -1,0 +1,432 @@
+"""QGroundControl's side of the wire for a PX4 vehicle, replayed with pymavlink.
+
+Each method does what a QGroundControl routine sends and checks, read from
+its source (mavlink/qgroundcontrol, PX4 firmware plugin):
+
+* :meth:`QgcReplay.request_message` -- ``Vehicle::requestMessage``:
+  COMMAND_LONG MAV_CMD_REQUEST_MESSAGE(id, param2..7 = 0); the message
+  counts only after an ACCEPTED COMMAND_ACK; any other result is silent.
+* :meth:`QgcReplay.load_parameters` -- ``ParameterManager``:
+  PARAM_REQUEST_LIST to MAV_COMP_ID_ALL, missing indices re-read one by one
+  with PARAM_REQUEST_READ; every value read through ``mavlink_param_union_t``
+  (:func:`param_union_value`: byte-wise, the PX4 plugin translates nothing).
+* :meth:`QgcReplay.set_parameter` -- ``ParameterManager::_mavlinkParamSet``:
+  PARAM_SET written byte-wise, confirmed by a PARAM_VALUE with the same name,
+  type and value; sent at most 3 times.
+* :meth:`QgcReplay.download` / :meth:`QgcReplay.upload` -- ``PlanManager``:
+  MISSION_REQUEST_LIST, MISSION_COUNT, MISSION_REQUEST_INT per item,
+  MISSION_ACK; MISSION_COUNT, answering MISSION_REQUEST(_INT) with
+  MISSION_ITEM_INT (current = seq 0), done on MISSION_ACK ACCEPTED after
+  every item was requested.
+* :func:`plan_mission_items` -- ``MissionController`` loading a .plan file
+  and ``PlanManager::writeMissionItems`` for PX4
+  (``sendHomePositionToVehicle()`` false): the planned home position is not
+  sent, the items are numbered from 0.
+* :meth:`QgcReplay.set_flight_mode` -- ``Vehicle::setFlightMode`` and
+  ``FirmwarePlugin::_setFlightModeAndValidate``: SET_MODE with the last
+  HEARTBEAT's base_mode plus CUSTOM_MODE_ENABLED, confirmed only by a
+  HEARTBEAT showing the mode, polled 13 x 100 ms per try, 3 tries.
+* :meth:`QgcReplay.arm_and_validate` -- ``FirmwarePlugin::_armVehicleAndValidate``:
+  COMPONENT_ARM_DISARM(1, params 2-7 = 0) once, then 10 x 100 ms for an
+  armed HEARTBEAT.
+* :meth:`QgcReplay.start_mission` -- ``PX4FirmwarePlugin::startMission``:
+  Mission mode, then arm; no MAV_CMD_MISSION_START.
+"""
+from __future__ import annotations
+
+import json
+import math
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from uuv_core.mavlink.link import mavlink, mavutil
+
+#: QGroundControl's own identity on the wire (MAVLinkProtocol defaults)
+QGC_SYSTEM_ID = 255
+QGC_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+
+#: PX4FirmwarePlugin's mode names by the whole custom_mode (main << 16 | sub << 24)
+PX4_MODES = {
+    0x00010000: "Manual", 0x00020000: "Altitude", 0x00030000: "Position", 0x01030000: "Orbit",
+    0x00050000: "Acro", 0x00060000: "Offboard", 0x00070000: "Stabilized", 0x00080000: "Rattitude",
+    0x01040000: "Ready", 0x02040000: "Takeoff", 0x03040000: "Hold", 0x04040000: "Mission",
+    0x05040000: "Return", 0x06040000: "Land", 0x07040000: "Return to Groundstation",
+    0x08040000: "Follow Me", 0x09040000: "Precision Land",
+}
+PX4_MODE_VALUES = {name: value for value, name in PX4_MODES.items()}
+
+#: message ids QGroundControl requests at connect that pymavlink's dialect lacks
+COMPONENT_INFORMATION = 395
+COMPONENT_METADATA = 397
+AVAILABLE_MODES = 435
+
+#: QGroundControl's timeouts: a command's ACK, a requested message, an item of a transfer
+ACK_TIMEOUT = 3.0
+MESSAGE_TIMEOUT = 3.0
+TRANSFER_TIMEOUT = 3.0
+
+#: mavlink_param_union_t members by MAV_PARAM_TYPE
+_UNION = {mavlink.MAV_PARAM_TYPE_UINT8: "<B", mavlink.MAV_PARAM_TYPE_INT8: "<b",
+          mavlink.MAV_PARAM_TYPE_UINT16: "<H", mavlink.MAV_PARAM_TYPE_INT16: "<h",
+          mavlink.MAV_PARAM_TYPE_UINT32: "<I", mavlink.MAV_PARAM_TYPE_INT32: "<i"}
+
+
+def param_union_value(param_value: float, param_type: int) -> float | int:
+    """What QGroundControl reads from a PARAM_VALUE: the float field's bytes
+    as the member ``param_type`` names (REAL32: the float itself)."""
+    raw = struct.pack("<f", param_value)
+    fmt = _UNION.get(param_type)
+    if fmt is None:
+        return struct.unpack("<f", raw)[0]
+    return struct.unpack_from(fmt, raw)[0]
+
+
+def param_union_float(value: float | int, param_type: int) -> float:
+    """The float field QGroundControl writes for ``value`` (``_fillMavlinkParamUnion``)."""
+    fmt = _UNION.get(param_type)
+    if fmt is None:
+        return float(value)
+    raw = struct.pack(fmt, int(value)).ljust(4, b"\x00")
+    return struct.unpack("<f", raw)[0]
+
+
+def flight_mode(heartbeat) -> str:
+    """``PX4FirmwarePlugin::flightMode``: a name only with CUSTOM_MODE_ENABLED."""
+    if not heartbeat.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return "Unknown"
+    return PX4_MODES.get(heartbeat.custom_mode, "Unknown")
+
+
+def firmware_version(flight_sw_version: int) -> tuple[int, int, int, int]:
+    """(major, minor, patch, FIRMWARE_VERSION_TYPE) of AUTOPILOT_VERSION.flight_sw_version."""
+    v = int(flight_sw_version)
+    return (v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, v & 0xFF
+
+
+@dataclass
+class Parameter:
+    name: str
+    value: float | int
+    param_type: int
+    index: int
+    raw: float
+
+
+def plan_mission_items(plan_path: Path, target=(1, 1)) -> list:
+    """The MISSION_ITEM_INTs QGroundControl sends a PX4 vehicle for a .plan
+    file: its SimpleItems (the planned home position, item 0 of QGC's own
+    list, is not sent), numbered from 0, current = seq 0, lat/lon as
+    ``param * 1e7`` converted to int32 (C++: truncation) except in
+    MAV_FRAME_MISSION, JSON null params as NaN."""
+    plan = json.loads(Path(plan_path).read_text())
+    items = []
+    for item in plan["mission"]["items"]:
+        assert item["type"] == "SimpleItem", f"replay supports simple items only, got {item['type']}"
+        p = [math.nan if v is None else float(v) for v in item["params"]]
+        frame = int(item["frame"])
+        x, y = (int(p[4]), int(p[5])) if frame == mavlink.MAV_FRAME_MISSION else (int(p[4] * 1e7), int(p[5] * 1e7))
+        seq = len(items)
+        items.append(mavlink.MAVLink_mission_item_int_message(
+            target[0], target[1], seq, frame, int(item["command"]), 1 if seq == 0 else 0,
+            1 if item["autoContinue"] else 0, p[0], p[1], p[2], p[3], x, y, p[6], mavlink.MAV_MISSION_TYPE_MISSION))
+    return items
+
+
+class QgcReplay:
+    """A QGroundControl UDP link listening on 127.0.0.1:``port`` (the
+    autopilot sends there with --gcs), its 1 Hz GCS HEARTBEAT, and everything
+    received, time-stamped, for the test to check."""
+
+    def __init__(self, port: int):
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=QGC_SYSTEM_ID,
+                                               source_component=QGC_COMPONENT_ID, dialect="common")
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 * 1024 * 1024)
+        self.target_system, self.default_component = 1, 1
+        self.received: list[tuple[float, object]] = []
+        self._cond = threading.Condition()
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._peer = threading.Event()
+        self._threads = [threading.Thread(target=self._receive, daemon=True, name="qgc-rx"),
+                         threading.Thread(target=self._heartbeat, daemon=True, name="qgc-hb")]
+        for thread in self._threads:
+            thread.start()
+
+    # -- plumbing ----------------------------------------------------------
+    def _receive(self) -> None:
+        while not self._stop.is_set():
+            msg = self.conn.recv_match(blocking=True, timeout=0.1)
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            self._peer.set()
+            with self._cond:
+                self.received.append((time.monotonic(), msg))
+                self._cond.notify_all()
+
+    def _heartbeat(self) -> None:
+        """QGroundControl's own HEARTBEAT, 1 Hz (MAVLinkProtocol::_sendHeartbeat)."""
+        self._peer.wait()
+        while not self._stop.is_set():
+            self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                        mavlink.MAV_MODE_MANUAL_ARMED, 0, mavlink.MAV_STATE_ACTIVE, 3))
+            self._stop.wait(1.0)
+
+    def send(self, msg) -> None:
+        with self._send_lock:
+            self.conn.mav.send(msg)
+
+    def close(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(2.0)
+        self.conn.close()
+
+    def __enter__(self) -> "QgcReplay":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def from_vehicle(self, msg) -> bool:
+        return msg.get_srcSystem() == self.target_system and msg.get_srcComponent() == self.default_component
+
+    def wait(self, kind: str, accept=lambda m: True, timeout: float = 5.0, since: float | None = None):
+        """The first ``kind`` message from the vehicle's default component,
+        received at or after ``since`` (default: now), that ``accept`` takes;
+        None after ``timeout`` s."""
+        start = time.monotonic() if since is None else since
+        deadline = time.monotonic() + timeout
+        index = 0
+        with self._cond:
+            while True:
+                for index in range(index, len(self.received)):
+                    t, msg = self.received[index]
+                    if t >= start and msg.get_type() == kind and self.from_vehicle(msg) and accept(msg):
+                        return msg
+                index = len(self.received)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+
+    def messages(self, kind: str, since: float = 0.0, until: float = math.inf) -> list:
+        with self._cond:
+            return [m for t, m in self.received if since <= t <= until and m.get_type() == kind
+                    and self.from_vehicle(m)]
+
+    def timed(self, kind: str, since: float = 0.0) -> list[tuple[float, object]]:
+        with self._cond:
+            return [(t, m) for t, m in self.received if t >= since and m.get_type() == kind and self.from_vehicle(m)]
+
+    def statustexts(self, since: float = 0.0, until: float = math.inf) -> list[tuple[int, str]]:
+        """(severity, text) of every STATUSTEXT from the vehicle (any component)."""
+        with self._cond:
+            return [(m.severity, m.text) for t, m in self.received
+                    if since <= t <= until and m.get_type() == "STATUSTEXT" and m.get_srcSystem() == self.target_system]
+
+    def heartbeat(self):
+        """The vehicle's latest HEARTBEAT (QGroundControl's view of armed and mode)."""
+        beats = self.messages("HEARTBEAT")
+        return beats[-1] if beats else None
+
+    # -- the connect sequence ------------------------------------------------
+    def wait_vehicle(self, timeout: float = 20.0):
+        """The first HEARTBEAT of an autopilot: its component becomes the
+        default component (``Vehicle``'s constructor)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._cond:
+                for _, msg in self.received:
+                    if msg.get_type() == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS \
+                            and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+                        self.target_system, self.default_component = msg.get_srcSystem(), msg.get_srcComponent()
+                        return msg
+                self._cond.wait(0.1)
+        return None
+
+    def command_long(self, command: int, *params: float, target_component: int | None = None):
+        """COMMAND_LONG with params 1-7 (unset = 0, sendMavCommand's default);
+        the COMMAND_ACK for it (None: no answer)."""
+        p = (list(params) + [0.0] * 7)[:7]
+        sent = time.monotonic()
+        self.send(mavlink.MAVLink_command_long_message(
+            self.target_system, self.default_component if target_component is None else target_component,
+            command, 0, *p))
+        return self.wait("COMMAND_ACK", lambda m: m.command == command, ACK_TIMEOUT, since=sent)
+
+    def request_message(self, msg_id: int, param2: float = 0.0) -> tuple[int | None, object | None]:
+        """(COMMAND_ACK result, the message) of MAV_CMD_REQUEST_MESSAGE."""
+        sent = time.monotonic()
+        ack = self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, float(msg_id), param2)
+        if ack is None or ack.result != mavlink.MAV_RESULT_ACCEPTED:
+            return (None if ack is None else ack.result), None
+        deadline = time.monotonic() + MESSAGE_TIMEOUT
+        while time.monotonic() < deadline:
+            for _, msg in self.timed_any(sent):
+                if msg.get_msgId() == msg_id and self.from_vehicle(msg):
+                    return ack.result, msg
+            time.sleep(0.02)
+        return ack.result, None
+
+    def timed_any(self, since: float) -> list[tuple[float, object]]:
+        with self._cond:
+            return [(t, m) for t, m in self.received if t >= since]
+
+    def load_parameters(self, rounds: int = 5) -> dict[str, Parameter]:
+        """Every parameter of the default component, as ParameterManager reads them."""
+        sent = time.monotonic()
+        self.send(mavlink.MAVLink_param_request_list_message(self.target_system, mavlink.MAV_COMP_ID_ALL))
+        params: dict[str, Parameter] = {}
+        counts: set[int] = set()
+        for _ in range(rounds):
+            quiet_since = time.monotonic()
+            seen = 0
+            while time.monotonic() - quiet_since < 1.0:
+                values = self.messages("PARAM_VALUE", since=sent)
+                if len(values) != seen:
+                    seen, quiet_since = len(values), time.monotonic()
+                time.sleep(0.05)
+            for m in self.messages("PARAM_VALUE", since=sent):
+                counts.add(m.param_count)
+                name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+                name = name.rstrip("\x00")
+                params[name] = Parameter(name, param_union_value(m.param_value, m.param_type), m.param_type,
+                                         m.param_index, m.param_value)
+            assert len(counts) == 1, f"PARAM_VALUE.param_count varies: {sorted(counts)}"
+            missing = set(range(next(iter(counts)))) - {p.index for p in params.values()}
+            if not missing:
+                return params
+            for index in sorted(missing):
+                self.send(mavlink.MAVLink_param_request_read_message(self.target_system, self.default_component,
+                                                                     b"", index))
+        raise AssertionError(f"parameters never complete: missing indices {sorted(missing)[:20]}")
+
+    def set_parameter(self, name: str, value: float | int, param_type: int):
+        """PARAM_SET as QGroundControl writes it; the confirming PARAM_VALUE
+        (same name, type and bits) or None after 3 sends."""
+        raw = param_union_float(value, param_type)
+        bits = struct.pack("<f", raw)
+        for _ in range(3):
+            sent = time.monotonic()
+            self.send(mavlink.MAVLink_param_set_message(self.target_system, self.default_component,
+                                                        name.encode(), raw, param_type))
+            reply = self.wait("PARAM_VALUE", lambda m: _name(m.param_id) == name, 1.0, since=sent)
+            if reply is not None and reply.param_type == param_type and struct.pack("<f", reply.param_value) == bits:
+                return reply
+        return None
+
+    # -- plans -----------------------------------------------------------------
+    def download(self, mission_type: int) -> list:
+        """PlanManager's read: the items (empty for COUNT 0), then MISSION_ACK ACCEPTED."""
+        sent = time.monotonic()
+        self.send(mavlink.MAVLink_mission_request_list_message(self.target_system, self.default_component,
+                                                               mission_type))
+        count = self.wait("MISSION_COUNT", lambda m: m.mission_type == mission_type, TRANSFER_TIMEOUT, since=sent)
+        assert count is not None, f"no MISSION_COUNT for mission_type {mission_type}"
+        items = []
+        for seq in range(count.count):
+            sent = time.monotonic()
+            self.send(mavlink.MAVLink_mission_request_int_message(self.target_system, self.default_component, seq,
+                                                                  mission_type))
+            item = self.wait("MISSION_ITEM_INT", lambda m: m.seq == seq and m.mission_type == mission_type,
+                             TRANSFER_TIMEOUT, since=sent)
+            assert item is not None, f"no MISSION_ITEM_INT {seq} (mission_type {mission_type})"
+            items.append(item)
+        self.send(mavlink.MAVLink_mission_ack_message(self.target_system, self.default_component,
+                                                      mavlink.MAV_MISSION_ACCEPTED, mission_type))
+        return items
+
+    def upload(self, items: list, mission_type: int) -> tuple[int | None, list[int]]:
+        """PlanManager's write: (the final MISSION_ACK type, the seqs the
+        vehicle requested).  ACCEPTED before every item was requested is a
+        failure in QGroundControl (returned as MAV_MISSION_ERROR here)."""
+        sent = time.monotonic()
+        self.send(mavlink.MAVLink_mission_count_message(self.target_system, self.default_component, len(items),
+                                                        mission_type))
+        requested: list[int] = []
+        to_write = set(range(len(items)))
+        index = 0
+        deadline = time.monotonic() + TRANSFER_TIMEOUT
+        while time.monotonic() < deadline:
+            fresh = self.timed_any(sent)
+            for _, msg in fresh[index:]:
+                index += 1
+                if not self.from_vehicle(msg) or getattr(msg, "mission_type", None) != mission_type:
+                    continue
+                kind = msg.get_type()
+                if kind in ("MISSION_REQUEST", "MISSION_REQUEST_INT") and msg.target_system == QGC_SYSTEM_ID:
+                    if msg.seq >= len(items):
+                        return mavlink.MAV_MISSION_ERROR, requested
+                    requested.append(msg.seq)
+                    to_write.discard(msg.seq)
+                    self.send(items[msg.seq])
+                    deadline = time.monotonic() + TRANSFER_TIMEOUT
+                elif kind == "MISSION_ACK" and msg.target_system == QGC_SYSTEM_ID:
+                    if msg.type == mavlink.MAV_MISSION_ACCEPTED and to_write:
+                        return mavlink.MAV_MISSION_ERROR, requested
+                    return msg.type, requested
+            time.sleep(0.005)
+        return None, requested
+
+    # -- flying ----------------------------------------------------------------
+    def set_flight_mode(self, name: str) -> int:
+        """``_setFlightModeAndValidate``: the try (1-3) whose HEARTBEAT showed
+        the mode, 0 if it was already set, -1 if no try succeeded."""
+        if flight_mode(self.heartbeat()) == name:
+            return 0
+        for attempt in range(1, 4):
+            base = self.heartbeat().base_mode & ~mavlink.MAV_MODE_FLAG_DECODE_POSITION_CUSTOM_MODE
+            sent = time.monotonic()
+            self.send(mavlink.MAVLink_set_mode_message(self.target_system,
+                                                       base | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                       PX4_MODE_VALUES[name]))
+            for _ in range(13):
+                time.sleep(0.1)
+                if self.messages("HEARTBEAT", since=sent) and flight_mode(self.heartbeat()) == name:
+                    return attempt
+        return -1
+
+    def armed(self) -> bool:
+        beat = self.heartbeat()
+        return bool(beat is not None and beat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def arm_and_validate(self, arm: bool = True) -> tuple[bool, int | None]:
+        """``_armVehicleAndValidate`` (and its disarm twin): (armed state
+        reached within 10 x 100 ms of HEARTBEATs, the COMMAND_ACK result)."""
+        if self.armed() == arm:
+            return True, None
+        sent = time.monotonic()
+        self.send(mavlink.MAVLink_command_long_message(self.target_system, self.default_component,
+                                                       mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                       1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0))
+        reached = False
+        for _ in range(10):
+            time.sleep(0.1)
+            if self.messages("HEARTBEAT", since=sent) and self.armed() == arm:
+                reached = True
+                break
+        ack = self.wait("COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM, ACK_TIMEOUT,
+                        since=sent)
+        return reached, None if ack is None else ack.result
+
+    def start_mission(self) -> tuple[int, bool, int | None]:
+        """``PX4FirmwarePlugin::startMission``: (the Mission-mode try, armed, arm ACK result)."""
+        attempt = self.set_flight_mode("Mission")
+        if attempt < 0:
+            return attempt, False, None
+        armed, result = self.arm_and_validate(True)
+        return attempt, armed, result
+
+    def pause(self):
+        """``PX4FirmwarePlugin::pauseVehicle``: DO_REPOSITION(-1, CHANGE_MODE, 0, NaN x 4); its ACK."""
+        nan = math.nan
+        return self.command_long(mavlink.MAV_CMD_DO_REPOSITION, -1.0,
+                                 float(mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), 0.0, nan, nan, nan, nan)
+
+
+def _name(param_id) -> str:
+    return (param_id if isinstance(param_id, str) else param_id.decode()).rstrip("\x00")
