@@ -6,7 +6,7 @@ current mission with the selected controller (FBSTT by default; BSTT and MPC
 as baselines: parameter CTL_TYPE), allocates thrust and answers each step with
 HIL_ACTUATOR_CONTROLS.  Serves ground stations (QGroundControl, MAVProxy,
 MAVSDK, uuv-gcs) with standard MAVLink: HEARTBEAT (MAV_TYPE_SUBMARINE,
-generic autopilot, PX4-numbered custom modes), parameters, missions,
+PX4 autopilot, PX4 custom modes), parameters, missions,
 commands with COMMAND_ACK, TIMESYNC and telemetry.
 
 Modes: manual (MANUAL_CONTROL to the thrusters), hold (AUTO/LOITER or

@@ -36,13 +36,16 @@ class Commander:
         self.gcs_lost = False
 
     # -- modes -----------------------------------------------------------------
-    def enter_mode(self, mode: Mode, reason: str = "", capture: bool = True) -> None:
-        """Switch to ``mode`` with its reference from the current estimate."""
+    def enter_mode(self, mode: Mode, reason: str = "", capture: bool = True, restart: bool = False) -> None:
+        """Switch to ``mode`` with its reference from the current estimate.  A
+        mission left before its end resumes where it was left, unless
+        ``restart`` (MISSION_START) asks for it from the first item."""
         s = self.state
         previous = s.mode
+        self.navigator.suspend()
         s.mode = mode
         s.reported_mode = None
-        if self.navigator.set_reference(mode, self.flight.ekf.p, capture):
+        if self.navigator.set_reference(mode, self.flight.ekf.p, capture, restart):
             self.flight.restart_controller()
         elif mode is Mode.MANUAL:
             self.flight.controller = None
@@ -77,6 +80,7 @@ class Commander:
         data or out of the loop: no controller could run)."""
         s = self.state
         if not arm:
+            self.navigator.suspend()
             s.armed = False
             self.outbox.status(mavlink.MAV_SEVERITY_INFO, "disarmed")
             return mavlink.MAV_RESULT_ACCEPTED, ""

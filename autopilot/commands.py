@@ -114,7 +114,7 @@ class Commands:
                 return D, "mission start: non-finite parameters"
             if first != 0.0 or (last not in (0.0, -1.0) and last < len(mission.items) - 1):
                 return D, "mission start: only the whole mission (first item 0) is supported"
-            self.commander.enter_mode(Mode.MISSION, reason="mission start")
+            self.commander.enter_mode(Mode.MISSION, reason="mission start", restart=True)
             return A, ""
         if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:  # no parameters
             if not self.commander.state.armed:

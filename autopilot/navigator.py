@@ -37,6 +37,8 @@ class MissionState:
     t0: float | None = None  #: simulation time the mission started
     next_waypoint: int = 0
     complete: bool = False
+    #: the mission time at which a started mission was left (another mode, disarmed); None: not left
+    paused_at: float | None = None
 
 
 class Navigator:
@@ -61,10 +63,15 @@ class Navigator:
     def t_ref(self) -> float:
         return self.state.sim_time - self.t_ref0
 
-    def set_reference(self, mode: Mode, p: np.ndarray, capture: bool = True) -> bool:
+    def set_reference(self, mode: Mode, p: np.ndarray, capture: bool = True, restart: bool = False) -> bool:
         """The reference of ``mode`` from the estimated pose ``p``; True if
         the mode needs a fresh controller now.  HOLD holds ``p`` (or, with
-        ``capture`` False, the last reference pose: a mission's end)."""
+        ``capture`` False, the last reference pose: a mission's end).
+        MISSION resumes a mission left before its end at the mission time it
+        was left (PX4 resumes at the current item; QGroundControl's
+        *Continue Mission* is the same request as *Start Mission*), or
+        starts it from the first item: a new or completed mission, or
+        ``restart``."""
         s = self.state
         self.realignment = None  # a new reference: nothing left to resume
         if mode is Mode.HOLD:
@@ -79,9 +86,15 @@ class Navigator:
         if mode is Mode.MISSION:
             m = self.mission
             self.trajectory = m.trajectory
+            if m.paused_at is not None and not m.complete and not restart and m.trajectory is not None:
+                self.t_ref0 = m.t0 = s.sim_time - m.paused_at
+                m.paused_at = None
+                self.send_current()
+                return True
             m.t0 = None  # starts at the next armed control step
             m.complete = False
             m.next_waypoint = 0
+            m.paused_at = None
             return False
         self.trajectory = None  # MANUAL
         return False
@@ -90,6 +103,13 @@ class Navigator:
         """The HOLD reference moved to ``pose``."""
         self.trajectory = HoldPose(tuple(float(x) for x in pose))
         self.t_ref0 = self.state.sim_time
+
+    def suspend(self) -> None:
+        """The mission flown is being left (a mode change, disarming): keep
+        its mission time for a resumption."""
+        m = self.mission
+        if self.in_mission and not m.complete and m.paused_at is None:
+            m.paused_at = self.t_ref()
 
     def pause(self, seconds: float) -> None:
         """Stop the reference clock for ``seconds`` of simulation time."""

@@ -214,15 +214,20 @@ def attitude_quaternion(s: Snapshot) -> object:
 
 
 def extended_sys_state(s: Snapshot) -> object:
-    """The landed state of a submarine: ON_GROUND (at rest, disarmed), IN_AIR
-    (armed: under way in the water), LANDING (armed, surfacing)."""
+    """The landed state of a submarine: ON_GROUND (disarmed, or surfaced in
+    SURFACE mode: QGroundControl offers Disarm only then), IN_AIR (armed:
+    under way in the water), LANDING (armed, surfacing)."""
     if not s.armed:
         landed = mavlink.MAV_LANDED_STATE_ON_GROUND
     elif s.mode is Mode.SURFACE:
-        landed = mavlink.MAV_LANDED_STATE_LANDING
+        landed = mavlink.MAV_LANDED_STATE_ON_GROUND if s.p[2] < SURFACED_DEPTH else mavlink.MAV_LANDED_STATE_LANDING
     else:
         landed = mavlink.MAV_LANDED_STATE_IN_AIR
     return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+
+
+#: estimated depth (m) under which a surfacing vehicle counts as surfaced
+SURFACED_DEPTH = 0.2
 
 
 def protocol_version() -> object:
