@@ -17,7 +17,10 @@ from .cascade import CascadeController
 from .estimator import EstimatorSettings, FalconEKF
 from .fuzzy_velocity import FuzzyVelocity, RawError
 from .kinematic_control import KinematicController
+from .constrained_allocation import PrioritisedAllocator
 from .mpc import ModelPredictiveController, MPCSettings
+from .robust_cascade import RobustCascadeController, read_robust
+from .robust_sliding_mode import RobustSlidingModeController, RobustSlidingModeSettings
 from .sliding_mode import SlidingModeController, SlidingModeSettings
 from .thrust_allocation import ThrustAllocator
 from .trajectory_controller import TrajectoryController
@@ -98,6 +101,8 @@ class AutopilotConfig:
     estimator: EstimatorSettings
     mpc: MPCSettings
     sliding_mode: SlidingModeSettings
+    robust: dict  #: the [robust] table (fbstt_robust's switches and gains; defaults when the file has none)
+    robust_sliding_mode: RobustSlidingModeSettings
     runtime: RuntimeSettings | None  #: None when the file has no MAVLink-program sections (a study-only config)
 
     @classmethod
@@ -115,6 +120,9 @@ class AutopilotConfig:
             buoyancy=model.number("buoyancy_scale"),
         )
         control = read_group(section, CONTROL_PARAMS)
+        sliding_mode = SlidingModeSettings.from_config(section.section("sliding_mode"))
+        robust_section = section.section("robust") if section.has("robust") else Section({}, section.source, "robust")
+        robust = read_robust(robust_section)
         # validate every controller's section now, whichever is selected
         cfg = cls(
             section=section,
@@ -124,7 +132,9 @@ class AutopilotConfig:
             dt=control["dt"],
             estimator=EstimatorSettings.from_config(section.section("estimator")),
             mpc=MPCSettings.from_config(section.section("mpc")),
-            sliding_mode=SlidingModeSettings.from_config(section.section("sliding_mode")),
+            sliding_mode=sliding_mode,
+            robust=robust,
+            robust_sliding_mode=RobustSlidingModeSettings.from_config(robust_section, sliding_mode.lam),
             runtime=RuntimeSettings.from_config(section) if section.has("failsafe") else None,
         )
         cfg._kinematic(RawError())
@@ -149,6 +159,17 @@ class AutopilotConfig:
         return CascadeController(name, self._kinematic(shaping), SlidingModeController(model, self.sliding_mode, self.dt),
                                  ThrustAllocator(model.thrusters))
 
+    def _robust_cascade(self, model: Falcon) -> RobustCascadeController:
+        """fbstt_robust: fbstt's kinematic law with the [robust] measures switched as configured."""
+        rb = self.robust
+        dynamic = (RobustSlidingModeController(model, self.robust_sliding_mode, self.dt) if rb["smc"]
+                   else SlidingModeController(model, self.sliding_mode, self.dt))
+        prioritised = (PrioritisedAllocator(model.thrusters, rb["weights"], rb["regularisation"])
+                       if rb["qp_allocation"] else None)
+        shaping = FuzzyVelocity.from_config(self.section.section("fuzzy"))
+        return RobustCascadeController("fbstt_robust", self._kinematic(shaping), dynamic,
+                                       ThrustAllocator(model.thrusters), prioritised)
+
     def build_estimator(self, model: Falcon | None = None) -> FalconEKF:
         return FalconEKF(self.estimator, self.model() if model is None else model)
 
@@ -162,12 +183,14 @@ _BUILDERS = {
     "bstt": lambda cfg, model: cfg._cascade("bstt", RawError(), model),
     # the constraint-aware MPC baseline (OSQP)
     "mpc": lambda cfg, model: ModelPredictiveController(model, cfg.mpc, cfg.dt),
+    # fbstt with [robust]'s measures: prioritised allocation, sliding-mode terms that act
+    "fbstt_robust": lambda cfg, model: cfg._robust_cascade(model),
 }
 CONTROLLERS = tuple(_BUILDERS)
 
 #: [control]
 CONTROL_PARAMS = ParamGroup("control", (
     Param("controller", "CTL_TYPE", "fbstt", description="Trajectory controller: 0 FBSTT (fuzzy backstepping + "
-          "SMC, the paper's), 1 BSTT (backstepping + the same SMC), 2 MPC baseline", choices=CONTROLLERS),
+          "SMC, the paper's), 1 BSTT (backstepping + the same SMC), 2 MPC baseline, 3 FBSTT robust ([robust])", choices=CONTROLLERS),
     Param("dt", None, 0.02, 0.0, 0.5, "s", "Control period", min_open=True),
 ))

@@ -459,11 +459,11 @@ class ParameterServer:
 # ---------------------------------------------------------------------------
 def _groups():
     """Every module's parameter specs, in param_index order."""
-    from . import fuzzy_velocity, kinematic_control, mpc, sliding_mode
+    from . import constrained_allocation, fuzzy_velocity, kinematic_control, mpc, robust_sliding_mode, sliding_mode
     from .configuration import CONTROL_PARAMS, FAILSAFE_PARAMS, MISSION_PARAMS
 
     return (CONTROL_PARAMS, kinematic_control.PARAMS, fuzzy_velocity.PARAMS, sliding_mode.PARAMS, mpc.PARAMS,
-            FAILSAFE_PARAMS, MISSION_PARAMS)
+            FAILSAFE_PARAMS, MISSION_PARAMS, constrained_allocation.PARAMS, robust_sliding_mode.PARAMS)
 
 
 def autopilot_parameters(config: Mapping[str, Any]) -> list[ParameterDefinition]:

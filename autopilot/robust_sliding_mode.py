@@ -1,0 +1,172 @@
+"""A sliding-mode law whose robust terms act under model error (fbstt_robust).
+
+The paper's law (:mod:`autopilot.sliding_mode`) is solved implicitly on the
+autopilot's own model, with v_dot the acceleration tau produces *on that
+model*: s then stays at its initial 0 by construction, whatever the true
+vehicle does, and the switching and adaptive terms never act.  Here s is
+evaluated from what the autopilot knows of the true motion instead:
+
+    a_hat = M_hat^-1 (tau_{k-1} - C_hat(v) v - D_hat(v) v - g_hat)
+    e_v = v_c - v,  e_v_dot = v_c_dot - a_hat                       eq. (17)
+    s = e_v_dot + 2 lambda e_v + lambda^2 int(e_v) dt               eq. (17)
+    tau = M_hat (v_c_dot - e_v_dot / 2 + lambda/2 e_v)              eq. (21), k_e = lambda
+          + C_hat v + D_hat v + g_hat
+          + tau_est + K1 s + K2 sat(s / phi)                        eq. (24), boundary layer
+    tau_est_dot = Gamma s
+
+with v the estimated velocity and tau_{k-1} the force the previous step's
+thrusts produce (the algebraic loop of the implicit law, tau in s in tau,
+broken by one sample).  A model error or a disturbance now shows in e_v and
+int(e_v), hence in s, and the terms of eq. (24) answer it.
+
+**Gains, per axis j, from the model.**  The previous step's force enters
+tau_k with gain 1/2 (through -M_hat e_v_dot / 2) minus (K1 + K2/phi) / m_j
+(through s): the sampled loop has the pole 1/2 - kappa_1 - kappa_2 with
+K1 = kappa_1 m_j and K2 / phi = kappa_2 m_j.  It must lie inside the unit
+circle, kappa_1 + kappa_2 < 3/2, or the law limit-cycles at the sample rate;
+kappa_1 + kappa_2 = 1/2 puts it at 0 (dead-beat).  Hence:
+
+- K1_j = kappa_1 m_j (``K1_share``);
+- K2_j = eta tau_m,j (``K2_share``: the switching force at the edge of the
+  layer, a share of the axis' largest force);
+- phi_j = b tau_m,j / m_j (``boundary_layer``: a share of the axis' largest
+  acceleration), so kappa_2 = eta / b;
+- Gamma_j = m_j / T_a (``adaptation_time``): a constant force error d shows
+  as an acceleration error s ~ d / m_j, which tau_est then follows with time
+  constant ~ T_a.
+
+**Limits.**
+- A constant disturbance is shared between tau_est and the surface's
+  integral lambda^2 int(e_v) (both integrate s); their sum is what cancels
+  it, so tau_est alone is not the disturbance.
+- tau_est is held within ``tau_est_limit`` tau_m (projection), so a
+  disturbance beyond that is left to the integral and the position loop.
+- The acceleration a_hat is the model's, not measured: inertia errors show
+  only through their effect on the velocity one sample later, so K1 and K2
+  act on velocity and integral error, not on a true acceleration error.
+- A time-varying disturbance faster than 1/T_a (waves, a current that
+  turns with the heading of the vehicle) is only partly learned; the
+  boundary layer trades the switching term's robustness for no chattering:
+  inside it the law is linear, and s is held within phi, not at 0.
+- On a saturated step (the allocation could not deliver tau), the
+  integrators freeze where they would grow (conditional integration, as in
+  :mod:`autopilot.sliding_mode`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from uuv_core.config import Section
+from uuv_core.falcon import Falcon
+from uuv_core.params import Param, ParamGroup
+
+from .sliding_mode import SlidingModeTerms
+
+#: [robust]: fbstt_robust's sliding-mode law
+PARAMS = ParamGroup("robust", (
+    Param("smc", "RB_SMC", 1, 0, 1, "", "fbstt_robust sliding mode: 1 s from the estimated motion (robust "
+          "terms act), 0 the paper's implicit law", integer=True),
+    Param("switching", "RB_SWITCH", 1, 0, 1, "", "fbstt_robust: 1 the switching terms K1 s + K2 sat(s/phi) on",
+          integer=True),
+    Param("adaptation", "RB_ADAPT", 1, 0, 1, "", "fbstt_robust: 1 the adaptive term tau_est on", integer=True),
+    Param("K1_share", "RB_K1", 0.25, 0.0, 1.4, "", "K1 = this x each axis' inertia m_j (sampled-loop pole "
+          "1/2 - K1/m - K2/(phi m))"),
+    Param("K2_share", "RB_K2", 0.05, 0.0, 1.0, "", "K2 = this share of each axis' tau_m (switching force at "
+          "the layer's edge)"),
+    Param("boundary_layer", "RB_PHI", 0.2, 0.0, 10.0, "", "Boundary layer phi = this share of each axis' "
+          "largest acceleration tau_m/m", min_open=True),
+    Param("adaptation_time", "RB_ADAPT_T", 2.0, 0.0, 600.0, "s", "Time constant T_a of tau_est: Gamma = m / T_a",
+          min_open=True),
+    Param("tau_est_limit", "RB_TAUEST_LIM", 0.3, 0.0, 1.0, "", "Projection of tau_est: at most this share of each "
+          "axis' tau_m", min_open=True),
+))
+
+
+@dataclass(frozen=True)
+class RobustSlidingModeSettings:
+    lam: float  #: lambda of eq. (17), 1/s (the [sliding_mode] value, shared with the paper's law)
+    switching: bool
+    adaptation: bool
+    K1_share: float
+    K2_share: float
+    boundary_layer: float
+    adaptation_time: float  #: s
+    tau_est_limit: float
+
+    def __post_init__(self):
+        pole = 0.5 - self.K1_share - self.K2_share / self.boundary_layer
+        if not abs(pole) < 1.0:
+            raise ValueError(f"robust: K1_share + K2_share / boundary_layer must be < 1.5 (the sampled loop's "
+                             f"pole 1/2 - K1_share - K2_share/boundary_layer = {pole:g} must lie inside the unit "
+                             f"circle), got K1_share = {self.K1_share:g}, K2_share = {self.K2_share:g}, "
+                             f"boundary_layer = {self.boundary_layer:g}")
+
+    @classmethod
+    def from_config(cls, section: Section, lam: float) -> "RobustSlidingModeSettings":
+        g = PARAMS.read(section)
+        try:
+            return cls(lam=lam, switching=bool(g["switching"]), adaptation=bool(g["adaptation"]),
+                       K1_share=g["K1_share"], K2_share=g["K2_share"], boundary_layer=g["boundary_layer"],
+                       adaptation_time=g["adaptation_time"], tau_est_limit=g["tau_est_limit"])
+        except ValueError as exc:
+            raise section.error("boundary_layer", str(exc)) from exc
+
+
+class RobustSlidingModeController:
+    """The law of the module docstring; the interface of
+    :class:`autopilot.sliding_mode.SlidingModeController` plus
+    :meth:`applied`, which tells it the force the allocated thrusts produce."""
+
+    def __init__(self, model: Falcon, settings: RobustSlidingModeSettings, dt: float):
+        self.model = model
+        self.settings = settings
+        self.dt = dt
+        m, tau_m = model.m, model.tau_m
+        self.K1 = settings.K1_share * m if settings.switching else np.zeros(4)
+        self.K2 = settings.K2_share * tau_m if settings.switching else np.zeros(4)
+        self.phi = settings.boundary_layer * tau_m / m
+        self.Gamma = m / settings.adaptation_time if settings.adaptation else np.zeros(4)
+        self._tau_est_max = settings.tau_est_limit * tau_m
+        self.reset()
+
+    def reset(self) -> None:
+        self.int_e_v = np.zeros(4)
+        self.tau_est = np.zeros(4)
+        self._tau_prev = np.zeros(4)
+        self._engaged = False
+        self.last_switching = np.zeros(4)  #: K1 s + K2 sat(s/phi) of the last step (for logs and tests)
+
+    def applied(self, tau: np.ndarray) -> None:
+        """The generalised force this step's thrusts produce (the next step's tau_{k-1})."""
+        self._tau_prev = np.asarray(tau, dtype=float).copy()
+
+    def force(self, v: np.ndarray, v_c: np.ndarray, v_c_dot: np.ndarray) -> SlidingModeTerms:
+        """This step's demanded generalised force (module docstring)."""
+        lam = self.settings.lam
+        model = self.model
+        n_hat = model.nonlinear_forces(v)
+        a_hat = model.M_inv_diag * (self._tau_prev - n_hat)
+        e_v = v_c - v
+        e_v_dot = v_c_dot - a_hat
+        if not self._engaged:
+            # start on the surface, s(0) = 0, as the paper's law does (integral sliding mode)
+            self._engaged = True
+            self.int_e_v = -(e_v_dot + 2.0 * lam * e_v) / (lam * lam)
+        s = e_v_dot + 2.0 * lam * e_v + lam * lam * self.int_e_v
+        switching = self.K1 * s + self.K2 * np.clip(s / self.phi, -1.0, 1.0)
+        self.last_switching = switching
+        tau = model.m * (v_c_dot - 0.5 * e_v_dot + 0.5 * lam * e_v) + n_hat + self.tau_est + switching
+        return SlidingModeTerms(e_v, e_v_dot, s, tau)
+
+    def advance(self, terms: SlidingModeTerms, saturated: bool) -> None:
+        """Integrate int(e_v) and tau_est over one period; on a saturated
+        step an axis' integrator is frozen if it would grow."""
+        dt = self.dt
+        e, s = terms.e_v, terms.s
+        grow_int = saturated & (e * self.int_e_v > 0.0)
+        self.int_e_v = np.where(grow_int, self.int_e_v, self.int_e_v + e * dt)
+        est = self.tau_est + self.Gamma * s * dt
+        grow_est = saturated & (s * self.tau_est > 0.0)
+        self.tau_est = np.clip(np.where(grow_est, self.tau_est, est), -self._tau_est_max, self._tau_est_max)
