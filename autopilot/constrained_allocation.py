@@ -45,9 +45,9 @@ PARAMS = ParamGroup("robust", (
           "the limits, 0 eq. (8) with each thruster clipped", integer=True),
     Param("weights[0]", "RB_W_X", 1.0, 0.0, 1000.0, "", "Allocation weight of the surge residual", min_open=True),
     Param("weights[1]", "RB_W_Y", 1.0, 0.0, 1000.0, "", "Allocation weight of the sway residual", min_open=True),
-    Param("weights[2]", "RB_W_Z", 10.0, 0.0, 1000.0, "", "Allocation weight of the heave residual",
+    Param("weights[2]", "RB_W_Z", 100.0, 0.0, 1000.0, "", "Allocation weight of the heave residual",
           min_open=True),
-    Param("weights[3]", "RB_W_N", 10.0, 0.0, 1000.0, "", "Allocation weight of the yaw residual", min_open=True),
+    Param("weights[3]", "RB_W_N", 100.0, 0.0, 1000.0, "", "Allocation weight of the yaw residual", min_open=True),
     Param("regularisation", "RB_QP_EPS", 1e-4, 0.0, 1.0, "", "eps of eps ||T||^2 in the allocation QP",
           min_open=True),
 ))
@@ -83,7 +83,7 @@ class PrioritisedAllocator:
         """Normalised thrusts T_bar (5,), |T_bar_i| <= 1, for the generalised force tau (4,)."""
         tau_bar = np.asarray(tau, dtype=float) / self.tau_m
         self._solver.update(q=self._q_map @ tau_bar)
-        result = self._solver.solve()
+        result = self._solver.solve(raise_error=False)
         if result.info.status_val not in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE):
             # cannot happen for a strictly convex box QP; keep the thrusters within limits regardless
             return np.clip(self.thrusters.B_bar_pinv @ tau_bar, -1.0, 1.0)

@@ -13,8 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from autopilot.parameters import (INT32, REAL32, ParameterDefinition, ParameterServer, apply_parameters,
-                                  autopilot_parameters, validate_autopilot_config)
+from autopilot.parameters import (CONTROLLER_CHOICES, INT32, REAL32, ParameterDefinition, ParameterServer,
+                                  apply_parameters, autopilot_parameters, validate_autopilot_config)
 from uuv_core.config import Section
 from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.param_encoding import decode
@@ -227,7 +227,8 @@ def test_int32_bytewise_encoding(config):
     one = struct.unpack("<f", struct.pack("<i", 1))[0]
     assert link.take()[0].param_value == one and server.config()["control"]["controller"] == "bstt"
     # refused: not integral (as a float), C-cast 2.0 (the int32 1073741824), out of the enum, another type
-    for value, ptype in ((1.5, REAL32), (2.0, INT32), (struct.unpack("<f", struct.pack("<i", 3))[0], INT32),
+    past = len(CONTROLLER_CHOICES)  # one past the last controller
+    for value, ptype in ((1.5, REAL32), (2.0, INT32), (struct.unpack("<f", struct.pack("<i", past))[0], INT32),
                          (struct.unpack("<f", struct.pack("<i", -1))[0], INT32), (0.0, mavlink.MAV_PARAM_TYPE_UINT8)):
         server.handle(param_set("CTL_TYPE", value, ptype))
         assert link.take()[0].param_value == one
