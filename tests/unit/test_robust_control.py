@@ -191,3 +191,19 @@ def test_bad_robust_values_are_refused_naming_the_key():
     with pytest.raises(ConfigError, match=r"robust.*boundary_layer.*unit circle"):
         AutopilotConfig.from_section(Section.load("autopilot.toml").with_overrides(
             ["robust.K1_share=1.2", "robust.boundary_layer=0.1"]))
+
+
+def test_the_shipped_robust_specs_plan_the_same_draws_for_every_controller():
+    from studies.sweep_spec import load_spec
+
+    ablation = load_spec("robust_ablation.toml")
+    runs = ablation.plan()
+    assert [r.controller for r in runs].count("fbstt_robust") == 20 and len(runs) == 60
+    by_controller = {c: [r.values for r in runs if r.controller == c] for c in ablation.controllers}
+    assert by_controller["fbstt"] == by_controller["fbstt_robust"] == by_controller["mpc"]
+    measures = load_spec("robust_measures.toml")
+    cases = {r.case for r in measures.plan()}
+    assert len(cases) == 4 and len(measures.plan()) == 80
+    drawn = [d.key for d in ablation.draws]
+    assert [{k: r.values[k] for k in drawn} for r in measures.plan() if r.case == "all on"] == [
+        {k: values[k] for k in drawn} for values in by_controller["fbstt_robust"]]
