@@ -98,4 +98,4 @@ def test_bad_config_is_a_clear_error(tmp_path):
     done = subprocess.run([sys.executable, "-m", "studies.study", "--config", str(bad), "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
-    assert "controllers: items must be among fbstt, bstt, mpc, got 'pid'" in done.stderr
+    assert "controllers: items must be among fbstt, bstt, mpc, fbstt_robust, got 'pid'" in done.stderr
