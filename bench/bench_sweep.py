@@ -15,6 +15,7 @@ import argparse
 import time
 
 from studies.sweep import dask_client, execute, fly_run
+from studies.results import results_argument, run_with_results
 from studies.sweep_spec import parse_spec
 
 
@@ -50,7 +51,12 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=12, help="runs per measurement (default 12)")
     parser.add_argument("--duration", type=float, default=100.0, help="mission length, s (default 100)")
+    results_argument(parser)
     args = parser.parse_args(argv)
+    return run_with_results("sweep", "Sweeps on Dask: runs per second and overhead (bench_sweep)", _run, args)
+
+
+def _run(args) -> int:
     runs = plan(args.runs, args.duration)
     fly_run(runs[0].to_dict())  # warm this process's imports and caches
     t_bare = bare(runs)
