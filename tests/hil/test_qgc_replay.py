@@ -321,8 +321,12 @@ def test_pause_then_continue_resumes_the_mission(tmp_path):
             at_pause = qgc.wait("MISSION_CURRENT", lambda m: m.mission_state == M.MISSION_STATE_PAUSED, 5.0,
                                 since=t_pause)
             seq_paused = max(m.seq for m in qgc.messages("MISSION_ITEM_REACHED", since=t0))
+            # hold for a few position reports (5 Hz of simulation time) before Continue
+            held, deadline = [], time.monotonic() + 15.0
+            while len(held) <= 2 and time.monotonic() < deadline:
+                time.sleep(0.05)
+                held = qgc.messages("GLOBAL_POSITION_INT", since=t_pause)
             t_continue = time.monotonic()
-            held = qgc.messages("GLOBAL_POSITION_INT", since=t_pause)
             continued = qgc.start_mission()
             after = qgc.wait("MISSION_ITEM_REACHED", timeout=60.0, since=t_continue)
             current = qgc.wait("MISSION_CURRENT", timeout=5.0, since=t_continue)
