@@ -15,11 +15,12 @@ from uuv_core.params import Param, ParamGroup, read_group
 
 from .cascade import CascadeController
 from .estimator import EstimatorSettings, FalconEKF
-from .fuzzy_velocity import FuzzyVelocity, RawError
+from .fuzzy_velocity import ClippedError, FuzzyVelocity, RawError
 from .kinematic_control import KinematicController
 from .constrained_allocation import PrioritisedAllocator
 from .mpc import ModelPredictiveController, MPCSettings
 from .robust_cascade import RobustCascadeController, read_robust
+from .reference_governor import GovernorSettings, ReferenceGovernor
 from .robust_sliding_mode import RobustSlidingModeController, RobustSlidingModeSettings
 from .sliding_mode import SlidingModeController, SlidingModeSettings
 from .thrust_allocation import ThrustAllocator
@@ -103,6 +104,7 @@ class AutopilotConfig:
     sliding_mode: SlidingModeSettings
     robust: dict  #: the [robust] table (fbstt_robust's switches and gains; defaults when the file has none)
     robust_sliding_mode: RobustSlidingModeSettings
+    governor: GovernorSettings
     runtime: RuntimeSettings | None  #: None when the file has no MAVLink-program sections (a study-only config)
 
     @classmethod
@@ -134,7 +136,8 @@ class AutopilotConfig:
             mpc=MPCSettings.from_config(section.section("mpc")),
             sliding_mode=sliding_mode,
             robust=robust,
-            robust_sliding_mode=RobustSlidingModeSettings.from_config(robust_section, sliding_mode.lam),
+            robust_sliding_mode=RobustSlidingModeSettings.from_config(robust_section),
+            governor=GovernorSettings.from_config(robust_section),
             runtime=RuntimeSettings.from_config(section) if section.has("failsafe") else None,
         )
         cfg._kinematic(RawError())
@@ -167,8 +170,11 @@ class AutopilotConfig:
         prioritised = (PrioritisedAllocator(model.thrusters, rb["weights"], rb["regularisation"])
                        if rb["qp_allocation"] else None)
         shaping = FuzzyVelocity.from_config(self.section.section("fuzzy"))
+        if not rb["fuzzy"]:
+            shaping = ClippedError(shaping.v_m)
+        governor = ReferenceGovernor(self.governor) if rb["governor"] else None
         return RobustCascadeController("fbstt_robust", self._kinematic(shaping), dynamic,
-                                       ThrustAllocator(model.thrusters), prioritised)
+                                       ThrustAllocator(model.thrusters), prioritised, governor)
 
     def build_estimator(self, model: Falcon | None = None) -> FalconEKF:
         return FalconEKF(self.estimator, self.model() if model is None else model)

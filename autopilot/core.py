@@ -168,9 +168,8 @@ class AutopilotCore:
             demand = self.recovery.realign_demand()
             if demand is not None:
                 return demand
-        t_ref = nav.t_ref()
-        demand = flight.track(t_ref, nav.trajectory)
-        if s.mode is Mode.MISSION and nav.progress(t_ref):
+        demand = flight.track(nav.t_ref(), nav.trajectory)
+        if s.mode is Mode.MISSION and nav.progress(nav.follow(s.t_path)):
             self.commander.enter_mode(Mode.HOLD, reason="mission complete", capture=False)
         return demand
 

@@ -56,6 +56,7 @@ class FlightControl:
         s.controller_us = (time.perf_counter() - start) * 1e6
         s.v_c = out.v_c
         s.p_ref = out.reference.p
+        s.t_path = out.reference.t
         s.v_ref_world = out.reference.p_dot
         return np.where(np.isfinite(out.T_bar), out.T_bar, 0.0)
 

@@ -110,3 +110,25 @@ class RawError:
 
     def __call__(self, e: np.ndarray) -> np.ndarray:
         return np.asarray(e, dtype=float)
+
+
+class ClippedError:
+    """A plain clip in place of the fuzzy rule: v_e = v_m clip(e, -1, 1)
+    (the fuzzy rule's ablation: the same bound v_m, reached at |e| = 1 m or
+    rad, linear below, no dead zone)."""
+
+    name = "clip"
+
+    def __init__(self, v_m: np.ndarray):
+        self._v_m = [float(x) for x in v_m]
+
+    def shape(self, e) -> tuple[list[float], list[float]]:
+        v_e, dv_e = [], []
+        for e_i, vm_i in zip(e, self._v_m):
+            inside = -1.0 < e_i < 1.0
+            v_e.append(vm_i * max(-1.0, min(1.0, e_i)))
+            dv_e.append(vm_i if inside else 0.0)
+        return v_e, dv_e
+
+    def __call__(self, e: np.ndarray) -> np.ndarray:
+        return np.asarray(self.shape(e)[0])

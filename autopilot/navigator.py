@@ -58,10 +58,30 @@ class Navigator:
         self.t_ref0 = 0.0
         #: a mission waiting, paused, for the vehicle to stop and face its path (autopilot/engagement.py)
         self.realignment: Realignment | None = None
+        #: how far the path the controller tracks is behind t_ref (a reference governor's lag), s
+        self.lag = 0.0
 
     # -- the reference -------------------------------------------------------
     def t_ref(self) -> float:
         return self.state.sim_time - self.t_ref0
+
+    def t_path(self) -> float:
+        """The path time: t_ref less the lag of the last tracked step."""
+        return self.t_ref() - self.lag
+
+    def follow(self, t_path: float) -> float:
+        """The controller tracked the path at ``t_path`` (its reference
+        governor may run the path late); returns it."""
+        self.lag = max(0.0, self.t_ref() - t_path)
+        return t_path
+
+    def rebase(self) -> None:
+        """A fresh controller resumes the path where the old one was: the
+        reference clock is moved back by the lag."""
+        self.t_ref0 += self.lag
+        if self.mission.t0 is not None:
+            self.mission.t0 += self.lag
+        self.lag = 0.0
 
     def set_reference(self, mode: Mode, p: np.ndarray, capture: bool = True, restart: bool = False) -> bool:
         """The reference of ``mode`` from the estimated pose ``p``; True if
@@ -74,6 +94,7 @@ class Navigator:
         ``restart``."""
         s = self.state
         self.realignment = None  # a new reference: nothing left to resume
+        self.lag = 0.0
         if mode is Mode.HOLD:
             hold = s.p_ref if (not capture and s.p_ref is not None) else p
             self.trajectory = HoldPose(tuple(float(x) for x in hold))
@@ -103,13 +124,14 @@ class Navigator:
         """The HOLD reference moved to ``pose``."""
         self.trajectory = HoldPose(tuple(float(x) for x in pose))
         self.t_ref0 = self.state.sim_time
+        self.lag = 0.0
 
     def suspend(self) -> None:
         """The mission flown is being left (a mode change, disarming): keep
         its mission time for a resumption."""
         m = self.mission
         if self.in_mission and not m.complete and m.paused_at is None:
-            m.paused_at = self.t_ref()
+            m.paused_at = self.t_path()
 
     def pause(self, seconds: float) -> None:
         """Stop the reference clock for ``seconds`` of simulation time."""
@@ -122,7 +144,7 @@ class Navigator:
         mode = self.state.mode
         if self.trajectory is None or mode is Mode.MANUAL or (mode is Mode.MISSION and self.mission.t0 is None):
             return None
-        return self.trajectory.sample(self.t_ref()).p
+        return self.trajectory.sample(self.t_path()).p
 
     # -- the mission -----------------------------------------------------------
     @property
@@ -137,6 +159,7 @@ class Navigator:
         m = self.mission
         m.t0 = self.state.sim_time
         self.t_ref0 = self.state.sim_time
+        self.lag = 0.0
         self.trajectory = m.trajectory
         self.send_current(m.waypoint_seqs[0] if m.waypoint_seqs else 0)
         self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission started")

@@ -74,6 +74,7 @@ class Recovery:
             self.commander.enter_mode(Mode.HOLD, reason=f"{out} out of the loop")
             self.outbox.status(mavlink.MAV_SEVERITY_WARNING, f"mission paused {out}: holding")
             return
+        nav.rebase()
         flight.restart_controller()
         if mission and self.config.controller != "mpc":
             t_ref = nav.t_ref()
@@ -97,6 +98,7 @@ class Recovery:
         r = nav.realignment
         if realigned(flight.ekf.v, float(flight.ekf.p[3]), r.hold[3]):
             nav.realignment = None
+            nav.rebase()
             flight.restart_controller()  # from rest, on heading: a mission start
             self.outbox.status(mavlink.MAV_SEVERITY_NOTICE,
                                f"realigned in {s.sim_time - r.since_sim:.1f} s: mission resumed")

@@ -5,9 +5,18 @@ robust sliding mode (:mod:`autopilot.robust_sliding_mode`) -> tau ->
 eq. (8), or beyond the limits the prioritised QP
 (:mod:`autopilot.constrained_allocation`) -> T_bar.
 
+With ``governor`` on, the reference is the mission's path on the clock of
+:mod:`autopilot.reference_governor`, which slows where the thrust this
+cascade would demand nears the limit (predicted by this cascade's own law,
+without advancing it) and catches up where there is margin; the
+reference's ``t`` is then the path time, behind the mission clock by the
+governor's lag.
+
 Each measure is its own switch in ``[robust]`` (``qp_allocation``, ``smc``,
-``switching``, ``adaptation``), so a sweep can take it out; with all four
-off the cascade is fbstt's with eq. (8) and per-thruster clipping.
+``switching``, ``adaptation``, ``governor``), so a sweep can take it out;
+with all five off the cascade is fbstt's with eq. (8) and per-thruster
+clipping.  ``fuzzy`` = 0 replaces the fuzzy rule with a plain clip of the
+error, to measure what the rule adds.
 
 A demand the thrusters can meet is allocated by eq. (8) exactly (the QP's
 solution as eps -> 0); only a demand beyond them goes to the QP.  Such a
@@ -21,41 +30,72 @@ from __future__ import annotations
 import numpy as np
 
 from uuv_core.config import Section
+from uuv_core.params import Param, ParamGroup
 
 from .cascade import CascadeController
 from .constrained_allocation import PARAMS as ALLOCATION_PARAMS, PrioritisedAllocator
 from .kinematic_control import KinematicController
-from .reference import Trajectory
+from .reference import Reference, Trajectory
+from .reference_governor import PARAMS as GOVERNOR_PARAMS, ReferenceGovernor
 from .robust_sliding_mode import PARAMS as SMC_PARAMS, RobustSlidingModeController
 from .thrust_allocation import ThrustAllocator
 from .trajectory_controller import ControlOutput
 
 
+#: [robust]: fbstt_robust's error shaping
+PARAMS = ParamGroup("robust", (
+    Param("fuzzy", "RB_FUZZY", 1, 0, 1, "", "fbstt_robust error shaping: 1 the fuzzy rule of eq. (11)-(13), "
+          "0 a plain clip v_m clip(e, -1, 1) (its ablation)", integer=True),
+))
+
+
 def read_robust(section: Section) -> dict:
-    """The [robust] table (both groups' keys), validated."""
-    return ALLOCATION_PARAMS.read(section) | SMC_PARAMS.read(section)
+    """The [robust] table (every group's keys), validated."""
+    return (PARAMS.read(section) | ALLOCATION_PARAMS.read(section) | SMC_PARAMS.read(section)
+            | GOVERNOR_PARAMS.read(section))
 
 
 class RobustCascadeController(CascadeController):
     """Fuzzy kinematic law + robust (or the paper's) sliding mode + prioritised (or eq. 8) allocation."""
 
     def __init__(self, name: str, kinematic: KinematicController, dynamic, allocator: ThrustAllocator,
-                 prioritised: PrioritisedAllocator | None):
+                 prioritised: PrioritisedAllocator | None, governor: ReferenceGovernor | None = None):
         super().__init__(name, kinematic, dynamic, allocator)
         self.prioritised = prioritised
+        self.governor = governor
         self.peak_unconstrained = 0.0
         self.allocation_active_steps = 0
+        self.steps = 0
 
     def reset(self) -> None:
         super().reset()
         self.peak_unconstrained = 0.0
         self.allocation_active_steps = 0
+        self.steps = 0
+        if self.governor is not None:
+            self.governor.reset()
+
+    def diagnostics(self) -> dict[str, float]:
+        """Since the last reset: the largest demand eq. (8) would have made, and
+        the share of steps that went to the prioritised allocation."""
+        return {"unconstrained_peak": self.peak_unconstrained,
+                "qp_active_fraction": self.allocation_active_steps / max(1, self.steps)}
+
+    def predicted_peak(self, p: np.ndarray, v: np.ndarray, ref: Reference) -> float:
+        """max_i |T_bar_i| of eq. (8) that this step would demand for ``ref``
+        (the laws evaluated, nothing advanced)."""
+        v_c, v_c_dot, _ = self.kinematic.command(p, v, ref)
+        return float(np.max(np.abs(self.allocator.allocate(self.dynamic.force(v, v_c, v_c_dot).tau))))
 
     def update(self, t: float, p: np.ndarray, v: np.ndarray, trajectory: Trajectory) -> ControlOutput:
-        ref = trajectory.sample(t)
+        if self.governor is None:
+            ref = trajectory.sample(t)
+        else:
+            ref = self.governor.reference(t, trajectory, lambda r: self.predicted_peak(p, v, r))
         v_c, v_c_dot, _ = self.kinematic.command(p, v, ref)
         terms = self.dynamic.force(v, v_c, v_c_dot)
         demand = self.allocator.allocate(terms.tau)  # eq. (8)
+        self.steps += 1
         peak = float(np.max(np.abs(demand)))
         saturated = peak > 1.0
         self.peak_unconstrained = max(self.peak_unconstrained, peak)

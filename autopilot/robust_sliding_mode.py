@@ -19,6 +19,23 @@ thrusts produce (the algebraic loop of the implicit law, tau in s in tau,
 broken by one sample).  A model error or a disturbance now shows in e_v and
 int(e_v), hence in s, and the terms of eq. (24) answer it.
 
+**lambda per axis.**  Lambda = diag(lambda_u, lambda_v, lambda_w, lambda_r)
+(eq. 17 holds axis by axis).  Yaw needs the stiffest velocity loop: its
+inertia is small (m_r ~ 8 kg m^2 against tau_m,r ~ 180 N m), and the Munk
+moment (X_u_dot - Y_v_dot) u v, which an inertia error leaves partly
+uncancelled, grows with the sway that a heading error causes, so a slow yaw
+loop lets the heading run away while the position is still held.  The
+other axes' lambda sets how fast a velocity error from model error decays;
+the reference governor keeps the start-up demand that a stiffer loop asks
+for within the thrusters.
+
+**Start.**  The integral starts at 0, so s(0) = e_v_dot(0) + 2 lambda
+e_v(0) is not 0: a reaching phase, which the switching terms and the
+governor's demand prediction handle.  Starting on the surface instead (the
+integral preloaded to -(e_v_dot + 2 lambda e_v) / lambda^2, as the paper's
+law does) holds a preload against the start-up error that takes
+~1 / lambda_w s to unwind, and the depth falls behind by ~1 m at the start.
+
 **Gains, per axis j, from the model.**  The previous step's force enters
 tau_k with gain 1/2 (through -M_hat e_v_dot / 2) minus (K1 + K2/phi) / m_j
 (through s): the sampled loop has the pole 1/2 - kappa_1 - kappa_2 with
@@ -71,6 +88,14 @@ PARAMS = ParamGroup("robust", (
     Param("switching", "RB_SWITCH", 1, 0, 1, "", "fbstt_robust: 1 the switching terms K1 s + K2 sat(s/phi) on",
           integer=True),
     Param("adaptation", "RB_ADAPT", 1, 0, 1, "", "fbstt_robust: 1 the adaptive term tau_est on", integer=True),
+    Param("lambda[0]", "RB_LAM_U", 1.5, 0.0, 20.0, "1/s", "lambda of eq. (17) on surge for fbstt_robust",
+          min_open=True),
+    Param("lambda[1]", "RB_LAM_V", 1.5, 0.0, 20.0, "1/s", "lambda of eq. (17) on sway for fbstt_robust",
+          min_open=True),
+    Param("lambda[2]", "RB_LAM_W", 1.5, 0.0, 20.0, "1/s", "lambda of eq. (17) on heave for fbstt_robust",
+          min_open=True),
+    Param("lambda[3]", "RB_LAM_R", 4.0, 0.0, 20.0, "1/s", "lambda of eq. (17) on yaw for fbstt_robust",
+          min_open=True),
     Param("K1_share", "RB_K1", 0.25, 0.0, 1.4, "", "K1 = this x each axis' inertia m_j (sampled-loop pole "
           "1/2 - K1/m - K2/(phi m))"),
     Param("K2_share", "RB_K2", 0.05, 0.0, 1.0, "", "K2 = this share of each axis' tau_m (switching force at "
@@ -86,7 +111,7 @@ PARAMS = ParamGroup("robust", (
 
 @dataclass(frozen=True)
 class RobustSlidingModeSettings:
-    lam: float  #: lambda of eq. (17), 1/s (the [sliding_mode] value, shared with the paper's law)
+    lam: np.ndarray  #: (4,) lambda of eq. (17) per axis, 1/s
     switching: bool
     adaptation: bool
     K1_share: float
@@ -104,10 +129,10 @@ class RobustSlidingModeSettings:
                              f"boundary_layer = {self.boundary_layer:g}")
 
     @classmethod
-    def from_config(cls, section: Section, lam: float) -> "RobustSlidingModeSettings":
+    def from_config(cls, section: Section) -> "RobustSlidingModeSettings":
         g = PARAMS.read(section)
         try:
-            return cls(lam=lam, switching=bool(g["switching"]), adaptation=bool(g["adaptation"]),
+            return cls(lam=np.asarray(g["lambda"], dtype=float), switching=bool(g["switching"]), adaptation=bool(g["adaptation"]),
                        K1_share=g["K1_share"], K2_share=g["K2_share"], boundary_layer=g["boundary_layer"],
                        adaptation_time=g["adaptation_time"], tau_est_limit=g["tau_est_limit"])
         except ValueError as exc:
@@ -135,7 +160,6 @@ class RobustSlidingModeController:
         self.int_e_v = np.zeros(4)
         self.tau_est = np.zeros(4)
         self._tau_prev = np.zeros(4)
-        self._engaged = False
         self.last_switching = np.zeros(4)  #: K1 s + K2 sat(s/phi) of the last step (for logs and tests)
 
     def applied(self, tau: np.ndarray) -> None:
@@ -150,10 +174,6 @@ class RobustSlidingModeController:
         a_hat = model.M_inv_diag * (self._tau_prev - n_hat)
         e_v = v_c - v
         e_v_dot = v_c_dot - a_hat
-        if not self._engaged:
-            # start on the surface, s(0) = 0, as the paper's law does (integral sliding mode)
-            self._engaged = True
-            self.int_e_v = -(e_v_dot + 2.0 * lam * e_v) / (lam * lam)
         s = e_v_dot + 2.0 * lam * e_v + lam * lam * self.int_e_v
         switching = self.K1 * s + self.K2 * np.clip(s / self.phi, -1.0, 1.0)
         self.last_switching = switching

@@ -43,6 +43,9 @@ class VehicleState:
     v_c: np.ndarray = field(default_factory=lambda: np.zeros(4))
     p_ref: np.ndarray | None = None
     v_ref_world: np.ndarray | None = None
+    #: the path time of the reference the controller tracked at the last step
+    #: (behind the reference clock by a reference governor's lag)
+    t_path: float = NAN
     #: compute times of the last step, us
     controller_us: float = NAN
     estimator_us: float = NAN

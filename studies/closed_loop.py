@@ -93,6 +93,7 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     v_c = np.empty((n, 4))
     T_dem = np.empty((n, 5))
     T_app = np.empty((n, 5))
+    t_path = np.empty(n)
     step_time = np.empty(n)
     clock = time.perf_counter
 
@@ -110,7 +111,10 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         applied = saturate(out.T_bar)
         p_true[k] = vehicle.p
         v_true[k] = vehicle.v
-        p_desired[k] = desired.sample(t).p
+        # the desired pose at the path time the controller tracked (behind t
+        # by a reference governor's lag, autopilot/reference_governor.py)
+        t_path[k] = out.reference.t
+        p_desired[k] = desired.sample(t_path[k]).p
         p_est[k] = p_hat
         v_c[k] = out.v_c
         T_dem[k] = out.T_bar
@@ -121,7 +125,11 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         ekf.predict(dt, thrusters.forces(applied))
         if progress is not None and k % 50 == 0:
             progress(t)
-    extra = {}
+    lag = t_log - t_path
+    extra = {"path_lag_final_s": float(lag[-1]), "path_lag_max_s": float(np.max(lag))}
+    diagnostics = getattr(controller, "diagnostics", None)
+    if diagnostics is not None:
+        extra.update(diagnostics())
     counters = getattr(ekf, "counters", None)
     if counters is not None:
         extra["estimator_counters"] = counters

@@ -34,9 +34,11 @@ import numpy as np
 from uuv_core.config import ConfigError, Section
 
 from .closed_loop import HelixMission, fly_in_process
+from .feasibility import helix_thrust_need
 from .sweep_spec import Run, SweepSpec, build_configs, load_spec
 
-METRICS = ("peak_demand", "saturated_fraction", "rms_last_50s", "final_error", "max_error", "completed")
+METRICS = ("peak_demand", "saturated_fraction", "rms_last_50s", "final_error", "max_error", "thrust_need",
+           "path_lag_s", "unconstrained_peak", "qp_active_fraction", "completed")
 #: trajectory kept every this many control steps (0.5 s at 50 Hz)
 TRAJECTORY_STRIDE = 25
 
@@ -57,6 +59,14 @@ def figures_of_merit(record) -> dict[str, Any]:
     - ``max_error``: the largest 3-D position error over the last 50 s, m
       (summarize's ``max_error_last_50s``; the first seconds are the
       paper's 10 m start-up offset, common to all runs);
+    - ``thrust_need``: the share of the true thrusters' limit that steady
+      motion on the helix needs (:func:`studies.feasibility.helix_thrust_need`;
+      filled in by :func:`fly_run`, NaN here);
+    - ``path_lag_s``: how late the path is at the end, s (a reference
+      governor's lag; 0 for the controllers without one);
+    - ``unconstrained_peak``, ``qp_active_fraction``: for a controller with a
+      prioritised allocation, the largest demand eq. (8) would have made and
+      the share of steps the QP allocated (NaN for the others);
     - ``completed``: every step flown and the true state finite throughout.
     """
     from gcs_tools.run_record import summarize
@@ -70,6 +80,10 @@ def figures_of_merit(record) -> dict[str, Any]:
         "rms_last_50s": summary["rms_error_last_50s"],
         "final_error": float(np.linalg.norm(e[-1, :3])),
         "max_error": summary["max_error_last_50s"],
+        "thrust_need": math.nan,
+        "path_lag_s": record.extra.get("path_lag_final_s", 0.0),
+        "unconstrained_peak": record.extra.get("unconstrained_peak", math.nan),
+        "qp_active_fraction": record.extra.get("qp_active_fraction", math.nan),
         "completed": finite,
     }
 
@@ -87,7 +101,7 @@ def fly_run(run: dict[str, Any]) -> dict[str, Any]:
                                            spec_run.duration)
         record = fly_in_process(spec_run.controller, spec_run.scenario, autopilot, sim,
                                 mission.waypoint_trajectory(), mission.helix, spec_run.duration, seed=spec_run.seed)
-        result["metrics"] = figures_of_merit(record)
+        result["metrics"] = figures_of_merit(record) | {"thrust_need": helix_thrust_need(sim, mission.helix)}
         if spec_run.keep_trajectory:
             result["trajectory"] = {
                 "true": np.round(record.p_true[::TRAJECTORY_STRIDE, :3], 4).tolist(),

@@ -1,0 +1,138 @@
+"""A reference governor: the path's clock slowed when the thrusters cannot follow it.
+
+The mission gives a path p_d(tau) in its own time tau.  The governor flies
+it on a scaled clock (time scaling of the path, Dahl and Nielsen's
+trajectory time scaling; Fossen 2011, sec. 10.3, for the path-speed degree
+of freedom of maneuvering control):
+
+    tau_dot = sigma,   0 <= sigma <= sigma_max                      (1)
+
+so the reference the controller tracks at mission time t is
+
+    p_r(t) = p_d(tau),  p_r_dot = sigma p_d'(tau),
+    v_r = sigma v_d(tau),  v_r_dot = sigma_dot v_d(tau) + sigma^2 v_d'(tau)   (2)
+
+(' the derivative in tau; v_d the body velocity of eq. 1 of the paper, so
+its scaling follows from p_d's).  Each control period the governor
+*predicts* the thrust the controller would demand for a few candidate
+sigma, with the controller's own law on the current estimate, and keeps the
+fastest candidate whose demand stays within ``limit`` (|T_bar_i| <= limit
+on every thruster): the path is kept, late, instead of being cut by
+saturation.  While it is late (tau < t) it may run faster than the path,
+up to ``catch_up``, when the demand leaves margin, and it never runs ahead
+(tau <= t).  The clock starts at rest (sigma = 0): a mission starts with
+the vehicle at rest, and the path's own start, at full speed, would ask
+for the thrusters' whole acceleration at once.  sigma changes by at most ``rate`` dt per period, so that the
+feed-forward term sigma_dot v_d of eq. (2) stays small against the
+thrusters' acceleration.
+
+The prediction is one evaluation of the cascade per candidate (no model of
+the future), so the governor guarantees the *next* step's demand only: a
+demand that grows faster than sigma can respond (a step in the reference,
+a sudden current) can still exceed the limit for a few periods, which the
+allocation below it (:mod:`autopilot.constrained_allocation`) then handles.
+If no candidate is within the limit, the one of least demand is taken.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from uuv_core.config import Section
+from uuv_core.params import Param, ParamGroup
+
+from .reference import Reference, Trajectory
+
+#: [robust]: the reference governor of fbstt_robust
+PARAMS = ParamGroup("robust", (
+    Param("governor", "RB_GOVERNOR", 1, 0, 1, "", "fbstt_robust: 1 the reference governor slows the path's "
+          "clock when the predicted thrust demand nears the limit", integer=True),
+    Param("governor_limit", "RB_GOV_LIM", 0.9, 0.1, 1.0, "", "Largest predicted |T_bar| the governor accepts"),
+    Param("governor_rate", "RB_GOV_RATE", 0.5, 0.0, 10.0, "1/s", "Largest change of the path's clock rate "
+          "sigma per second", min_open=True),
+    Param("catch_up", "RB_GOV_CATCH", 1.2, 1.0, 3.0, "", "Largest clock rate sigma while the path is late"),
+    Param("governor_candidates", "RB_GOV_CAND", 5, 2, 21, "", "Candidate clock rates predicted per period",
+          integer=True),
+))
+
+
+def time_scaled(ref: Reference, tau: float, sigma: float, sigma_dot: float) -> Reference:
+    """Eq. (2): the reference ``ref`` (sampled at path time ``tau``) flown at clock rate ``sigma``."""
+    return Reference(tau, ref.p, sigma * ref.p_dot, sigma * ref.v, sigma_dot * ref.v + sigma * sigma * ref.v_dot)
+
+
+@dataclass(frozen=True)
+class GovernorSettings:
+    limit: float
+    rate: float  #: 1/s
+    catch_up: float
+    candidates: int
+
+    @classmethod
+    def from_config(cls, section: Section) -> "GovernorSettings":
+        g = PARAMS.read(section)
+        return cls(g["governor_limit"], g["governor_rate"], g["catch_up"], int(g["governor_candidates"]))
+
+
+class ReferenceGovernor:
+    """Eq. (1)-(2) on a trajectory; :meth:`reference` once per control period."""
+
+    def __init__(self, settings: GovernorSettings):
+        self.settings = settings
+        self.reset()
+
+    def reset(self) -> None:
+        self.tau: float | None = None  #: path time of the last reference
+        #: clock rate of the last reference: the path starts from rest, as the vehicle does
+        self.sigma = 0.0
+        self._t: float | None = None
+
+    @property
+    def lag(self) -> float:
+        """How late the path is, s: mission time minus path time."""
+        return 0.0 if self._t is None else self._t - self.tau
+
+    def reference(self, t: float, trajectory: Trajectory, peak_demand: Callable[[Reference], float]) -> Reference:
+        """The governed reference at mission time ``t``; ``peak_demand(ref)``
+        predicts max_i |T_bar_i| the controller would demand for ``ref``."""
+        if self._t is None:
+            self._t, self.tau = t, t
+        h = t - self._t  # the mission clock's advance (0 while the mission's clock is paused)
+        self._t = t
+        if h <= 0.0:
+            return time_scaled(trajectory.sample(self.tau), self.tau, self.sigma, 0.0)
+        chosen = self._choose(h, trajectory, peak_demand)
+        sigma, ref = chosen
+        self.tau = ref.t
+        self.sigma = sigma
+        return ref
+
+    def _candidates(self, h: float) -> np.ndarray:
+        """Clock rates reachable this period, fastest first.  While late, the
+        rate may rise to ``catch_up`` but no faster than it can come back to 1
+        at ``rate`` by the time the lag is gone (sigma <= 1 + sqrt(2 rate
+        lag)); no candidate runs ahead of the mission clock (tau + sigma h <= t)."""
+        s = self.settings
+        step = s.rate * h
+        room = self.lag / h  # the clock rate that brings tau to t now (the mission clock has moved on)
+        late = max(0.0, self.lag - h)
+        top = min(s.catch_up, 1.0 + math.sqrt(2.0 * s.rate * late), self.sigma + step)
+        low = min(max(0.0, self.sigma - step), room)
+        top = min(max(top, low), room)
+        return np.linspace(top, low, s.candidates)
+
+    def _choose(self, h: float, trajectory: Trajectory, peak_demand) -> tuple[float, Reference]:
+        best = None
+        for sigma in self._candidates(h):
+            sigma = float(sigma)
+            tau = self.tau + sigma * h
+            ref = time_scaled(trajectory.sample(tau), tau, sigma, (sigma - self.sigma) / h)
+            peak = peak_demand(ref)
+            if peak <= self.settings.limit:
+                return sigma, ref
+            if best is None or peak < best[0]:
+                best = (peak, sigma, ref)
+        return best[1], best[2]

@@ -1,0 +1,160 @@
+"""The reference governor: time scaling of the path (autopilot/reference_governor.py).
+
+The governor's own tests drive it with a demand that is a known function of
+the reference (the helix's speed); the closed-loop tests fly fbstt_robust on
+the simulator's true vehicle, with the governor on and off.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.configuration import AutopilotConfig
+from autopilot.reference import Helix
+from autopilot.reference_governor import GovernorSettings, ReferenceGovernor, time_scaled
+from gcs_tools.run_record import summarize
+from sim_vehicle.configuration import SimConfig
+from studies.closed_loop import HelixMission, fly_in_process
+from uuv_core.config import Section
+
+HELIX = Helix(radius=10.0, omega=0.1, climb_rate=0.5, duration=100.0, start=(0.0, 0.0, 0.0, 0.0))
+DT = 0.02
+
+
+def _governor(limit=0.9, rate=0.5, catch_up=1.2, candidates=5) -> ReferenceGovernor:
+    return ReferenceGovernor(GovernorSettings(limit, rate, catch_up, candidates))
+
+
+def test_time_scaling_is_the_chain_rule():
+    """Eq. (2) against finite differences of p_d(tau(t)) and sigma(t) v_d(tau(t))."""
+    tau0, sigma0, sigma_dot = 20.0, 0.7, 0.3
+    h = 1e-5
+
+    def tau(t):
+        return tau0 + sigma0 * t + 0.5 * sigma_dot * t * t
+
+    def sigma(t):
+        return sigma0 + sigma_dot * t
+
+    ref = time_scaled(HELIX.sample(tau0), tau0, sigma0, sigma_dot)
+    p_dot = (HELIX.sample(tau(h)).p - HELIX.sample(tau(-h)).p) / (2 * h)
+    v_dot = (sigma(h) * HELIX.sample(tau(h)).v - sigma(-h) * HELIX.sample(tau(-h)).v) / (2 * h)
+    np.testing.assert_allclose(ref.p_dot, p_dot, atol=1e-6)
+    np.testing.assert_allclose(ref.v, sigma0 * HELIX.sample(tau0).v)
+    np.testing.assert_allclose(ref.v_dot, v_dot, atol=1e-6)
+    assert ref.t == tau0
+
+
+def _fly(governor, demand, seconds):
+    """The governor on the helix with demand(t, ref); returns arrays t, tau, sigma, demand."""
+    rows = []
+    for k in range(int(round(seconds / DT)) + 1):
+        t = k * DT
+        ref = governor.reference(t, HELIX, lambda r: demand(t, r))
+        rows.append((t, ref.t, governor.sigma, demand(t, ref)))
+    return np.array(rows).T
+
+
+def test_the_path_slows_to_keep_the_demand_within_the_limit():
+    """A demand proportional to the path's speed (1.2 at full speed): the
+    clock settles at the rate whose demand is the limit, never runs ahead,
+    changes its rate by at most rate dt per step, and the path falls behind
+    at 1 - sigma seconds per second."""
+    governor = _governor(limit=0.9)
+    t, tau, sigma, demand = _fly(governor, lambda t, r: 1.2 * float(np.linalg.norm(r.p_dot[:3])) / 1.118, 40.0)
+    assert np.all(tau <= t + 1e-12)
+    assert np.max(np.abs(np.diff(sigma))) <= 0.5 * DT + 1e-12
+    assert np.max(demand) <= 0.9 + 1e-9
+    # 0.9 / 1.2 = 0.75, from below, within the candidates' spacing 2 rate dt / 4
+    assert 0.75 - 0.0051 <= sigma[-1] <= 0.75 + 1e-9
+    assert governor.lag == pytest.approx(t[-1] - tau[-1])
+    # from rest the clock ramps to 0.75 in 1.5 s (0.56 s of path), then runs at 0.75
+    assert governor.lag == pytest.approx(40.0 - (0.5 * 1.5 * 0.75 + 0.75 * (40.0 - 1.5)), abs=0.3)
+
+
+def test_the_path_catches_up_when_the_demand_leaves_margin_and_never_runs_ahead():
+    """The demand is high for 10 s (the path falls behind), then low: the
+    clock runs at up to catch_up until the path is on time again, brakes to
+    1 on the way (never ahead of the mission clock), and stays at 1."""
+    governor = _governor(catch_up=1.2)
+
+    def demand(t, ref):
+        return (2.0 if t < 10.0 else 0.5) * float(np.linalg.norm(ref.p_dot[:3])) / 1.118
+
+    t, tau, sigma, _ = _fly(governor, demand, 60.0)
+    late = t - tau
+    assert late[int(10.0 / DT)] > 4.0
+    assert np.max(sigma) == pytest.approx(1.2)
+    assert np.all(late >= -1e-9)
+    assert late[-1] < 1e-6 and sigma[-1] == pytest.approx(1.0)
+
+
+def test_a_paused_mission_clock_stops_the_path():
+    """The mission clock held (out of the loop, realigning): the path time does not move."""
+    governor = _governor()
+    for k in range(100):
+        governor.reference(k * DT, HELIX, lambda r: 0.0)
+    tau = governor.tau
+    for _ in range(10):
+        ref = governor.reference(99 * DT, HELIX, lambda r: 0.0)
+    assert governor.tau == tau and ref.t == tau
+
+
+def test_the_clock_starts_at_rest():
+    governor = _governor()
+    ref = governor.reference(0.0, HELIX, lambda r: 0.0)
+    assert governor.sigma == 0.0 and np.all(ref.p_dot == 0.0) and np.all(ref.v == 0.0)
+
+
+# -- closed loop: fbstt_robust on the simulator's true vehicle -------------------
+def _flight(controller, ap_overrides=(), sim_overrides=(), scenario="noise"):
+    autopilot = AutopilotConfig.from_section(Section.load("autopilot.toml").with_overrides(list(ap_overrides)))
+    sim = SimConfig.load("sim.toml", list(sim_overrides))
+    mission = HelixMission.from_config(Section.load("study.toml").section("mission"), 100.0)
+    record = fly_in_process(controller, scenario, autopilot, sim, mission.waypoint_trajectory(), mission.helix,
+                            100.0, seed=5)
+    return record, summarize(record)
+
+
+WEAK = ("true_vehicle.thruster_efficiency=[0.85, 0.85, 0.85, 0.85, 0.85]", "current.speed=0.15",
+        "current.direction=90.0")
+WRONG_MODEL = ("model.inertia_scale=0.85", "model.damping_scale=0.9")
+
+
+def test_the_governor_keeps_the_path_on_a_weaker_vehicle_in_a_current():
+    """Thrust at 85 %, a 0.15 m/s current, the autopilot's inertia 15 % low:
+    with the governor fbstt_robust never asks eq. (8) for more than the
+    governor's limit and tracks the (late) path within 0.1 m RMS; without it
+    the same controller asks for more than the thrusters have, and only the
+    QP allocation below it keeps the demand within 1."""
+    record, summary = _flight("fbstt_robust", WRONG_MODEL, WEAK)
+    assert summary["saturated_fraction"] == 0.0
+    assert record.extra["unconstrained_peak"] <= 0.9 + 1e-9
+    assert record.extra["qp_active_fraction"] == 0.0
+    assert summary["rms_error_last_50s"] < 0.1
+    assert 0.0 <= record.extra["path_lag_final_s"] < 30.0
+    off, off_summary = _flight("fbstt_robust", WRONG_MODEL + ("robust.governor=0",), WEAK)
+    assert off.extra["unconstrained_peak"] > 1.0
+    assert off.extra["qp_active_fraction"] > 0.0
+    assert off_summary["saturated_fraction"] == 0.0  # the QP's doing
+
+
+def test_nominal_fbstt_robust_is_as_good_as_fbstt():
+    """The exact model, exact sensors (the paper's constrained case): peak
+    demand <= 0.9 and the final error within 2 cm, as fbstt's."""
+    record, summary = _flight("fbstt_robust", scenario="constrained")
+    assert summary["peak_abs_thrust_demand"] <= 0.9 + 1e-9
+    assert record.extra["unconstrained_peak"] <= 0.9 + 1e-9
+    assert float(np.linalg.norm(record.tracking_error()[-1, :3])) <= 0.02
+    assert summary["rms_error_last_50s"] < 0.03
+
+
+def test_the_governor_is_a_switch_and_a_parameter():
+    cfg = AutopilotConfig.from_section(Section.load("autopilot.toml").with_overrides(["robust.governor=0"]))
+    assert cfg.build_controller("fbstt_robust").governor is None
+    assert AutopilotConfig.load().build_controller("fbstt_robust").governor is not None
+    from autopilot.parameters import autopilot_parameters
+
+    names = {p.name for p in autopilot_parameters(AutopilotConfig.load().section.to_dict())}
+    assert {"RB_GOVERNOR", "RB_GOV_LIM", "RB_GOV_RATE", "RB_GOV_CATCH", "RB_FUZZY", "RB_LAM_R"} <= names
+    assert math.isfinite(cfg.governor.limit)
