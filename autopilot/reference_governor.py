@@ -19,12 +19,17 @@ sigma, with the controller's own law on the current estimate, and keeps the
 fastest candidate whose demand stays within ``limit`` (|T_bar_i| <= limit
 on every thruster): the path is kept, late, instead of being cut by
 saturation.  While it is late (tau < t) it may run faster than the path,
-up to ``catch_up``, when the demand leaves margin, and it never runs ahead
-(tau <= t).  The clock starts at rest (sigma = 0): a mission starts with
+up to ``catch_up``, when the demand leaves margin (it stays within
+``catch_up_limit``: catching up spends spare thrust, not the reserve that
+holds the path), and it never runs ahead (tau <= t).  The clock starts at rest (sigma = 0): a mission starts with
 the vehicle at rest, and the path's own start, at full speed, would ask
 for the thrusters' whole acceleration at once.  sigma changes by at most ``rate`` dt per period, so that the
 feed-forward term sigma_dot v_d of eq. (2) stays small against the
 thrusters' acceleration.
+
+The prediction is the demand this very step then makes: the candidate's
+reference goes through the same law with the same state, so a step whose
+candidate met the limit demands exactly what was predicted.
 
 The prediction is one evaluation of the cascade per candidate (no model of
 the future), so the governor guarantees the *next* step's demand only: a
@@ -50,10 +55,13 @@ from .reference import Reference, Trajectory
 PARAMS = ParamGroup("robust", (
     Param("governor", "RB_GOVERNOR", 1, 0, 1, "", "fbstt_robust: 1 the reference governor slows the path's "
           "clock when the predicted thrust demand nears the limit", integer=True),
-    Param("governor_limit", "RB_GOV_LIM", 0.9, 0.1, 1.0, "", "Largest predicted |T_bar| the governor accepts"),
-    Param("governor_rate", "RB_GOV_RATE", 0.5, 0.0, 10.0, "1/s", "Largest change of the path's clock rate "
+    Param("governor_limit", "RB_GOV_LIM", 1.0, 0.1, 1.0, "", "Largest predicted |T_bar| the governor accepts "
+          "at clock rates sigma <= 1"),
+    Param("governor_rate", "RB_GOV_RATE", 0.2, 0.0, 10.0, "1/s", "Largest change of the path's clock rate "
           "sigma per second", min_open=True),
     Param("catch_up", "RB_GOV_CATCH", 1.2, 1.0, 3.0, "", "Largest clock rate sigma while the path is late"),
+    Param("catch_up_limit", "RB_GOV_CLIM", 0.85, 0.1, 1.0, "", "Largest predicted |T_bar| at which the late "
+          "path may run faster than sigma = 1"),
     Param("governor_candidates", "RB_GOV_CAND", 5, 2, 21, "", "Candidate clock rates predicted per period",
           integer=True),
 ))
@@ -70,11 +78,13 @@ class GovernorSettings:
     rate: float  #: 1/s
     catch_up: float
     candidates: int
+    catch_up_limit: float = 0.85
 
     @classmethod
     def from_config(cls, section: Section) -> "GovernorSettings":
         g = PARAMS.read(section)
-        return cls(g["governor_limit"], g["governor_rate"], g["catch_up"], int(g["governor_candidates"]))
+        return cls(g["governor_limit"], g["governor_rate"], g["catch_up"], int(g["governor_candidates"]),
+                   g["catch_up_limit"])
 
 
 class ReferenceGovernor:
@@ -131,7 +141,7 @@ class ReferenceGovernor:
             tau = self.tau + sigma * h
             ref = time_scaled(trajectory.sample(tau), tau, sigma, (sigma - self.sigma) / h)
             peak = peak_demand(ref)
-            if peak <= self.settings.limit:
+            if peak <= (self.settings.limit if sigma <= 1.0 else self.settings.catch_up_limit):
                 return sigma, ref
             if best is None or peak < best[0]:
                 best = (peak, sigma, ref)

@@ -20,7 +20,11 @@ broken by one sample).  A model error or a disturbance now shows in e_v and
 int(e_v), hence in s, and the terms of eq. (24) answer it.
 
 **lambda per axis.**  Lambda = diag(lambda_u, lambda_v, lambda_w, lambda_r)
-(eq. 17 holds axis by axis).  Yaw needs the stiffest velocity loop: its
+(eq. 17 holds axis by axis).  A current is a force error that turns with
+the heading in the body frame; the surface's double integrator follows it
+with a velocity error ~ 1/lambda^2, and the position loop (k v_m, slow
+for small errors) turns that into a position error, so surge and sway are
+stiff.  Yaw needs the stiffest velocity loop: its
 inertia is small (m_r ~ 8 kg m^2 against tau_m,r ~ 180 N m), and the Munk
 moment (X_u_dot - Y_v_dot) u v, which an inertia error leaves partly
 uncancelled, grows with the sway that a heading error causes, so a slow yaw
@@ -88,9 +92,9 @@ PARAMS = ParamGroup("robust", (
     Param("switching", "RB_SWITCH", 1, 0, 1, "", "fbstt_robust: 1 the switching terms K1 s + K2 sat(s/phi) on",
           integer=True),
     Param("adaptation", "RB_ADAPT", 1, 0, 1, "", "fbstt_robust: 1 the adaptive term tau_est on", integer=True),
-    Param("lambda[0]", "RB_LAM_U", 1.5, 0.0, 20.0, "1/s", "lambda of eq. (17) on surge for fbstt_robust",
+    Param("lambda[0]", "RB_LAM_U", 3.0, 0.0, 20.0, "1/s", "lambda of eq. (17) on surge for fbstt_robust",
           min_open=True),
-    Param("lambda[1]", "RB_LAM_V", 1.5, 0.0, 20.0, "1/s", "lambda of eq. (17) on sway for fbstt_robust",
+    Param("lambda[1]", "RB_LAM_V", 3.0, 0.0, 20.0, "1/s", "lambda of eq. (17) on sway for fbstt_robust",
           min_open=True),
     Param("lambda[2]", "RB_LAM_W", 1.5, 0.0, 20.0, "1/s", "lambda of eq. (17) on heave for fbstt_robust",
           min_open=True),

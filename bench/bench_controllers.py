@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Controller running time, side by side in one run (the paper's Fig. 8).
 
-For each round, each of BSTT, FBSTT and MPC flies the paper's 100 s helix in
+For each round, each controller (BSTT, FBSTT, MPC, fbstt_robust) flies the paper's 100 s helix in
 process (sensors, EKF, controller, physics: the study's pipeline) and every
 controller step is timed; rounds interleave the controllers so that drift in
 the shared machine's speed hits all three alike.  Prints
 
-1. per-step controller time (median, p99) and the ratios to BSTT;
+1. per-step controller time (median, p99), the ratios to BSTT, and
+   fbstt_robust's against the MPC's;
 2. the wall time of each whole 100 s run and its real-time factor;
 3. a micro-benchmark of one FBSTT / BSTT step on fixed inputs (best of
    repeats) with its parts: guidance sample, kinematic law (with and
@@ -88,7 +89,7 @@ def main(argv=None) -> int:
 
 def _run(args) -> int:
 
-    print(f"Closed loop: {args.rounds} rounds x 3 controllers, {args.duration:.0f} s helix, "
+    print(f"Closed loop: {args.rounds} rounds x {len(CONTROLLERS)} controllers, {args.duration:.0f} s helix, "
           f"scenario {args.scenario}", file=sys.stderr)
     steps, walls = closed_loop(args.rounds, args.duration, args.scenario)
     base = np.median(steps["bstt"])
@@ -100,6 +101,9 @@ def _run(args) -> int:
         wall = float(np.median(walls[name]))
         print(f"| {name.upper()} | {np.median(t):.1f} | {np.percentile(t, 99):.1f} | "
               f"{np.median(steps[name]) / base:.2f} | {wall:.2f} | {args.duration / wall:.0f}x |")
+    if "fbstt_robust" in steps and "mpc" in steps:
+        ratio = np.median(steps["fbstt_robust"]) / np.median(steps["mpc"])
+        print(f"\nfbstt_robust / MPC step (medians, same run): {ratio:.3f}")
     rows = micro()
     print("\n## One step on fixed inputs (best of 7 x 2000), us\n")
     print("| part | BSTT | FBSTT |")

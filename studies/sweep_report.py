@@ -3,7 +3,15 @@
 Success, per run: it completed, no control step demanded more than full
 thrust (``saturated_fraction == 0``, i.e. peak demanded |T_bar| <= 1: the
 paper's claim for FBSTT) and the RMS 3-D error over the last 50 s is below
-:data:`RMS_LIMIT` (the paper's noise is +-0.1 m).
+:data:`RMS_LIMIT` (the paper's noise is +-0.1 m).  The error is measured
+against the path at the time the controller tracked it: a reference
+governor may run the path late, and the report gives how late
+(``path_lag_s``) beside it.
+
+A run is *feasible* when the helix's steady motion needs at most
+:data:`FEASIBLE_NEED` of the true thrusters' limit on every thruster
+(``thrust_need``, :mod:`studies.feasibility`): the report gives the success
+rate over those runs, and the lag of the others.
 """
 from __future__ import annotations
 
@@ -25,6 +33,7 @@ from .sweep import METRICS  # noqa: E402
 from .sweep_spec import Run, SweepSpec, toml_value  # noqa: E402
 
 RMS_LIMIT = 0.1  #: m
+FEASIBLE_NEED = 0.95  #: the share of the true thrust the helix may need to count as feasible
 PERCENTILES = (5, 25, 50, 75, 95)
 
 
@@ -50,13 +59,20 @@ def results_table(spec: SweepSpec, runs: list[Run], results: dict[str, dict]) ->
     for key in spec.swept_keys:
         data[key] = _column([r.values[key] for r, _ in rows])
     for metric in METRICS:
-        data[metric] = [res["metrics"][metric] for _, res in rows]
+        data[metric] = [res["metrics"].get(metric, np.nan) for _, res in rows]
     table = pd.DataFrame(data)
     table["seed"] = table["seed"].astype("int64")
     table["completed"] = table["completed"].astype(bool)
     for metric in METRICS[:-1]:
         table[metric] = table[metric].astype(float)
     return table
+
+
+def _lag(group: pd.DataFrame) -> str:
+    if not len(group):
+        return "-"
+    lag = group["path_lag_s"].dropna()
+    return f"{lag.median():.1f} / {lag.max():.1f}" if len(lag) else "-"
 
 
 def _case_label(spec: SweepSpec, row: pd.Series) -> str:
@@ -94,24 +110,47 @@ def report_markdown(spec: SweepSpec, table: pd.DataFrame, results: dict[str, dic
         f"`{spec.scenario}`, spec seed {spec.seed}; swept: {swept}.{draws}",
         "",
         f"Success: the run completed, no control step demanded |T_bar| > 1, and the RMS 3-D error over the last "
-        f"50 s is below {RMS_LIMIT:g} m.",
+        f"50 s is below {RMS_LIMIT:g} m, measured against the path at the time the controller tracked it "
+        f"(a reference governor runs it late: *lag* is how late at the end). Feasible: the helix's steady "
+        f"motion needs at most {FEASIBLE_NEED:g} of the true thrusters' limit on every thruster "
+        f"(`thrust_need`, computed from the simulator's true parameters).",
         "",
         "Success rate per controller and case:",
         "",
     ]
+    feasible = with_case["thrust_need"] <= FEASIBLE_NEED
+    with_case = with_case.assign(_feasible=feasible)
     rows = []
     for (controller, case), group in with_case.groupby(["controller", "_case"], sort=False):
+        easy = group[group["_feasible"]]
+        hard = group[~group["_feasible"] & group["thrust_need"].notna()]
         rows.append([LABELS.get(controller, controller), case, str(len(group)),
                      f"{100 * group['_ok'].mean():.0f} % ({int(group['_ok'].sum())})",
+                     f"{len(easy)}: {100 * easy['_ok'].mean():.0f} %" if len(easy) else "0",
                      f"{100 * (group['saturated_fraction'] == 0).mean():.0f} %",
                      f"{group['peak_demand'].median():.3f}", f"{group['peak_demand'].max():.3f}",
-                     f"{group['rms_last_50s'].median():.3f}", f"{group['rms_last_50s'].max():.3f}"])
-    lines.append(_md_table(["controller", "case", "runs", "success", "never over the limit",
-                            "peak demand median", "peak demand max", "RMS median (m)", "RMS max (m)"], rows))
+                     f"{group['rms_last_50s'].median():.3f}", f"{group['rms_last_50s'].max():.3f}",
+                     _lag(easy), _lag(hard)])
+    lines.append(_md_table(["controller", "case", "runs", "success", "feasible: success", "never over the limit",
+                            "peak demand median", "peak demand max", "RMS median (m)", "RMS max (m)",
+                            "lag median / max, feasible (s)", "lag median / max, infeasible (s)"], rows))
+    governed = with_case[with_case["unconstrained_peak"].notna()]
+    if len(governed):
+        lines += ["", "With a prioritised allocation, the demand eq. (8) asked for before it, and how often "
+                  "the QP allocated:", ""]
+        rows = []
+        for (controller, case), group in governed.groupby(["controller", "_case"], sort=False):
+            rows.append([LABELS.get(controller, controller), case,
+                         f"{group['unconstrained_peak'].median():.3f}", f"{group['unconstrained_peak'].max():.3f}",
+                         f"{100 * (group['unconstrained_peak'] <= 1.0).mean():.0f} %",
+                         f"{100 * group['qp_active_fraction'].max():.2f} %"])
+        lines.append(_md_table(["controller", "case", "eq. (8) peak median", "eq. (8) peak max",
+                                "runs with eq. (8) within 1", "steps allocated by the QP, max"], rows))
     lines += ["", "Percentiles per controller (all cases):", ""]
     rows = []
     for controller, group in table.groupby("controller", sort=False):
-        for metric, unit in (("peak_demand", ""), ("rms_last_50s", " (m)"), ("saturated_fraction", "")):
+        for metric, unit in (("peak_demand", ""), ("rms_last_50s", " (m)"), ("saturated_fraction", ""),
+                             ("path_lag_s", " (s)"), ("thrust_need", "")):
             values = group[metric].dropna()
             cells = [f"{np.percentile(values, q):.3f}" if len(values) else "-" for q in PERCENTILES]
             rows.append([LABELS.get(controller, controller), f"{metric}{unit}"] + cells +
