@@ -8,6 +8,14 @@ and is predicted once per control step.
 State (8):  x = [x, y, z, psi, u, v, w, r]
             NED pose (m, m, m, rad) and body velocity (m/s, m/s, m/s, rad/s).
 
+With ``current_states`` (dynamic prediction only) the state gains the
+water current's NED velocity [V_n, V_e] (m/s), a random walk of density
+``current_psd``: x = [x, y, z, psi, u, v, w, r, V_n, V_e].  The first eight
+keep their meaning (v is over the ground, as the DVL's bottom track
+measures it); v_dot is then eq. (2) in the current, the hydrodynamic terms
+on the velocity through the water (:func:`acceleration_in_current`).  With
+the kinematic prediction the current would not be observable: refused.
+
 Heading convention.  ``psi`` in the state is *continuous* (unwrapped): it is
 integrated from r and corrected by wrapped residuals wrap(z - psi), so it
 never jumps by 2 pi when the vehicle turns through +-pi and can grow beyond
@@ -144,14 +152,27 @@ class EstimatorSettings:
     initial_std: np.ndarray  #: (8,) standard deviations of the initial covariance
     #: sensors that must have given an accepted update before ``converged``
     converged_sensors: tuple[str, ...] = ("position", "heading", "velocity")
+    #: estimate the water current [V_n, V_e] as two more states (dynamic prediction only)
+    current_states: bool = False
+    #: spectral density of the current's random walk, (m/s)^2/s
+    current_psd: float = 1e-5
+    #: standard deviation of the initial current estimate (zero), m/s
+    current_initial_std: float = 0.3
 
     @classmethod
     def from_config(cls, section: Section) -> "EstimatorSettings":
         """From the ``[estimator]`` table (a file's root holding it is accepted)."""
         if not section.has("prediction") and section.has("estimator"):
             section = section.section("estimator")
+        prediction = section.string("prediction", choices=PREDICTIONS)
+        defaults = cls.__dataclass_fields__
+        current_states = section.boolean("current_states", default=defaults["current_states"].default)
+        if current_states and prediction != "dynamic":
+            raise section.error("current_states", "needs prediction = \"dynamic\": the current acts on the "
+                                "vehicle only through the model's hydrodynamic forces, so a kinematic "
+                                "prediction cannot observe it")
         return cls(
-            prediction=section.string("prediction", choices=PREDICTIONS),
+            prediction=prediction,
             acceleration_psd=section.vector("acceleration_psd", 4, gt=0.0),
             model_error_psd=section.vector("model_error_psd", 4, gt=0.0),
             std_position=section.number("std_position", gt=0.0),
@@ -166,6 +187,10 @@ class EstimatorSettings:
             initial_std=section.vector("initial_std", DIM_X, gt=0.0),
             converged_sensors=_sensor_list(section, "converged_sensors",
                                            ("position", "heading", "velocity")),
+            current_states=current_states,
+            current_psd=section.number("current_psd", gt=0.0, default=defaults["current_psd"].default),
+            current_initial_std=section.number("current_initial_std", gt=0.0,
+                                               default=defaults["current_initial_std"].default),
         )
 
     @classmethod
@@ -280,6 +305,116 @@ def transition(x: np.ndarray, dt: float, model: Falcon | None = None,
     return np.array(x_next), F
 
 
+# -- the water current ----------------------------------------------------------
+# With ``current_states`` the state gains the current's NED velocity
+# c = [V_n, V_e] (m/s, where the water flows to), a random walk c_dot = w_c
+# (Fossen 2011, sec. 8.3 with mu = 0; the slow, irrotational current of
+# sim_vehicle's world).  The position fixes and the DVL's bottom track see
+# the motion over the ground only; the current enters through eq. (2) in the
+# current, whose hydrodynamic terms act on the velocity through the water
+# v_r = v - [R(psi)^T c; 0, 0] (uuv_core.falcon, "eq. (2) in an ocean
+# current").  It is observable where the thrust the model needs for the
+# motion through the water differs from what the vehicle's motion over the
+# ground shows: only with the dynamic prediction.
+
+#: flat indices of the pose rows 0..3 x columns 3..7 of a 10x10 F
+_F_POSE_10 = np.array([10 * i + j for i in range(4) for j in range(3, 8)])
+
+
+def acceleration_in_current(model: Falcon, psi: float, v: list[float], c: list[float],
+                            tau: list[float]) -> tuple[list[float], list[list[float]]]:
+    """v_dot of eq. (2) in the horizontal current c = [V_n, V_e] and its
+    Jacobian rows (4x7) with respect to [psi, u, v, w, r, V_n, V_e].
+
+    The same equations as :meth:`uuv_core.falcon.Falcon.derivatives_in_current`
+    (Fossen 2011, eq. 8.3 form: rigid-body terms on v, added-mass Coriolis
+    and damping on v_r, plus M_A v_c_dot for the body-frame current's
+    rotation), written out on floats with their derivatives.  With
+    u_c = c psi V_n + s psi V_e, v_c = -s psi V_n + c psi V_e and
+    u_r = u - u_c, v_r = v - v_c, the acceleration depends on psi and c only
+    through (u_c, v_c): d/dpsi = v_c d/du_c - u_c d/dv_c, d/dV_n =
+    cos psi d/du_c - sin psi d/dv_c, d/dV_e = sin psi d/du_c + cos psi d/dv_c.
+    """
+    p = model.params
+    m, au, av = p.mass, float(p.added_mass[0]), float(p.added_mass[1])
+    mi, dl, dq, gz = model._m_inv, model._d_l, model._d_q, model._g_z
+    u, vv, w, r = v
+    cs, sn = math.cos(psi), math.sin(psi)
+    u_c, v_c = cs * c[0] + sn * c[1], -sn * c[0] + cs * c[1]
+    ur, vr = u - u_c, vv - v_c
+    dav = av - au
+    n0 = -m * vv * r - av * vr * r + (dl[0] + dq[0] * abs(ur)) * ur
+    n1 = m * u * r + au * ur * r + (dl[1] + dq[1] * abs(vr)) * vr
+    n2 = (dl[2] + dq[2] * abs(w)) * w + gz
+    n3 = dav * ur * vr + (dl[3] + dq[3] * abs(r)) * r
+    a = [mi[0] * (tau[0] - n0 + au * r * v_c), mi[1] * (tau[1] - n1 - av * r * u_c),
+         mi[2] * (tau[2] - n2), mi[3] * (tau[3] - n3)]
+    d0, d1 = dl[0] + 2.0 * dq[0] * abs(ur), dl[1] + 2.0 * dq[1] * abs(vr)
+    d2, d3 = dl[2] + 2.0 * dq[2] * abs(w), dl[3] + 2.0 * dq[3] * abs(r)
+    # rows over [u, v, w, r, u_c, v_c]
+    rows = [[-mi[0] * d0, mi[0] * (m + av) * r, 0.0, mi[0] * (m * vv + av * vr + au * v_c),
+             mi[0] * d0, mi[0] * (au - av) * r],
+            [-mi[1] * (m + au) * r, -mi[1] * d1, 0.0, -mi[1] * (m * u + au * ur + av * u_c),
+             mi[1] * (au - av) * r, mi[1] * d1],
+            [0.0, 0.0, -mi[2] * d2, 0.0, 0.0, 0.0],
+            [-mi[3] * dav * vr, -mi[3] * dav * ur, 0.0, -mi[3] * d3, mi[3] * dav * vr, mi[3] * dav * ur]]
+    Ja = [[ru * v_c - rv * u_c, r0, r1, r2, r3, ru * cs - rv * sn, ru * sn + rv * cs]
+          for r0, r1, r2, r3, ru, rv in rows]
+    return a, Ja
+
+
+def _transition_in_current(x: list[float], dt: float, a: list[float], Ja: list[list[float]]
+                           ) -> tuple[list[float], np.ndarray]:
+    """The 10-state dynamic transition and its Jacobian F (10x10).
+
+    The midpoint rule of the module docstring with v_dot = a(psi, v, c):
+    v_m = v + dt/2 a, phi = psi + dt/2 r_m, p_next = p + dt J(phi) v_m,
+    v_next = v + dt a, c_next = c; F by the chain rule through v_m and phi
+    (a now depends on psi and c as well as v: ``Ja``, columns [psi, v, c]).
+    """
+    h = 0.5 * dt
+    psi = x[3]
+    v = np.array(x[4:8])
+    av = np.array(a)
+    vm = v + h * av
+    phi = psi + h * vm[3]
+    cs, sn = math.cos(phi), math.sin(phi)
+    x_next = [x[0] + dt * (cs * vm[0] - sn * vm[1]), x[1] + dt * (sn * vm[0] + cs * vm[1]),
+              x[2] + dt * vm[2], psi + dt * vm[3], *(v + dt * av).tolist(), x[8], x[9]]
+    # d a / d x (4x10): columns psi (3), v (4..7), c (8, 9)
+    Da = np.zeros((4, 10))
+    Ja = np.array(Ja)
+    Da[:, 3] = Ja[:, 0]
+    Da[:, 4:10] = Ja[:, 1:7]
+    Dvm = h * Da
+    Dvm[:, 4:8] += np.eye(4)
+    Dphi = h * Dvm[3]
+    Dphi[3] += 1.0
+    R = np.array([[cs, -sn], [sn, cs]])
+    dR_vm = np.array([-sn * vm[0] - cs * vm[1], cs * vm[0] - sn * vm[1]])
+    F = np.eye(10)
+    F[0:2] += dt * (R @ Dvm[0:2] + np.outer(dR_vm, Dphi))
+    F[2] += dt * Dvm[2]
+    F[3] += dt * Dvm[3]
+    F[4:8] += dt * Da
+    return x_next, F
+
+
+def transition_in_current(x: np.ndarray, dt: float, model: Falcon, tau: np.ndarray | None
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """(x_next, F) of the 10-state filter [p, v, V_n, V_e]: dynamic in the
+    current with ``tau``, kinematic (the current held) without it."""
+    xl = np.asarray(x, dtype=float).tolist()
+    if tau is None:
+        x8, pose, _ = _transition(xl[:DIM_X], dt, None, None)
+        F = np.eye(DIM_X + 2)
+        F.reshape(-1)[_F_POSE_10] = pose
+        return np.array(x8 + xl[DIM_X:]), F
+    a, Ja = acceleration_in_current(model, xl[3], xl[4:8], xl[8:10], np.asarray(tau, dtype=float).tolist())
+    x_next, F = _transition_in_current(xl, dt, a, Ja)
+    return np.array(x_next), F
+
+
 class _ProcessNoise:
     """Q(dt, psi) = T Q_body(dt) T^T with Q_body cached per dt.
 
@@ -290,14 +425,18 @@ class _ProcessNoise:
     from their closed forms into a copy of Q_body.
     """
 
-    #: flat indices of the entries T changes:
-    #: (0,0) (0,1) (1,0) (1,1) (0,4) (4,0) (0,5) (5,0) (1,4) (4,1) (1,5) (5,1)
-    _IDX = np.array([0, 1, 8, 9, 4, 32, 5, 40, 12, 33, 13, 41])
+    #: the entries T changes: (0,0) (0,1) (1,0) (1,1) (0,4) (4,0) (0,5) (5,0) (1,4) (4,1) (1,5) (5,1)
+    _ENTRIES = ((0, 0), (0, 1), (1, 0), (1, 1), (0, 4), (4, 0), (0, 5), (5, 0), (1, 4), (4, 1), (1, 5), (5, 1))
 
-    def __init__(self, psd: np.ndarray):
+    def __init__(self, psd: np.ndarray, current_psd: float | None = None):
+        """``current_psd``: with the current states, Q gets two more
+        diagonal entries, the random walk's q_c dt (Fossen 2011, sec. 8.3)."""
         self.scale = np.sqrt(np.outer(np.tile(psd, 2), np.tile(psd, 2)))
+        self.current_psd = current_psd
+        self.dim = DIM_X if current_psd is None else DIM_X + 2
+        self._IDX = np.array([i * self.dim + j for i, j in self._ENTRIES])
         self._cache: dict[float, tuple[np.ndarray, tuple[float, float, float, float]]] = {}
-        self._buffer = np.zeros((DIM_X, DIM_X))
+        self._buffer = np.zeros((self.dim, self.dim))
         self._buffer_dt = float("nan")  # the dt whose Q_body the buffer holds
 
     def _body(self, dt: float) -> tuple[np.ndarray, tuple[float, float, float, float]]:
@@ -307,8 +446,11 @@ class _ProcessNoise:
                 self._cache.clear()
             Q = Q_continuous_white_noise(2, dt=dt, spectral_density=1.0, block_size=4,
                                          order_by_dim=False) * self.scale
+            if self.current_psd is not None:
+                Q = np.pad(Q, (0, 2))
+                Q[DIM_X, DIM_X] = Q[DIM_X + 1, DIM_X + 1] = self.current_psd * dt
             Q.setflags(write=False)
-            structure = np.zeros((2, DIM_X), dtype=bool)
+            structure = np.zeros((2, self.dim), dtype=bool)
             structure[0, [0, 4]] = structure[1, [1, 5]] = True
             assert not Q[0:2][~structure].any()  # what _rotate relies on
             entry = self._cache[dt] = (Q, (float(Q[0, 0]), float(Q[1, 1]), float(Q[0, 4]), float(Q[1, 5])))
@@ -319,7 +461,7 @@ class _ProcessNoise:
         return self._body(dt)[0]
 
     def __call__(self, dt: float, psi: float, out: np.ndarray | None = None) -> np.ndarray:
-        """Q(dt, psi) (a new array, or written into ``out``: 8x8, C-contiguous)."""
+        """Q(dt, psi) (a new array, or written into ``out``: dim x dim, C-contiguous)."""
         Qb, consts = self._body(dt)
         if out is None:
             out = Qb.copy()
@@ -354,10 +496,11 @@ class _FilterpyEKF(ExtendedKalmanFilter):
     state and advances x; filterpy's ``predict`` then does P = F P F^T + Q.
     """
 
-    def __init__(self, step: Callable[[np.ndarray, Any], tuple[np.ndarray, np.ndarray, np.ndarray]]):
-        super().__init__(dim_x=DIM_X, dim_z=3)
+    def __init__(self, step: Callable[[np.ndarray, Any], tuple[np.ndarray, np.ndarray, np.ndarray]],
+                 dim_x: int = DIM_X):
+        super().__init__(dim_x=dim_x, dim_z=3)
         self._step = step
-        self.x = np.zeros(DIM_X)  # 1-D state: filterpy's update works with 1-D x and z
+        self.x = np.zeros(dim_x)  # 1-D state: filterpy's update works with 1-D x and z
 
     def predict_x(self, u=0):
         self.x, self.F, self.Q = self._step(self.x, u)
@@ -440,10 +583,10 @@ class _MeasurementModel:
     alone is the 1-tuple.  Built once per combination and cached.
     """
 
-    def __init__(self, sensors: tuple[_SensorModel, ...]):
+    def __init__(self, sensors: tuple[_SensorModel, ...], dim_x: int = DIM_X):
         idx = [i for m in sensors for i in range(m.sl.start, m.sl.stop)]
         n = len(idx)
-        H = np.zeros((n, DIM_X))
+        H = np.zeros((n, dim_x))
         H[np.arange(n), idx] = 1.0
         R = np.zeros((n, n))
         angles: list[int] = []
@@ -502,16 +645,26 @@ class FalconEKF:
             raise ValueError(f"prediction must be one of {PREDICTIONS}, got {settings.prediction!r}")
         if settings.prediction == "dynamic" and model is None:
             raise ValueError("prediction = 'dynamic' needs the autopilot's Falcon model")
+        if settings.current_states and settings.prediction != "dynamic":
+            raise ValueError("current_states needs prediction = 'dynamic' (a kinematic prediction "
+                             "cannot observe the current)")
         self.settings = settings
         self.model = model
         self.dynamic = settings.prediction == "dynamic"
-        self._q_kinematic = _ProcessNoise(settings.acceleration_psd)
-        self._q_dynamic = _ProcessNoise(settings.model_error_psd)
-        self._P0 = np.diag(settings.initial_std ** 2)
+        self.current_states = settings.current_states
+        #: state dimension: 8, or 10 with the current states
+        self.dim = DIM_X + 2 if self.current_states else DIM_X
+        q_c = settings.current_psd if self.current_states else None
+        self._q_kinematic = _ProcessNoise(settings.acceleration_psd, q_c)
+        self._q_dynamic = _ProcessNoise(settings.model_error_psd, q_c)
+        std0 = settings.initial_std
+        if self.current_states:
+            std0 = np.r_[std0, settings.current_initial_std, settings.current_initial_std]
+        self._P0 = np.diag(std0 ** 2)
         # F (and Q, in _ProcessNoise) are rewritten in place by every prediction
-        self._F = np.eye(DIM_X)
+        self._F = np.eye(self.dim)
         self._F_vel_identity = True
-        self._ekf = _FilterpyEKF(self._step)
+        self._ekf = _FilterpyEKF(self._step, self.dim)
         self._sensors: dict[str, _SensorModel] = {}
         for name, (sl, angular) in SENSORS.items():
             n = sl.stop - sl.start
@@ -530,6 +683,8 @@ class FalconEKF:
     # -- state access ----------------------------------------------------------
     @property
     def x(self) -> np.ndarray:
+        """The state: [x, y, z, psi, u, v, w, r], then [V_n, V_e] with the
+        current states (a copy)."""
         return self._ekf.x.copy()
 
     @property
@@ -548,8 +703,23 @@ class FalconEKF:
         return ssa(self._ekf.x.item(3))
 
     @property
+    def current(self) -> np.ndarray:
+        """Estimated water current [V_n, V_e] (m/s, NED; where the water flows
+        to); zeros without the current states."""
+        if not self.current_states:
+            return np.zeros(2)
+        return self._ekf.x[DIM_X:DIM_X + 2].copy()
+
+    @property
+    def current_std(self) -> np.ndarray:
+        """Standard deviations of V_n, V_e (m/s); zeros without the current states."""
+        if not self.current_states:
+            return np.zeros(2)
+        return np.sqrt(np.diag(self._ekf.P)[DIM_X:DIM_X + 2])
+
+    @property
     def P(self) -> np.ndarray:
-        """State covariance, 8x8 (a copy)."""
+        """State covariance, 8x8, or 10x10 with the current states (a copy)."""
         return self._ekf.P.copy()
 
     @property
@@ -593,8 +763,9 @@ class FalconEKF:
     # -- reset / predict -------------------------------------------------------
     def reset(self, p0: np.ndarray | None = None, v0: np.ndarray | None = None) -> None:
         """State to (p0, v0) (zeros if omitted), P to the initial covariance,
-        counters cleared; the next measurement of every sensor is ungated."""
-        x = np.zeros(DIM_X)
+        counters cleared; the next measurement of every sensor is ungated.
+        The current estimate, with the current states, restarts at zero."""
+        x = np.zeros(self.dim)
         if p0 is not None:
             x[0:4] = np.asarray(p0, dtype=float)
         if v0 is not None:
@@ -613,6 +784,8 @@ class FalconEKF:
     def _step(self, x: np.ndarray, u: tuple[float, np.ndarray | None]):
         """(x_next, F, Q) at the prior x; F and Q are this filter's buffers."""
         dt, tau = u
+        if self.current_states:
+            return self._step_in_current(x, dt, tau)
         xl = x.tolist()
         if tau is not None and self.dynamic:
             a = self.model.acceleration(x[4:8], tau).tolist()
@@ -631,6 +804,21 @@ class FalconEKF:
             flat[_F_VEL] = _I4_FLAT
             self._F_vel_identity = True
         return np.array(x_next), self._F, q.into_buffer(dt, xl[3])
+
+    def _step_in_current(self, x: np.ndarray, dt: float, tau: np.ndarray | None):
+        """(x_next, F, Q) of the 10-state filter (:func:`transition_in_current`)."""
+        xl = x.tolist()
+        if tau is None:
+            q = self._q_kinematic
+            x8, pose, _ = _transition(xl[:DIM_X], dt, None, None)
+            x_next, F = x8 + xl[DIM_X:], np.eye(self.dim)
+            F.reshape(-1)[_F_POSE_10] = pose
+        else:
+            q = self._q_dynamic
+            a, Ja = acceleration_in_current(self.model, xl[3], xl[4:8], xl[8:10], tau.tolist())
+            x_next, F = _transition_in_current(xl, dt, a, Ja)
+        self._F = F
+        return np.array(x_next), F, q.into_buffer(dt, xl[3])
 
     def predict(self, dt: float, tau: np.ndarray | None = None) -> None:
         """Propagate by ``dt`` seconds; ``tau`` is the applied generalised force
@@ -660,7 +848,7 @@ class FalconEKF:
         if mm is None:
             if len(self._models) > 64:
                 self._models.clear()
-            mm = self._models[key] = _MeasurementModel(key)
+            mm = self._models[key] = _MeasurementModel(key, self.dim)
         return mm
 
     def _fuse(self, measurements: Iterable[Any]) -> list[bool]:
