@@ -50,10 +50,14 @@ cached per dt; only the entries T changes are recomputed each step.
 
 filterpy integration: :class:`_FilterpyEKF` overrides ``predict_x`` to
 compute the nonlinear transition together with F and Q at the prior state, so
-filterpy's own ``predict`` then propagates P = F P F^T + Q; updates use
-filterpy's ``ExtendedKalmanFilter.update`` with the linear measurement
-function (a selection H of state components) of a sensor or of a stack of
-sensors, and a ``residual=`` that wraps the heading components.
+filterpy's own ``predict`` then propagates P = F P F^T + Q.  Every
+measurement here is linear, a selection H of state components (of a sensor
+or of a stack of sensors), with a residual that wraps the heading
+components; it is fused by :meth:`_FilterpyEKF.update_selection`, filterpy's
+``ExtendedKalmanFilter.update`` equations (Joseph form) with H's structure
+used instead of multiplied out and the gain from a Cholesky solve instead
+of a general inverse of S (equal to filterpy's update up to rounding, as
+tested).
 
 Updates, innovation gating and resets.  Each measurement is checked: a
 non-finite value is rejected and counted ("nonfinite"); the innovation y and
@@ -94,9 +98,10 @@ handle_all against the prediction, independently of the order in the batch.
 it (e.g. the DVL after the compass), and a gating decision differs only when
 the two values straddle the threshold.
 
-The process model runs on Python floats into preallocated F and Q (numpy's
-per-call overhead dominates on 4- and 8-vectors), and filterpy's ``update``
-runs once per step for the whole batch rather than once per measurement.
+The process model and the gating run on Python floats (numpy's per-call
+overhead dominates on 4- and 8-vectors), the prediction writes into
+preallocated F and Q, and the update runs once per step for the whole
+batch rather than once per measurement.
 """
 from __future__ import annotations
 
@@ -107,6 +112,7 @@ from typing import Any, Callable, Iterable, NamedTuple
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
 from filterpy.kalman import ExtendedKalmanFilter
+from scipy.linalg.lapack import dposv
 from scipy.stats import chi2
 
 from uuv_core.gnc import ssa
@@ -225,6 +231,15 @@ def _sensor_list(section: Section, key: str, default: tuple[str, ...]) -> tuple[
 _F_POSE = np.array([8 * i + j for i in range(4) for j in range(3, 8)])
 _F_VEL = np.array([8 * i + j for i in range(4, 8) for j in range(4, 8)])
 _I4_FLAT = np.eye(4).reshape(-1).tolist()
+
+
+def _acceleration(model: Falcon, v: list[float], tau: list[float]) -> list[float]:
+    """:meth:`uuv_core.falcon.Falcon.acceleration` on floats: eq. (2) solved
+    for v_dot = M^-1 (tau - C(v) v - D(v) v - g), element by element (the
+    same operations, so the same numbers)."""
+    n = model._nonlinear_forces(v)
+    mi = model._m_inv
+    return [mi[0] * (tau[0] - n[0]), mi[1] * (tau[1] - n[1]), mi[2] * (tau[2] - n[2]), mi[3] * (tau[3] - n[3])]
 
 
 def dynamics_jacobian(model: Falcon, v: np.ndarray) -> np.ndarray:
@@ -490,10 +505,29 @@ class _ProcessNoise:
 
 
 class _FilterpyEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the nonlinear prediction of this module.
+    """filterpy's EKF with the nonlinear prediction of this module and an
+    update for selection measurements.
 
     ``predict(u=(dt, tau))``: :meth:`predict_x` sets F and Q at the prior
     state and advances x; filterpy's ``predict`` then does P = F P F^T + Q.
+
+    :meth:`update_selection` is filterpy's ``update`` for the measurements
+    of this filter, z = H x + noise with H a selection of state components
+    (z = x[index]): the same equations (Joseph form) with H's structure
+    used instead of multiplied out, and the gain from a Cholesky solve
+    instead of filterpy's general inverse of S (S = H P H^T + R is small and
+    symmetric positive definite; LAPACK's ``dposv``):
+
+        P H^T = P[:, index],   S = P[index, index] + R,   K = P H^T S^-1
+        x+ = x + K y,          y = residual(z, x[index])
+        P+ = (I - K H) P (I - K H)^T + K R K^T,
+             (I - K H) P = P - K P[index, :],   A H^T = A[:, index]
+
+    It leaves filterpy's attributes as its ``update`` does (x, P, K, S, y,
+    z, x_post, P_post), except ``SI``, which is not formed (None).  On this
+    filter's 8x8 covariance with up to 8 measured components the general
+    form's products with the 0/1 matrix H, the inverse and filterpy's
+    per-call argument handling are most of an update's time.
     """
 
     def __init__(self, step: Callable[[np.ndarray, Any], tuple[np.ndarray, np.ndarray, np.ndarray]],
@@ -504,6 +538,26 @@ class _FilterpyEKF(ExtendedKalmanFilter):
 
     def predict_x(self, u=0):
         self.x, self.F, self.Q = self._step(self.x, u)
+
+    def update_selection(self, z: np.ndarray, index: slice | np.ndarray, R: np.ndarray,
+                         residual: Callable[[np.ndarray, np.ndarray], np.ndarray] = np.subtract) -> None:
+        """The EKF update for z = x[index] + noise of covariance R (class docstring)."""
+        P = self.P
+        PHT = P[:, index]
+        S = PHT[index] + R
+        _, KT, info = dposv(S, PHT.T, lower=1)  # S K^T = (P H^T)^T
+        if info != 0:
+            raise np.linalg.LinAlgError(f"innovation covariance not positive definite (LAPACK dposv info {info})")
+        K = KT.T
+        y = residual(z, self.x[index])
+        self.x = self.x + K @ y
+        A = P - K @ P[index]
+        self.P = A - A[:, index] @ KT + K @ R @ KT
+        self.S, self.SI, self.K, self.y = S, None, K, y
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
+        self.z = np.array(z, copy=True)
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
 
 
 # -- sensors -------------------------------------------------------------------
@@ -561,18 +615,20 @@ class _SensorModel:
         self.size = self.sl.stop - self.sl.start
         self.R_rows: list[list[float]] = self.R.tolist()
 
-    def nis(self, z: list[float], x: list[float], P: np.ndarray) -> float:
-        """Squared Mahalanobis distance of z from the state (x, P)."""
+    def nis(self, z: list[float], x: list[float], P: list[list[float]]) -> float:
+        """Squared Mahalanobis distance of z from the state (x, P), P as rows
+        of floats: S = P[sl, sl] + R element by element."""
         i, n = self.start, self.size
         if n == 1:
             y = z[0] - x[i]
             if self.angular:
                 y = ssa(y)
-            return y * y / (P.item(i, i) + self.R_rows[0][0])
+            return y * y / (P[i][i] + self.R_rows[0][0])
         y = [zk - xk for zk, xk in zip(z, x[i:i + n])]
         if self.angular:
             y = [ssa(e) for e in y]
-        return _nis((P[self.sl, self.sl] + self.R).tolist(), y)
+        S = [[p + r for p, r in zip(P_row[i:i + n], R_row)] for P_row, R_row in zip(P[i:i + n], self.R_rows)]
+        return _nis(S, y)
 
 
 class _MeasurementModel:
@@ -600,12 +656,14 @@ class _MeasurementModel:
         R.setflags(write=False)
         self.H, self.R = H, R
         self.HJacobian = lambda x: H
+        #: the measured components: a slice when contiguous (basic indexing, views)
+        self.index: slice | np.ndarray
         if idx == list(range(idx[0], idx[0] + n)):
-            sl = slice(idx[0], idx[0] + n)
-            self.Hx = lambda x: x[sl]
+            self.index = slice(idx[0], idx[0] + n)
         else:
-            sel = np.array(idx)
-            self.Hx = lambda x: x[sel]
+            self.index = np.array(idx)
+        index = self.index
+        self.Hx = lambda x: x[index]
         if angles:
             ang = tuple(angles)
 
@@ -781,14 +839,14 @@ class FalconEKF:
             m.counters = SensorCounters()
         self.ignored = {}
 
-    def _step(self, x: np.ndarray, u: tuple[float, np.ndarray | None]):
+    def _step(self, x: np.ndarray, u: tuple[float, list[float] | None]):
         """(x_next, F, Q) at the prior x; F and Q are this filter's buffers."""
         dt, tau = u
         if self.current_states:
             return self._step_in_current(x, dt, tau)
         xl = x.tolist()
         if tau is not None and self.dynamic:
-            a = self.model.acceleration(x[4:8], tau).tolist()
+            a = _acceleration(self.model, xl[4:8], tau)
             A = self.model.acceleration_jacobian_rows(xl[4], xl[5], xl[6], xl[7])
             q = self._q_dynamic
         else:
@@ -805,7 +863,7 @@ class FalconEKF:
             self._F_vel_identity = True
         return np.array(x_next), self._F, q.into_buffer(dt, xl[3])
 
-    def _step_in_current(self, x: np.ndarray, dt: float, tau: np.ndarray | None):
+    def _step_in_current(self, x: np.ndarray, dt: float, tau: list[float] | None):
         """(x_next, F, Q) of the 10-state filter (:func:`transition_in_current`)."""
         xl = x.tolist()
         if tau is None:
@@ -815,7 +873,7 @@ class FalconEKF:
             F.reshape(-1)[_F_POSE_10] = pose
         else:
             q = self._q_dynamic
-            a, Ja = acceleration_in_current(self.model, xl[3], xl[4:8], xl[8:10], tau.tolist())
+            a, Ja = acceleration_in_current(self.model, xl[3], xl[4:8], xl[8:10], tau)
             x_next, F = _transition_in_current(xl, dt, a, Ja)
         self._F = F
         return np.array(x_next), F, q.into_buffer(dt, xl[3])
@@ -829,8 +887,9 @@ class FalconEKF:
         if dt == 0.0:
             return
         if tau is not None and self.dynamic:
-            tau = np.asarray(tau, dtype=float)
-            if tau.shape != (4,) or not all(map(math.isfinite, tau.tolist())):
+            tau_a = np.asarray(tau, dtype=float)
+            tau = tau_a.tolist() if tau_a.shape == (4,) else None
+            if tau is not None and not all(map(math.isfinite, tau)):
                 tau = None
         else:
             tau = None  # the kinematic prediction does not use it
@@ -866,7 +925,7 @@ class FalconEKF:
         """
         ekf = self._ekf
         x = ekf.x.tolist()
-        P = ekf.P
+        P = ekf.P.tolist()
         sensors = self._sensors
         parsed: list[tuple] = []
         for meas in measurements:
@@ -875,10 +934,13 @@ class FalconEKF:
             if m is None:
                 parsed.append((None, kind, None, None))
                 continue
-            z = np.asarray(meas.value, dtype=float).reshape(-1)
-            if z.shape[0] != m.size:
-                raise ValueError(f"{kind}: expected {m.size} values, got {z.shape[0]}")
-            zl = z.tolist()
+            value = meas.value
+            if type(value) is np.ndarray and value.ndim == 1 and value.dtype == np.float64:
+                zl = value.tolist()  # what the sensors give: skip the conversion
+            else:
+                zl = np.asarray(value, dtype=float).reshape(-1).tolist()
+            if len(zl) != m.size:
+                raise ValueError(f"{kind}: expected {m.size} values, got {len(zl)}")
             finite = all(map(math.isfinite, zl))
             parsed.append((m, getattr(meas, "t", None), zl, m.nis(zl, x, P) if finite else None))
         limit = self.settings.reset_after_rejections
@@ -931,7 +993,7 @@ class FalconEKF:
         if not accepted:
             return
         mm = self._measurement_model(accepted)
-        self._ekf.update(np.array(z), mm.HJacobian, mm.Hx, R=mm.R, residual=mm.residual)
+        self._ekf.update_selection(np.array(z), mm.index, mm.R, mm.residual)
         accepted.clear()
         z.clear()
 

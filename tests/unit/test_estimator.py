@@ -546,8 +546,9 @@ def test_handle_all_nonfinite_and_malformed(settings):
 def test_handle_all_is_one_filterpy_update(settings, monkeypatch):
     ekf = converged_filter(settings)
     calls = []
-    update = ekf.filter.update
-    monkeypatch.setattr(ekf.filter, "update", lambda z, *a, **k: (calls.append(np.array(z)), update(z, *a, **k)))
+    update = ekf.filter.update_selection
+    monkeypatch.setattr(ekf.filter, "update_selection",
+                        lambda z, *a, **k: (calls.append(np.array(z)), update(z, *a, **k)))
     ekf.handle_all(full_batch(np.array([0.0, 0.0, 5.0, 0.0]), np.zeros(4)))
     assert len(calls) == 1 and calls[0].shape == (8,)  # 2 + 1 + 1 + 3 + 1 components
     # a reset inside the batch fuses the accepted measurements before it first
@@ -581,3 +582,33 @@ def test_predict_matches_transition_and_process_noise(settings, model):
         np.testing.assert_allclose(ekf.x, x, rtol=0.0, atol=1e-12)
         np.testing.assert_allclose(ekf.P, P, rtol=0.0, atol=1e-12)
         assert np.array_equal(ekf.filter.F, F) and np.array_equal(ekf.filter.Q, Q)
+
+
+@pytest.mark.parametrize("kinds", [("position",), ("heading",), ("depth", "heading", "velocity", "yaw_rate"),
+                                   ("position", "depth", "heading", "velocity", "yaw_rate"),
+                                   ("yaw_rate", "position", "heading")])
+def test_selection_update_is_filterpys_update(settings, kinds):
+    """update_selection (H's structure, Cholesky gain) = filterpy's
+    ExtendedKalmanFilter.update with the same H, R and residual, on a
+    correlated covariance and across +-pi, for contiguous and scattered
+    stacks."""
+    from filterpy.kalman import ExtendedKalmanFilter
+    rng = np.random.default_rng(len(kinds))
+    ekf = FalconEKF(settings)
+    A = rng.normal(size=(8, 8))
+    P = A @ A.T * 0.05 + np.eye(8) * 1e-3
+    x = np.r_[rng.normal(size=3), math.pi - 0.01, rng.normal(size=4)]
+    mm = ekf._measurement_model([ekf._sensors[k] for k in kinds])
+    z = mm.Hx(x) + rng.normal(size=mm.R.shape[0]) * 0.05
+    f = ekf.filter
+    ref = ExtendedKalmanFilter(8, mm.R.shape[0])
+    for flt in (f, ref):
+        flt.x, flt.P = x.copy(), P.copy()
+    ref.update(z, mm.HJacobian, mm.Hx, R=mm.R, residual=mm.residual)
+    f.update_selection(z, mm.index, mm.R, mm.residual)
+    for name in ("x", "P", "K", "S", "y", "x_post", "P_post"):
+        np.testing.assert_allclose(getattr(f, name), getattr(ref, name), rtol=0.0, atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(f.P, f.P.T, rtol=0.0, atol=1e-15)
+    with pytest.raises(np.linalg.LinAlgError):
+        f.P = np.zeros((8, 8))
+        f.update_selection(z, mm.index, -mm.R, mm.residual)
