@@ -16,7 +16,7 @@ Prints, per prediction mode, the median per-step time of each tree over the
 rounds and their ratio, and the largest difference between the two trees'
 state and covariance over the whole sequence (the results must agree).
 
-Usage: python -m bench.bench_estimator --baseline /work/wt-base [--rounds 5]
+Usage: python -m bench.bench_estimator --baseline PATH/TO/OTHER/CHECKOUT [--rounds 5]
 """
 from __future__ import annotations
 
