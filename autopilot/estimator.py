@@ -520,8 +520,8 @@ class _FilterpyEKF(ExtendedKalmanFilter):
 
         P H^T = P[:, index],   S = P[index, index] + R,   K = P H^T S^-1
         x+ = x + K y,          y = residual(z, x[index])
-        P+ = (I - K H) P (I - K H)^T + K R K^T,
-             (I - K H) P = P - K P[index, :],   A H^T = A[:, index]
+        P+ = (I - K H) P (I - K H)^T + K R K^T = A + (K R - A H^T) K^T,
+             A = (I - K H) P = P - K P[index, :],   A H^T = A[:, index]
 
     It leaves filterpy's attributes as its ``update`` does (x, P, K, S, y,
     z, x_post, P_post), except ``SI``, which is not formed (None).  On this
@@ -550,9 +550,10 @@ class _FilterpyEKF(ExtendedKalmanFilter):
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite (LAPACK dposv info {info})")
         K = KT.T
         y = residual(z, self.x[index])
-        self.x = self.x + K @ y
-        A = P - K @ P[index]
-        self.P = A - A[:, index] @ KT + K @ R @ KT
+        self.x = self.x + np.dot(K, y)
+        A = P - np.dot(K, P[index])
+        # A (I - K H)^T + K R K^T = A + (K R - A H^T) K^T
+        self.P = A + np.dot(np.dot(K, R) - A[:, index], KT)
         self.S, self.SI, self.K, self.y = S, None, K, y
         self._log_likelihood = self._likelihood = self._mahalanobis = None
         self.z = np.array(z, copy=True)
