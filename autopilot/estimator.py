@@ -378,41 +378,49 @@ def acceleration_in_current(model: Falcon, psi: float, v: list[float], c: list[f
     return a, Ja
 
 
+#: flat indices of rows 0..7 x columns 3..9 of a 10x10 F: d [p, v]_next / d [psi, v, c]
+_F_BLOCK_10 = np.array([10 * i + j for i in range(8) for j in range(3, 10)])
+
+
 def _transition_in_current(x: list[float], dt: float, a: list[float], Ja: list[list[float]]
-                           ) -> tuple[list[float], np.ndarray]:
-    """The 10-state dynamic transition and its Jacobian F (10x10).
+                           ) -> tuple[list[float], list[float]]:
+    """The 10-state dynamic transition on floats: (x_next, F[_F_BLOCK_10]).
 
     The midpoint rule of the module docstring with v_dot = a(psi, v, c):
     v_m = v + dt/2 a, phi = psi + dt/2 r_m, p_next = p + dt J(phi) v_m,
-    v_next = v + dt a, c_next = c; F by the chain rule through v_m and phi
-    (a now depends on psi and c as well as v: ``Ja``, columns [psi, v, c]).
+    v_next = v + dt a, c_next = c.  F is the identity except rows x..r
+    against columns psi, v, c (the other columns of those rows and the
+    current's rows are the identity's), by the chain rule through v_m and
+    phi: ``Ja`` = d a / d [psi, u, v, w, r, V_n, V_e] (columns 3..9 of the
+    state), D v_m = dt/2 Ja + [0 I 0], D phi = e_psi + dt/2 D r_m,
+    D p_xy = dt (J(phi) D v_m,xy + d J(phi)/d phi v_m,xy D phi).
     """
     h = 0.5 * dt
-    psi = x[3]
-    v = np.array(x[4:8])
-    av = np.array(a)
-    vm = v + h * av
-    phi = psi + h * vm[3]
+    psi, u, vv, w, r = x[3], x[4], x[5], x[6], x[7]
+    um, vm, wm, rm = u + h * a[0], vv + h * a[1], w + h * a[2], r + h * a[3]
+    phi = psi + h * rm
     cs, sn = math.cos(phi), math.sin(phi)
-    x_next = [x[0] + dt * (cs * vm[0] - sn * vm[1]), x[1] + dt * (sn * vm[0] + cs * vm[1]),
-              x[2] + dt * vm[2], psi + dt * vm[3], *(v + dt * av).tolist(), x[8], x[9]]
-    # d a / d x (4x10): columns psi (3), v (4..7), c (8, 9)
-    Da = np.zeros((4, 10))
-    Ja = np.array(Ja)
-    Da[:, 3] = Ja[:, 0]
-    Da[:, 4:10] = Ja[:, 1:7]
-    Dvm = h * Da
-    Dvm[:, 4:8] += np.eye(4)
-    Dphi = h * Dvm[3]
-    Dphi[3] += 1.0
-    R = np.array([[cs, -sn], [sn, cs]])
-    dR_vm = np.array([-sn * vm[0] - cs * vm[1], cs * vm[0] - sn * vm[1]])
-    F = np.eye(10)
-    F[0:2] += dt * (R @ Dvm[0:2] + np.outer(dR_vm, Dphi))
-    F[2] += dt * Dvm[2]
-    F[3] += dt * Dvm[3]
-    F[4:8] += dt * Da
-    return x_next, F
+    x_next = [x[0] + dt * (cs * um - sn * vm), x[1] + dt * (sn * um + cs * vm), x[2] + dt * wm, psi + dt * rm,
+              u + dt * a[0], vv + dt * a[1], w + dt * a[2], r + dt * a[3], x[8], x[9]]
+    # D v_m (4 x 7 over [psi, u, v, w, r, V_n, V_e])
+    Dvm = [[h * e for e in row] for row in Ja]
+    for k in range(4):
+        Dvm[k][k + 1] += 1.0
+    Dphi = [h * e for e in Dvm[3]]
+    Dphi[0] += 1.0
+    dRx, dRy = -sn * um - cs * vm, cs * um - sn * vm  # d J(phi) [u_m, v_m] / d phi
+    d0, d1, d2, d3 = Dvm
+    block = [dt * (cs * e0 - sn * e1 + dRx * ep) for e0, e1, ep in zip(d0, d1, Dphi)]
+    block += [dt * (sn * e0 + cs * e1 + dRy * ep) for e0, e1, ep in zip(d0, d1, Dphi)]
+    block += [dt * e for e in d2]
+    row3 = [dt * e for e in d3]
+    row3[0] += 1.0
+    block += row3
+    for k, row in enumerate(Ja):
+        vel = [dt * e for e in row]
+        vel[k + 1] += 1.0
+        block += vel
+    return x_next, block
 
 
 def transition_in_current(x: np.ndarray, dt: float, model: Falcon, tau: np.ndarray | None
@@ -426,7 +434,9 @@ def transition_in_current(x: np.ndarray, dt: float, model: Falcon, tau: np.ndarr
         F.reshape(-1)[_F_POSE_10] = pose
         return np.array(x8 + xl[DIM_X:]), F
     a, Ja = acceleration_in_current(model, xl[3], xl[4:8], xl[8:10], np.asarray(tau, dtype=float).tolist())
-    x_next, F = _transition_in_current(xl, dt, a, Ja)
+    x_next, block = _transition_in_current(xl, dt, a, Ja)
+    F = np.eye(DIM_X + 2)
+    F.reshape(-1)[_F_BLOCK_10] = block
     return np.array(x_next), F
 
 
@@ -867,15 +877,17 @@ class FalconEKF:
     def _step_in_current(self, x: np.ndarray, dt: float, tau: list[float] | None):
         """(x_next, F, Q) of the 10-state filter (:func:`transition_in_current`)."""
         xl = x.tolist()
+        F = np.eye(self.dim)  # a new F each step: the block's columns differ between the two modes
         if tau is None:
             q = self._q_kinematic
             x8, pose, _ = _transition(xl[:DIM_X], dt, None, None)
-            x_next, F = x8 + xl[DIM_X:], np.eye(self.dim)
+            x_next = x8 + xl[DIM_X:]
             F.reshape(-1)[_F_POSE_10] = pose
         else:
             q = self._q_dynamic
             a, Ja = acceleration_in_current(self.model, xl[3], xl[4:8], xl[8:10], tau)
-            x_next, F = _transition_in_current(xl, dt, a, Ja)
+            x_next, block = _transition_in_current(xl, dt, a, Ja)
+            F.reshape(-1)[_F_BLOCK_10] = block
         self._F = F
         return np.array(x_next), F, q.into_buffer(dt, xl[3])
 

@@ -14,7 +14,9 @@ reset).  Every 50 Hz step (``handle_all`` of the step's measurements, then
 
 Prints, per prediction mode, the median per-step time of each tree over the
 rounds and their ratio, and the largest difference between the two trees'
-state and covariance over the whole sequence (the results must agree).
+state and covariance over the whole sequence (the results must agree);
+then this tree's dynamic filter with the water-current states (10 states)
+against its 8-state one, in the same rounds.
 
 Usage: python -m bench.bench_estimator --baseline PATH/TO/OTHER/CHECKOUT [--rounds 5]
 """
@@ -33,8 +35,8 @@ from studies.results import results_argument, run_with_results
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: run as ``python -c WORKER MODE DURATION PASSES OUT.npz`` with the tree as cwd;
-#: uses only the API both trees have
+#: run as ``python -c WORKER MODE DURATION PASSES OUT.npz [current]`` with the tree
+#: as cwd; uses only the API both trees have (``current``: this tree's current states)
 WORKER = r'''
 import json, sys, time
 from dataclasses import replace
@@ -46,9 +48,10 @@ from uuv_core.config import Section
 from uuv_core.falcon import Falcon, FalconParameters
 
 mode, duration, passes, out = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+changes = {"current_states": True} if sys.argv[5:] == ["current"] else {}
 DT = 0.02
 settings = replace(EstimatorSettings.from_config(Section.load("estimator_example.toml").section("estimator")),
-                   prediction=mode)
+                   prediction=mode, **changes)
 model = Falcon(FalconParameters.load())
 sensors = SensorSuite.from_config(Section.load("sensors.toml").section("sensors"), np.random.default_rng(3))
 helix = Helix(duration=duration)
@@ -79,9 +82,10 @@ print(json.dumps({"median_s": float(np.median(medians)), "counters": ekf.counter
 '''
 
 
-def run_worker(python: str, tree: Path, mode: str, duration: float, passes: int, out: Path) -> dict:
-    proc = subprocess.run([python, "-c", WORKER, mode, str(duration), str(passes), str(out)], cwd=tree,
-                          capture_output=True, text=True)
+def run_worker(python: str, tree: Path, mode: str, duration: float, passes: int, out: Path,
+               current: bool = False) -> dict:
+    proc = subprocess.run([python, "-c", WORKER, mode, str(duration), str(passes), str(out)]
+                          + (["current"] if current else []), cwd=tree, capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"worker in {tree} failed:\n{proc.stderr}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -106,6 +110,7 @@ def _run(args) -> int:
     sides = {"baseline": (args.baseline_python or str(base / ".venv" / "bin" / "python"), base),
              "this tree": (sys.executable, ROOT)}
     times = {mode: {side: [] for side in sides} for mode in args.modes}
+    current = []
     diffs = {}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
@@ -118,6 +123,9 @@ def _run(args) -> int:
                     times[mode][side].append(res["median_s"])
                 print(f"  round {r + 1}/{args.rounds} {mode}: "
                       + ", ".join(f"{s} {times[mode][s][-1] * 1e6:.1f} us" for s in sides), file=sys.stderr)
+            if "dynamic" in args.modes:
+                current.append(run_worker(sys.executable, ROOT, "dynamic", args.duration, args.passes,
+                                          Path(tmp) / "current.npz", current=True)["median_s"])
         for mode in args.modes:
             a = np.load(Path(tmp) / f"{mode}-baseline.npz")
             b = np.load(Path(tmp) / f"{mode}-this_tree.npz")
@@ -134,6 +142,11 @@ def _run(args) -> int:
         tn = float(np.median(times[mode]["this tree"])) * 1e6
         dx, dP = diffs[mode]
         print(f"| {mode} | {tb:.1f} | {tn:.1f} | {tn / tb:.2f} | {dx:.1e} | {dP:.1e} |")
+    if current:
+        tc = float(np.median(current)) * 1e6
+        td = float(np.median(times["dynamic"]["this tree"])) * 1e6
+        print(f"\nThis tree, dynamic prediction with current_states = true (10 states): median {tc:.1f} us "
+              f"per step, {tc / td:.2f} x its 8-state dynamic filter.")
     return 0
 
 
