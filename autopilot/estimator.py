@@ -699,7 +699,8 @@ class _Reading(NamedTuple):
 
 # -- the estimator -------------------------------------------------------------
 class FalconEKF:
-    """The 8-state EKF of the Falcon.
+    """The 8-state EKF of the Falcon (10 states with the water current:
+    :attr:`current`, :attr:`current_std`).
 
     Each control step: the measurements that arrived, through
     :meth:`handle_all` (one stacked filterpy update for all of them, the fast

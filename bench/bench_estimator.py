@@ -91,6 +91,16 @@ def run_worker(python: str, tree: Path, mode: str, duration: float, passes: int,
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def _commit(tree: Path) -> str:
+    """The tree's commit (with "+changes" when its work tree differs from it)."""
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tree, capture_output=True, text=True)
+    if head.returncode != 0:
+        return "an unknown commit"
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=tree,
+                           capture_output=True, text=True).stdout.strip()
+    return head.stdout.strip() + (" +changes" if dirty else "")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -133,7 +143,7 @@ def _run(args) -> int:
     steps = int(round(args.duration / 0.02)) + 1
     print(f"\nEKF step (handle_all + predict, full sensor suite, paper's helix with gating and a reset), "
           f"{steps} steps x {args.passes} passes per worker, {args.rounds} interleaved rounds; "
-          f"baseline {base.name}\n")
+          f"baseline {base.name} at {_commit(base)}, this tree at {_commit(ROOT)}\n")
     print("| prediction | baseline median (us) | this tree median (us) | this / baseline | "
           "max abs x difference | max abs P difference |")
     print("|---|---|---|---|---|---|")
