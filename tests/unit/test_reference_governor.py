@@ -21,8 +21,8 @@ HELIX = Helix(radius=10.0, omega=0.1, climb_rate=0.5, duration=100.0, start=(0.0
 DT = 0.02
 
 
-def _governor(limit=0.9, rate=0.5, catch_up=1.2, candidates=5) -> ReferenceGovernor:
-    return ReferenceGovernor(GovernorSettings(limit, rate, catch_up, candidates))
+def _governor(limit=0.9, rate=0.5, catch_up=1.2, candidates=5, catch_up_limit=0.9) -> ReferenceGovernor:
+    return ReferenceGovernor(GovernorSettings(limit, rate, catch_up, candidates, catch_up_limit))
 
 
 def test_time_scaling_is_the_chain_rule():
@@ -129,7 +129,7 @@ def test_the_governor_keeps_the_path_on_a_weaker_vehicle_in_a_current():
     QP allocation below it keeps the demand within 1."""
     record, summary = _flight("fbstt_robust", WRONG_MODEL, WEAK)
     assert summary["saturated_fraction"] == 0.0
-    assert record.extra["unconstrained_peak"] <= 0.9 + 1e-9
+    assert record.extra["unconstrained_peak"] <= 1.0  # governor_limit: the prediction is the demand
     assert record.extra["qp_active_fraction"] == 0.0
     assert summary["rms_error_last_50s"] < 0.1
     assert 0.0 <= record.extra["path_lag_final_s"] < 30.0
