@@ -142,6 +142,9 @@ class AutopilotConfig:
         )
         cfg._kinematic(RawError())
         FuzzyVelocity.from_config(section.section("fuzzy"))
+        if robust["current_model"] and not cfg.estimator.current_states:
+            raise robust_section.error("current_model", "needs the estimator's current states "
+                                       "(estimator.current_states = true, prediction = \"dynamic\")")
         return cfg
 
     def model(self) -> Falcon:

@@ -52,6 +52,9 @@ class FlightControl:
         """The demanded thrust for ``trajectory`` at its time ``t_ref`` (non-finite -> 0)."""
         s = self.state
         start = time.perf_counter()
+        observe = getattr(self.controller, "observe_current", None)
+        if observe is not None:
+            observe(self.ekf.current)
         out = self.controller.update(t_ref, self.ekf.p, self.ekf.v, trajectory)
         s.controller_us = (time.perf_counter() - start) * 1e6
         s.v_c = out.v_c

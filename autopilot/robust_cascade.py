@@ -66,6 +66,12 @@ class RobustCascadeController(CascadeController):
         self.peak_unconstrained = 0.0
         self.allocation_active_steps = 0
         self.steps = 0
+        #: the estimated water current [V_n, V_e] (m/s), from the estimator before each step
+        self.current = np.zeros(2)
+
+    def observe_current(self, current_ne: np.ndarray) -> None:
+        """The estimator's current estimate for the next step (zeros without current states)."""
+        self.current = np.asarray(current_ne, dtype=float)
 
     def reset(self) -> None:
         super().reset()
@@ -88,6 +94,9 @@ class RobustCascadeController(CascadeController):
         return float(np.max(np.abs(self.allocator.allocate(self.dynamic.force(v, v_c, v_c_dot).tau))))
 
     def update(self, t: float, p: np.ndarray, v: np.ndarray, trajectory: Trajectory) -> ControlOutput:
+        water = getattr(self.dynamic, "in_water", None)
+        if water is not None:
+            water(float(p[3]), self.current)
         if self.governor is None:
             ref = trajectory.sample(t)
         else:

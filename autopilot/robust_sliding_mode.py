@@ -33,6 +33,15 @@ other axes' lambda sets how fast a velocity error from model error decays;
 the reference governor keeps the start-up demand that a stiffer loop asks
 for within the thrusters.
 
+**The water current.**  With ``current_model`` the model's forces are
+those in the current the EKF estimates (its current states,
+:mod:`autopilot.estimator`): b_hat = C_RB(v) v + C_A(v_r) v_r + D(v_r) v_r
++ g - M_A v_c_dot with v_r = v - [R(psi)^T v_c^n; 0]
+(:meth:`uuv_core.falcon.Falcon.derivatives_in_current`) in place of
+C_hat(v) v + D_hat(v) v + g_hat, so the current's force is cancelled by
+the model rather than learned by the integrators; what is left for them
+is the estimate's error.
+
 **Start.**  The integral starts at 0, so s(0) = e_v_dot(0) + 2 lambda
 e_v(0) is not 0: a reaching phase, which the switching terms and the
 governor's demand prediction handle.  Starting on the surface instead (the
@@ -100,6 +109,8 @@ PARAMS = ParamGroup("robust", (
           min_open=True),
     Param("lambda[3]", "RB_LAM_R", 4.0, 0.0, 20.0, "1/s", "lambda of eq. (17) on yaw for fbstt_robust",
           min_open=True),
+    Param("current_model", "RB_CURRENT", 0, 0, 1, "", "fbstt_robust: 1 the model forces in the EKF's current "
+          "estimate (needs estimator.current_states), 0 in still water", integer=True),
     Param("K1_share", "RB_K1", 0.25, 0.0, 1.4, "", "K1 = this x each axis' inertia m_j (sampled-loop pole "
           "1/2 - K1/m - K2/(phi m))"),
     Param("K2_share", "RB_K2", 0.05, 0.0, 1.0, "", "K2 = this share of each axis' tau_m (switching force at "
@@ -123,6 +134,7 @@ class RobustSlidingModeSettings:
     boundary_layer: float
     adaptation_time: float  #: s
     tau_est_limit: float
+    current_model: bool = False
 
     def __post_init__(self):
         pole = 0.5 - self.K1_share - self.K2_share / self.boundary_layer
@@ -138,7 +150,8 @@ class RobustSlidingModeSettings:
         try:
             return cls(lam=np.asarray(g["lambda"], dtype=float), switching=bool(g["switching"]), adaptation=bool(g["adaptation"]),
                        K1_share=g["K1_share"], K2_share=g["K2_share"], boundary_layer=g["boundary_layer"],
-                       adaptation_time=g["adaptation_time"], tau_est_limit=g["tau_est_limit"])
+                       adaptation_time=g["adaptation_time"], tau_est_limit=g["tau_est_limit"],
+                       current_model=bool(g["current_model"]))
         except ValueError as exc:
             raise section.error("boundary_layer", str(exc)) from exc
 
@@ -164,7 +177,21 @@ class RobustSlidingModeController:
         self.int_e_v = np.zeros(4)
         self.tau_est = np.zeros(4)
         self._tau_prev = np.zeros(4)
+        self._water: tuple[float, np.ndarray] | None = None  # (psi, v_c^n) with current_model
         self.last_switching = np.zeros(4)  #: K1 s + K2 sat(s/phi) of the last step (for logs and tests)
+
+    def in_water(self, psi: float, current_ne: np.ndarray) -> None:
+        """This step's heading and estimated current [V_n, V_e] (used with ``current_model``)."""
+        if self.settings.current_model:
+            self._water = (float(psi), np.array([current_ne[0], current_ne[1], 0.0]))
+
+    def _model_forces(self, v: np.ndarray) -> np.ndarray:
+        """b_hat of M_hat v_dot = tau - b_hat: in still water, or in the estimated current."""
+        if self._water is None:
+            return self.model.nonlinear_forces(v)
+        psi, v_c_ned = self._water
+        _, free = self.model.derivatives_in_current(np.array([0.0, 0.0, 0.0, psi]), v, np.zeros(4), v_c_ned)
+        return -self.model.m * free
 
     def applied(self, tau: np.ndarray) -> None:
         """The generalised force this step's thrusts produce (the next step's tau_{k-1})."""
@@ -174,7 +201,7 @@ class RobustSlidingModeController:
         """This step's demanded generalised force (module docstring)."""
         lam = self.settings.lam
         model = self.model
-        n_hat = model.nonlinear_forces(v)
+        n_hat = self._model_forces(v)
         a_hat = model.M_inv_diag * (self._tau_prev - n_hat)
         e_v = v_c - v
         e_v_dot = v_c_dot - a_hat

@@ -82,6 +82,7 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     controller = autopilot.build_controller(controller_name, model)
     ekf = autopilot.build_estimator(model)
     thrusters = model.thrusters
+    observe_current = getattr(controller, "observe_current", None)
 
     n = steps + 1
     t_log = np.arange(n) * dt
@@ -106,6 +107,8 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
                 p_meas[k, _POSE_COLUMNS[m.kind]] = m.value
         p_hat, v_hat = ekf.p, ekf.v
         start = clock()
+        if observe_current is not None:
+            observe_current(ekf.current)
         out = controller.update(t, p_hat, v_hat, trajectory)
         step_time[k] = clock() - start
         applied = saturate(out.T_bar)

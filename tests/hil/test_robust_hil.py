@@ -15,9 +15,8 @@ HELIX_S = 100.0
 
 
 def test_fbstt_robust_flies_the_helix_in_a_current_with_a_wrong_model(tmp_path):
-    session = HilSession(tmp_path, noise=True, sim_args=["--current", "0.2", "90"],
-                         autopilot_args=["--controller", "fbstt_robust", "--set", "model.inertia_scale=0.85"])
-    with session.start():
+    with HilSession(tmp_path, noise=True, sim_args=["--current", "0.2", "90"],
+                    autopilot_args=["--controller", "fbstt_robust", "--set", "model.inertia_scale=0.85"]) as session:
         session.fly_helix(timeout=400.0)
         messages = session.recorded("HIL_STATE_QUATERNION") + session.recorded("DEBUG_FLOAT_ARRAY")
         texts = session.statustexts()

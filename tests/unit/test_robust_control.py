@@ -194,16 +194,19 @@ def test_bad_robust_values_are_refused_naming_the_key():
 
 
 def test_the_shipped_robust_specs_plan_the_same_draws_for_every_controller():
+    """robustness.toml flies fbstt_robust on the cascades' 100 draws (the
+    MPC on their first 20); robust_measures.toml's cases on the first 20."""
     from studies.sweep_spec import load_spec
 
-    ablation = load_spec("robust_ablation.toml")
-    runs = ablation.plan()
-    assert [r.controller for r in runs].count("fbstt_robust") == 20 and len(runs) == 60
-    by_controller = {c: [r.values for r in runs if r.controller == c] for c in ablation.controllers}
-    assert by_controller["fbstt"] == by_controller["fbstt_robust"] == by_controller["mpc"]
+    robustness = load_spec("robustness.toml")
+    runs = robustness.plan()
+    by_controller = {c: [r.values for r in runs if r.controller == c] for c in robustness.controllers}
+    assert len(by_controller["fbstt_robust"]) == 100
+    assert by_controller["fbstt"] == by_controller["fbstt_robust"]
+    assert by_controller["mpc"] == by_controller["fbstt_robust"][:20]
     measures = load_spec("robust_measures.toml")
     cases = {r.case for r in measures.plan()}
-    assert len(cases) == 4 and len(measures.plan()) == 80
-    drawn = [d.key for d in ablation.draws]
+    assert len(cases) == 7 and len(measures.plan()) == 140
+    drawn = [d.key for d in robustness.draws]
     assert [{k: r.values[k] for k in drawn} for r in measures.plan() if r.case == "all on"] == [
-        {k: values[k] for k in drawn} for values in by_controller["fbstt_robust"]]
+        {k: values[k] for k in drawn} for values in by_controller["fbstt_robust"][:20]]
