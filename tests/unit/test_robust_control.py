@@ -210,3 +210,32 @@ def test_the_shipped_robust_specs_plan_the_same_draws_for_every_controller():
     drawn = [d.key for d in robustness.draws]
     assert [{k: r.values[k] for k in drawn} for r in measures.plan() if r.case == "all on"] == [
         {k: values[k] for k in drawn} for values in by_controller["fbstt_robust"][:20]]
+
+
+def test_the_model_in_the_estimated_current_leaves_the_integrators_little_to_learn(falcon):
+    """A 0.2 m/s current across a held velocity, the law told the current (as
+    the EKF's current states would): the model's forces in the current
+    cancel it, so tau_est ends holding a small share of what it must learn
+    in still-water form, and the velocity error is smaller."""
+    import dataclasses
+
+    current = ("current.speed=0.2", "current.direction=90.0")
+    still = RobustSlidingModeController(falcon, _robust(True, True), 0.02)
+    told = RobustSlidingModeController(falcon, dataclasses.replace(_robust(True, True), current_model=True), 0.02)
+    v_c = np.array([0.6, 0.0, 0.1, 0.0])  # heading held at 0: the current is a steady sway force
+    e_still, _, est_still = _fly_velocity(still, _true_vehicle(*current), v_c)
+    vehicle = _true_vehicle(*current)
+    told.in_water(0.0, np.array([0.0, 0.2]))
+    e_told, _, est_told = _fly_velocity(told, vehicle, v_c)
+    assert np.abs(est_still[-1, 1]) > 5.0 * np.abs(est_told[-1, 1])
+    assert np.max(np.abs(e_told[:250, 1])) < 0.5 * np.max(np.abs(e_still[:250, 1]))
+
+
+def test_current_model_needs_the_estimators_current_states():
+    section = Section.load("autopilot.toml").to_dict()
+    section["robust"]["current_model"] = 1
+    with pytest.raises(ConfigError, match=r"robust.*current_model.*current_states"):
+        AutopilotConfig.from_section(Section.from_dict(section, "autopilot.toml"))
+    section["estimator"].update(prediction="dynamic", current_states=True)
+    cfg = AutopilotConfig.from_section(Section.from_dict(section, "autopilot.toml"))
+    assert cfg.build_controller("fbstt_robust").dynamic.settings.current_model
