@@ -28,13 +28,8 @@ DT = 0.02  # the 50 Hz control step
 
 
 @pytest.fixture(scope="module")
-def settings() -> EstimatorSettings:
-    return EstimatorSettings.from_config(Section.load("estimator_example.toml").section("estimator"))
-
-
-@pytest.fixture(scope="module")
-def model() -> Falcon:
-    return Falcon(FalconParameters.load())
+def model(falcon) -> Falcon:
+    return falcon
 
 
 def rms(a) -> float:

@@ -17,13 +17,13 @@ import numpy as np
 import pytest
 
 from autopilot.configuration import AutopilotConfig
-from autopilot.estimator import (DIM_X, EstimatorSettings, FalconEKF, _ProcessNoise, acceleration_in_current,
+from autopilot.estimator import (EstimatorSettings, FalconEKF, _ProcessNoise, acceleration_in_current,
                                  transition, transition_in_current)
 from autopilot.reference import Helix
 from sim_vehicle.configuration import SimConfig
 from tests.support.ekf_sequence import record
 from uuv_core.config import ConfigError, Section
-from uuv_core.falcon import Falcon, FalconParameters
+from uuv_core.falcon import Falcon
 from uuv_core.thrusters import saturate
 
 DT = 0.02
@@ -31,13 +31,8 @@ REFERENCE = Path(__file__).parent / "data" / "estimator_reference.json"
 
 
 @pytest.fixture(scope="module")
-def settings() -> EstimatorSettings:
-    return EstimatorSettings.from_config(Section.load("estimator_example.toml").section("estimator"))
-
-
-@pytest.fixture(scope="module")
-def model() -> Falcon:
-    return Falcon(FalconParameters.load())
+def model(falcon) -> Falcon:
+    return falcon
 
 
 def with_current(settings: EstimatorSettings, **changes) -> EstimatorSettings:
