@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass
 
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink.link import DatagramReader, mavlink, receive, udp_client, udp_server
+from uuv_core.mavlink.link import DatagramReader, mavlink, receive, send_batched, udp_client, udp_server
 from uuv_core.signing import GCS_LINK, SIM_LINK, describe, describe_short
 
 from . import telemetry
@@ -78,17 +78,15 @@ class Autopilot:
 
     # ------------------------------------------------------------------ I/O
     def send(self, output: Output) -> None:
-        for msg in output.sim:
+        """The simulator's messages first (the lockstep reply), then the
+        ground stations', each link's in as few datagrams as they fit
+        (:func:`~uuv_core.mavlink.link.send_batched`): one wake-up of a
+        ground station per control step, not one per message."""
+        for link, messages in [(self.sim_link, output.sim)] + [(link, output.gcs) for link in self.gcs_links]:
             try:
-                self.sim_link.conn.mav.send(msg)
+                send_batched(link.conn, messages)
             except OSError:
                 pass  # nobody listening there (yet): UDP
-        for msg in output.gcs:
-            for link in self.gcs_links:
-                try:
-                    link.conn.mav.send(msg)
-                except OSError:
-                    pass
         for line in output.log:
             self.log(line)
 

@@ -62,10 +62,19 @@ class Origin:
             alt -= rd
         return lat, lon, alt
 
+    @cached_property
+    def _ecef(self) -> tuple[float, float, float]:
+        """The origin in ECEF (m), from pymap3d."""
+        return pymap3d.geodetic2ecef(self.latitude, self.longitude, self.altitude)
+
     def to_local(self, latitude: float, longitude: float, altitude: float) -> tuple[float, float, float]:
-        """(north, east, down) m of a geodetic point."""
-        n, e, d = pymap3d.geodetic2ned(latitude, longitude, altitude, self.latitude, self.longitude, self.altitude)
-        return float(n), float(e), float(d)
+        """(north, east, down) m of a geodetic point: pymap3d's geodetic2ned
+        (the point's ECEF minus the origin's, rotated into the origin's
+        local frame) with the origin's ECEF computed once."""
+        x, y, z = pymap3d.geodetic2ecef(latitude, longitude, altitude)
+        x0, y0, z0 = self._ecef
+        e, n, u = pymap3d.uvw2enu(x - x0, y - y0, z - z0, self.latitude, self.longitude)
+        return float(n), float(e), float(-u)
 
     def to_global_int(self, north: float, east: float, down: float) -> tuple[int, int, float]:
         """(lat degE7, lon degE7, alt m) as MISSION_ITEM_INT / GLOBAL_POSITION_INT carry them."""

@@ -64,10 +64,15 @@ if not hasattr(mavlink, "MAVLINK_MSG_ID_PROTOCOL_VERSION"):
     mavlink.mavlink_map[ProtocolVersionMessage.id] = ProtocolVersionMessage
 
 __all__ = ["mavlink", "mavutil", "udp_server", "udp_client", "receive", "parse_address", "DatagramReader",
-           "bind_to_route"]
+           "bind_to_route", "send_batched", "MAX_BATCH"]
 
 #: larger datagrams are refused unparsed (a MAVLink 2 frame is at most 280 bytes)
 MAX_DATAGRAM = 16384
+#: the most bytes of MAVLink frames :func:`send_batched` puts in one datagram:
+#: within an Ethernet frame's UDP payload (1472 bytes, so no IP
+#: fragmentation off loopback) and the 2048-byte receive buffers common in
+#: MAVLink tools
+MAX_BATCH = 1400
 
 
 class DatagramReader:
@@ -217,3 +222,48 @@ def receive(conn, limit: int = 1000):
             continue
         messages.append(msg)
     return messages, bad
+
+
+class _Frames:
+    """A pymavlink ``file`` that keeps what is written (one packed frame per write)."""
+
+    def __init__(self):
+        self.frames: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.frames.append(bytes(buf))
+
+
+def send_batched(conn, messages, limit: int = MAX_BATCH) -> int:
+    """Send ``messages`` on the pymavlink connection ``conn`` in as few UDP
+    datagrams as fit, each at most ``limit`` bytes of whole frames; returns
+    the number of datagrams.
+
+    MAVLink over UDP allows several frames in one datagram (receivers parse
+    each datagram as bytes of the stream, and a frame never straddles two
+    datagrams here).  Each message is packed by ``conn.mav`` as
+    ``MAVLink.send`` packs it (sequence number, signing), so the bytes are
+    the ones one datagram per message would carry; only the number of
+    send calls, and of the receiver's wake-ups, drops."""
+    if not messages:
+        return 0
+    mav = conn.mav
+    collector = _Frames()
+    mav.file = collector
+    try:
+        for msg in messages:
+            mav.send(msg)
+    finally:
+        mav.file = conn
+    datagrams, batch, size = 0, [], 0
+    for frame in collector.frames:
+        if batch and size + len(frame) > limit:
+            conn.write(b"".join(batch))
+            datagrams += 1
+            batch, size = [], 0
+        batch.append(frame)
+        size += len(frame)
+    if batch:
+        conn.write(b"".join(batch))
+        datagrams += 1
+    return datagrams
