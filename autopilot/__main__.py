@@ -81,7 +81,8 @@ def main(argv=None) -> int:
             signing = Signing.from_settings(settings.with_key(args.signing_key), "autopilot", base)
         autopilot = Autopilot(config, origin, sim, gcs, listen, system_id=link.integer("system_id", ge=1, le=255),
                               component_id=link.integer("component_id", ge=1, le=255), lockstep=not args.realtime,
-                              spin_wait=link.number("spin_wait", ge=0.0, le=0.02), signing=signing)
+                              spin_wait=link.number("spin_wait", ge=0.0, le=0.02), signing=signing,
+                              gcs_batch_wait=link.number("gcs_batch_wait", ge=0.0, le=0.1))
     except (ConfigError, ValueError) as exc:
         print(f"uuv-autopilot: {exc}", file=sys.stderr)
         return 2

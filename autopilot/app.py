@@ -11,6 +11,7 @@ here decides anything about the vehicle.
 """
 from __future__ import annotations
 
+import os
 import select
 import socket
 import sys
@@ -18,7 +19,7 @@ import time
 from dataclasses import dataclass
 
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink.link import DatagramReader, mavlink, receive, send_batched, udp_client, udp_server
+from uuv_core.mavlink.link import DatagramBatcher, DatagramReader, mavlink, receive, udp_client, udp_server
 from uuv_core.signing import GCS_LINK, SIM_LINK, describe, describe_short
 
 from . import telemetry
@@ -39,12 +40,15 @@ class Link:
     reader: DatagramReader | None = None
     #: MAVLink 2 signing of this link (uuv_core.signing.LinkSigning), or None
     signing: object | None = None
+    #: what is sent on this link, packed and put in as few datagrams as fit
+    batcher: DatagramBatcher | None = None
 
     def __post_init__(self):
         self.conn.first_byte = False  # no MAVLink-version auto-switching on hostile input
         if self.signing is not None:
             self.signing.install(self.conn.mav)  # what this link sends is signed
         self.reader = DatagramReader(self.conn.port, self.signing)
+        self.batcher = DatagramBatcher(self.conn)
 
 
 class Autopilot:
@@ -53,11 +57,14 @@ class Autopilot:
     def __init__(self, config: AutopilotConfig, origin: Origin, sim_address: tuple[str, int],
                  gcs_addresses: list[tuple[str, int]], listen: list[tuple[str, int]] = (),
                  system_id: int = 1, component_id: int = 1, clock=time.monotonic, out=sys.stdout,
-                 lockstep: bool = True, spin_wait: float = 0.0, signing=None):
+                 lockstep: bool = True, spin_wait: float = 0.0, signing=None, gcs_batch_wait: float = 0.0):
         self.core = AutopilotCore(config, origin, clock, system_id, component_id, lockstep)
         self.clock = clock
         self.out = out
         self.spin_wait = spin_wait
+        #: wall s a control step's telemetry may wait for the next steps' to
+        #: share its datagrams (lockstep only: in real time a step's goes at once)
+        self.gcs_batch_wait = gcs_batch_wait if lockstep else 0.0
         #: MAVLink 2 signing (uuv_core.signing.Signing) or None
         self.signing = signing
 
@@ -77,18 +84,36 @@ class Autopilot:
         self.running = True
 
     # ------------------------------------------------------------------ I/O
-    def send(self, output: Output) -> None:
-        """The simulator's messages first (the lockstep reply), then the
-        ground stations', each link's in as few datagrams as they fit
-        (:func:`~uuv_core.mavlink.link.send_batched`): one wake-up of a
-        ground station per control step, not one per message."""
-        for link, messages in [(self.sim_link, output.sim)] + [(link, output.gcs) for link in self.gcs_links]:
-            try:
-                send_batched(link.conn, messages)
-            except OSError:
-                pass  # nobody listening there (yet): UDP
+    def send(self, output: Output, step: bool = False) -> None:
+        """The simulator's messages first, at once (the lockstep reply), then
+        the ground stations', in as few datagrams as they fit
+        (:class:`~uuv_core.mavlink.link.DatagramBatcher`).  The telemetry of
+        a control step (``step``) may wait up to ``gcs_batch_wait`` (wall) to
+        share datagrams with the next steps' (in lockstep many steps pass per
+        wall millisecond: one ground-station wake-up per full datagram, not
+        one per step); anything else, e.g. a protocol answer, goes at once,
+        after what waited, in order."""
+        now = self.clock()
+        self._flush(self.sim_link, output.sim)
+        for link in self.gcs_links:
+            if step and output.gcs:
+                self._flush(link, output.gcs, now, self.gcs_batch_wait)
+            elif output.gcs:
+                self._flush(link, output.gcs)
         for line in output.log:
             self.log(line)
+
+    @staticmethod
+    def _flush(link: Link, messages=(), now: float | None = None, wait: float | None = None) -> None:
+        """Add ``messages`` to the link's datagrams and send them all, or
+        (``wait`` given) only once the oldest has waited ``wait`` s at ``now``."""
+        try:
+            link.batcher.add(messages, now)
+            since = link.batcher.since
+            if wait is None or (since is not None and now - since >= wait):
+                link.batcher.flush()
+        except OSError:
+            pass  # nobody listening there (yet): UDP
 
     def log(self, line: str) -> None:
         print(f"[autopilot] {line}", file=self.out, flush=True)
@@ -113,6 +138,7 @@ class Autopilot:
                 # scheduler wake-up on every step
                 spin_until = time.perf_counter() + self.spin_wait
                 while not ready and time.perf_counter() < spin_until:
+                    os.sched_yield()  # whatever else is runnable on this core goes first
                     ready, _, _ = select.select(list(sockets), [], [], 0.0)
             if not ready:
                 ready, _, _ = select.select(list(sockets), [], [], 0.005)
@@ -137,7 +163,10 @@ class Autopilot:
                 self.counters["not_from_sim"] += 1
                 continue
             try:
-                self.send(self.core.handle_sim(msg) if link.is_sim else self.core.handle_gcs(msg))
+                if link.is_sim:
+                    self.send(self.core.handle_sim(msg), step=True)
+                else:
+                    self.send(self.core.handle_gcs(msg))
             except Exception as exc:  # noqa: BLE001 -- one bad message must not stop the vehicle
                 self.counters["bad_datagrams"] += 1
                 self.send(self.core.outbox.drain())  # what it said before failing
@@ -145,6 +174,8 @@ class Autopilot:
 
     def wall_tasks(self, now: float) -> None:
         self.send(self.core.tick(now))
+        for link in self.gcs_links:  # telemetry that has waited long enough for company
+            self._flush(link, (), now, self.gcs_batch_wait)
         if self.signing is not None:
             self.signing_tasks(now)
 
@@ -165,6 +196,7 @@ class Autopilot:
 
     def close(self) -> None:
         for link in [self.sim_link, *self.gcs_links]:
+            self._flush(link)
             link.conn.close()
 
 

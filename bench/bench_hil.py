@@ -5,14 +5,18 @@ Starts uuv-sim (the paper's noise on) and uuv-autopilot as separate
 processes, with a ground station receiving all telemetry (pymavlink, as
 uuv-gcs would), flies the paper's 100 s helix in lockstep and prints:
 
-1. the real-time factor (simulated seconds per wall second of the mission);
+1. the real-time factor (simulated seconds per wall second of the mission),
+   next to the in-process real-time factor of the same helix
+   (studies.closed_loop.fly_in_process: the same sensors, EKF and FBSTT in
+   one process, no sockets), measured in turns in the same run, and their
+   ratio: what the HIL loop costs over the computation it carries;
 2. a per-step latency breakdown: simulator (physics + sensors + encoding,
    measured by uuv-sim), autopilot (EKF, controller, the rest of its step,
    from its CTRL telemetry), and what is left of the step period: the wire
    (two loopback datagram hops, parsing) and the process switches;
 3. real-time mode (--speed 1): the simulator's step period jitter (p50, p99).
 
-Usage: python -m bench.bench_hil [--realtime-seconds 5]
+Usage: python -m bench.bench_hil [--rounds 3] [--realtime-seconds 5]
 """
 from __future__ import annotations
 
@@ -57,6 +61,21 @@ def lockstep(workdir: Path) -> dict:
             "sim": _timing(log, "compute per step"), "period": _timing(log, "step period"), **part}
 
 
+def in_process() -> float:
+    """Wall seconds of the 100 s helix flown in process (noise, EKF, FBSTT)."""
+    from autopilot.configuration import AutopilotConfig
+    from sim_vehicle.configuration import SimConfig
+    from studies.closed_loop import HelixMission, fly_in_process
+    from uuv_core.config import Section
+
+    autopilot, sim = AutopilotConfig.load(), SimConfig.load()
+    mission = HelixMission.from_config(Section.load("study.toml").section("mission"), 100.0)
+    trajectory = mission.waypoint_trajectory()
+    start = time.perf_counter()
+    fly_in_process("fbstt", "noise", autopilot, sim, trajectory, mission.helix, 100.0)
+    return time.perf_counter() - start
+
+
 def lockstep_without_receiver(workdir: Path, signing_key: Path | None = None) -> tuple[float, float]:
     """Simulator + autopilot only: telemetry is sent (to a port nobody reads),
     so no third process competes for the two cores.  (step period p50, p99).
@@ -94,6 +113,8 @@ def realtime(workdir: Path, seconds: float) -> tuple[float, float]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--realtime-seconds", type=float, default=5.0)
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="turns of (HIL with a ground station, in process) for the real-time factors")
     results_argument(parser)
     args = parser.parse_args(argv)
     return run_with_results("hil", "Lockstep HIL speed and latency (bench_hil)", _run, args)
@@ -101,8 +122,12 @@ def main(argv=None) -> int:
 
 def _run(args) -> int:
     with tempfile.TemporaryDirectory() as tmp:
-        print("flying the helix in lockstep ...", file=sys.stderr)
-        r = lockstep(Path(tmp))
+        turns = []
+        for i in range(max(args.rounds, 1)):
+            print(f"round {i + 1}: the helix in lockstep with a ground station, then in process ...", file=sys.stderr)
+            hil = lockstep(Path(tmp))
+            turns.append((hil, in_process()))
+        r = min((t[0] for t in turns), key=lambda x: x["wall"])  # the least disturbed run for the breakdown
         print("lockstep without a ground station process ...", file=sys.stderr)
         alone = lockstep_without_receiver(Path(tmp))
         print("lockstep, alone, signed and unsigned side by side ...", file=sys.stderr)
@@ -114,9 +139,23 @@ def _run(args) -> int:
     period = r["wall"] / max(r["steps"], 1) * 1e6
     est, ctl, ap = (float(np.median(r[k])) for k in ("estimator_us", "controller_us", "autopilot_us"))
     sim = r["sim"][0]
-    print("\n## Lockstep HIL, 100 s helix, 50 Hz control, EKF on, telemetry to one ground station\n")
-    print(f"- mission wall time {r['wall']:.2f} s for {r['steps']} steps: **{100.0 / r['wall']:.0f}x real time**")
-    print(f"- ground station received {r['received']} messages\n")
+    print("\n## Lockstep HIL against in process, 100 s helix, noise, EKF, FBSTT, 50 Hz control\n")
+    print("HIL: uuv-sim and uuv-autopilot as processes on loopback UDP, one pymavlink ground station "
+          "parsing every message, default telemetry rates.  In process: studies.closed_loop.fly_in_process. "
+          "Measured in turns, in the same run.\n")
+    print("| round | HIL wall (s) | HIL x real time | in process wall (s) | in process x real time | HIL / in process |")
+    print("|---|---|---|---|---|---|")
+    for i, (hil, inproc) in enumerate(turns, 1):
+        print(f"| {i} | {hil['wall']:.2f} | {100 / hil['wall']:.1f} | {inproc:.2f} | {100 / inproc:.1f} "
+              f"| {inproc / hil['wall']:.2f} |")
+    hil_rtf = float(np.median([100 / t[0]["wall"] for t in turns]))
+    inproc_rtf = float(np.median([100 / t[1] for t in turns]))
+    ratio = float(np.median([t[1] / t[0]["wall"] for t in turns]))
+    print(f"| **median** | | **{hil_rtf:.1f}** | | **{inproc_rtf:.1f}** | **{ratio:.2f}** |")
+    print(f"\n- HIL with a ground station: **{hil_rtf:.1f}x real time**; in process: **{inproc_rtf:.1f}x**; "
+          f"ratio **{ratio:.2f}** (median of the rounds' ratios)")
+    print(f"- ground station received {r['received']} messages in the run below\n")
+    print(f"Per step, the fastest HIL round ({r['wall']:.2f} s for {r['steps']} steps):\n")
     print("| part of a step | median (us) | share |")
     print("|---|---|---|")
     rows = [("simulator: physics + sensors + encode + send", sim), ("autopilot: EKF", est),

@@ -79,6 +79,7 @@ from __future__ import annotations
 import collections
 import enum
 import math
+import os
 import select
 import socket
 import time
@@ -264,6 +265,7 @@ class UdpLink:
                 while time.perf_counter() < end:
                     if select.select([self.sock], [], [], 0.0)[0]:
                         return
+                    os.sched_yield()  # whatever else is runnable on this core goes first
             select.select([self.sock], [], [], max(0.0, timeout))
         except (OSError, ValueError):
             time.sleep(max(0.0, min(timeout, MAX_WAIT)))

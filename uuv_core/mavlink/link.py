@@ -64,7 +64,7 @@ if not hasattr(mavlink, "MAVLINK_MSG_ID_PROTOCOL_VERSION"):
     mavlink.mavlink_map[ProtocolVersionMessage.id] = ProtocolVersionMessage
 
 __all__ = ["mavlink", "mavutil", "udp_server", "udp_client", "receive", "parse_address", "DatagramReader",
-           "bind_to_route", "send_batched", "MAX_BATCH"]
+           "bind_to_route", "send_batched", "DatagramBatcher", "MAX_BATCH"]
 
 #: larger datagrams are refused unparsed (a MAVLink 2 frame is at most 280 bytes)
 MAX_DATAGRAM = 16384
@@ -224,6 +224,7 @@ def receive(conn, limit: int = 1000):
     return messages, bad
 
 
+
 class _Frames:
     """A pymavlink ``file`` that keeps what is written (one packed frame per write)."""
 
@@ -234,36 +235,54 @@ class _Frames:
         self.frames.append(bytes(buf))
 
 
-def send_batched(conn, messages, limit: int = MAX_BATCH) -> int:
-    """Send ``messages`` on the pymavlink connection ``conn`` in as few UDP
-    datagrams as fit, each at most ``limit`` bytes of whole frames; returns
-    the number of datagrams.
+class DatagramBatcher:
+    """Frames packed by the pymavlink connection ``conn``, sent in as few UDP
+    datagrams as fit, each at most ``limit`` bytes of whole frames.
 
     MAVLink over UDP allows several frames in one datagram (receivers parse
-    each datagram as bytes of the stream, and a frame never straddles two
-    datagrams here).  Each message is packed by ``conn.mav`` as
-    ``MAVLink.send`` packs it (sequence number, signing), so the bytes are
-    the ones one datagram per message would carry; only the number of
-    send calls, and of the receiver's wake-ups, drops."""
-    if not messages:
-        return 0
-    mav = conn.mav
-    collector = _Frames()
-    mav.file = collector
-    try:
-        for msg in messages:
-            mav.send(msg)
-    finally:
-        mav.file = conn
-    datagrams, batch, size = 0, [], 0
-    for frame in collector.frames:
-        if batch and size + len(frame) > limit:
-            conn.write(b"".join(batch))
-            datagrams += 1
-            batch, size = [], 0
-        batch.append(frame)
-        size += len(frame)
-    if batch:
-        conn.write(b"".join(batch))
-        datagrams += 1
-    return datagrams
+    each datagram as bytes of the stream; a frame never straddles two
+    datagrams here).  Each message is packed by ``conn.mav`` when it is
+    added, as ``MAVLink.send`` packs it (sequence number, signing), so the
+    bytes are those one datagram per message would carry; only the number of
+    send calls, and of the receiver's wake-ups, drops.  :meth:`add` sends
+    each datagram as it fills; :meth:`flush` sends the rest.
+    """
+
+    def __init__(self, conn, limit: int = MAX_BATCH):
+        self.conn = conn
+        self.limit = limit
+        self._frames: list[bytes] = []
+        self._size = 0
+        #: the caller's clock reading when the oldest unsent frame was added (None: nothing waits)
+        self.since: float | None = None
+
+    def add(self, messages, now: float | None = None) -> None:
+        if not messages:
+            return
+        mav, collector = self.conn.mav, _Frames()
+        mav.file = collector
+        try:
+            for msg in messages:
+                mav.send(msg)
+        finally:
+            mav.file = self.conn
+        for frame in collector.frames:
+            if self._frames and self._size + len(frame) > self.limit:
+                self.flush()
+            if not self._frames:
+                self.since = now
+            self._frames.append(frame)
+            self._size += len(frame)
+
+    def flush(self) -> None:
+        if self._frames:
+            data, self._frames, self._size, self.since = b"".join(self._frames), [], 0, None
+            self.conn.write(data)
+
+
+def send_batched(conn, messages, limit: int = MAX_BATCH) -> None:
+    """Send ``messages`` on ``conn`` now, in as few datagrams as fit
+    (:class:`DatagramBatcher`)."""
+    batcher = DatagramBatcher(conn, limit)
+    batcher.add(messages)
+    batcher.flush()
