@@ -64,10 +64,15 @@ if not hasattr(mavlink, "MAVLINK_MSG_ID_PROTOCOL_VERSION"):
     mavlink.mavlink_map[ProtocolVersionMessage.id] = ProtocolVersionMessage
 
 __all__ = ["mavlink", "mavutil", "udp_server", "udp_client", "receive", "parse_address", "DatagramReader",
-           "bind_to_route"]
+           "bind_to_route", "send_batched", "DatagramBatcher", "MAX_BATCH"]
 
 #: larger datagrams are refused unparsed (a MAVLink 2 frame is at most 280 bytes)
 MAX_DATAGRAM = 16384
+#: the most bytes of MAVLink frames :func:`send_batched` puts in one datagram:
+#: within an Ethernet frame's UDP payload (1472 bytes, so no IP
+#: fragmentation off loopback) and the 2048-byte receive buffers common in
+#: MAVLink tools
+MAX_BATCH = 1400
 
 
 class DatagramReader:
@@ -217,3 +222,67 @@ def receive(conn, limit: int = 1000):
             continue
         messages.append(msg)
     return messages, bad
+
+
+
+class _Frames:
+    """A pymavlink ``file`` that keeps what is written (one packed frame per write)."""
+
+    def __init__(self):
+        self.frames: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.frames.append(bytes(buf))
+
+
+class DatagramBatcher:
+    """Frames packed by the pymavlink connection ``conn``, sent in as few UDP
+    datagrams as fit, each at most ``limit`` bytes of whole frames.
+
+    MAVLink over UDP allows several frames in one datagram (receivers parse
+    each datagram as bytes of the stream; a frame never straddles two
+    datagrams here).  Each message is packed by ``conn.mav`` when it is
+    added, as ``MAVLink.send`` packs it (sequence number, signing), so the
+    bytes are those one datagram per message would carry; only the number of
+    send calls, and of the receiver's wake-ups, drops.  :meth:`add` sends
+    each datagram as it fills; :meth:`flush` sends the rest.
+    """
+
+    def __init__(self, conn, limit: int = MAX_BATCH):
+        self.conn = conn
+        self.limit = limit
+        self._frames: list[bytes] = []
+        self._size = 0
+        #: the caller's clock reading when the oldest unsent frame was added (None: nothing waits)
+        self.since: float | None = None
+
+    def add(self, messages, now: float | None = None) -> None:
+        if not messages:
+            return
+        mav, collector = self.conn.mav, _Frames()
+        mav.file = collector
+        try:
+            for msg in messages:
+                mav.send(msg)
+        finally:
+            mav.file = self.conn
+        for frame in collector.frames:
+            if self._frames and self._size + len(frame) > self.limit:
+                self.flush()
+            if not self._frames:
+                self.since = now
+            self._frames.append(frame)
+            self._size += len(frame)
+
+    def flush(self) -> None:
+        if self._frames:
+            data, self._frames, self._size, self.since = b"".join(self._frames), [], 0, None
+            self.conn.write(data)
+
+
+def send_batched(conn, messages, limit: int = MAX_BATCH) -> None:
+    """Send ``messages`` on ``conn`` now, in as few datagrams as fit
+    (:class:`DatagramBatcher`)."""
+    batcher = DatagramBatcher(conn, limit)
+    batcher.add(messages)
+    batcher.flush()
