@@ -59,6 +59,9 @@ class Autopilot:
                  system_id: int = 1, component_id: int = 1, clock=time.monotonic, out=sys.stdout,
                  lockstep: bool = True, spin_wait: float = 0.0, signing=None, gcs_batch_wait: float = 0.0):
         self.core = AutopilotCore(config, origin, clock, system_id, component_id, lockstep)
+        # the lockstep reply leaves before the step's telemetry is built: the
+        # simulator integrates the next step meanwhile
+        self.core.reply_first = lockstep
         self.clock = clock
         self.out = out
         self.spin_wait = spin_wait
@@ -165,6 +168,7 @@ class Autopilot:
             try:
                 if link.is_sim:
                     self.send(self.core.handle_sim(msg), step=True)
+                    self.send(self.core.step_telemetry(), step=True)
                 else:
                     self.send(self.core.handle_gcs(msg))
             except Exception as exc:  # noqa: BLE001 -- one bad message must not stop the vehicle

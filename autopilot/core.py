@@ -56,6 +56,10 @@ class AutopilotCore:
         self.clock = clock
         self.system_id, self.component_id = system_id, component_id
         self.lockstep = lockstep
+        #: a control step leaves its telemetry for :meth:`step_telemetry`, so
+        #: that the program sends the actuator reply before the telemetry is built
+        self.reply_first = False
+        self._telemetry_due = False
         settings = config.runtime
         self.state = VehicleState()
         self.outbox = Outbox()
@@ -143,7 +147,17 @@ class AutopilotCore:
         actuator = self.sim.actuator_message(time_usec, s.T_applied, s.armed, self.lockstep)
         s.autopilot_us = (time.perf_counter() - start) * 1e6
         self.outbox.to_sim(actuator)
-        self.telemetry.stream()
+        if self.reply_first:
+            self._telemetry_due = True
+        else:
+            self.telemetry.stream()
+
+    def step_telemetry(self) -> Output:
+        """With ``reply_first``: the telemetry of the last control step (nothing if it is out)."""
+        if self._telemetry_due:
+            self._telemetry_due = False
+            self.telemetry.stream()
+        return self.output()
 
     def _demand(self) -> np.ndarray:
         s, nav, flight = self.state, self.navigator, self.flight
