@@ -39,6 +39,16 @@ class CascadeController:
         v_c, v_c_dot, _ = self.kinematic.command(p, v, ref)
         terms = self.dynamic.force(v, v_c, v_c_dot)
         T_bar = self.allocator.allocate(terms.tau)
-        self.dynamic.advance(terms, saturated=bool(np.max(np.abs(T_bar)) > 1.0))
+        self.dynamic.advance(terms, saturated=_saturated(T_bar.tolist()))
         self.last_terms = terms
         return ControlOutput(T_bar=T_bar, tau=terms.tau, v_c=v_c, reference=ref)
+
+
+def _saturated(T_bar: list[float]) -> bool:
+    """max |T_bar_i| > 1 (False when any T_bar_i is NaN, as numpy's max)."""
+    peak = 0.0
+    for x in T_bar:
+        if x != x:
+            return False
+        peak = max(peak, abs(x))
+    return peak > 1.0

@@ -280,6 +280,30 @@ def _stacked(c: np.ndarray, breaks: np.ndarray) -> PPoly:
     return PPoly(np.concatenate(parts, axis=-1), breaks, extrapolate=True)
 
 
+class _CubicTable:
+    """A cubic PPoly evaluated on Python floats: ``self(q)`` is
+    ``list(ppoly(q))`` (the same sums in the same order as scipy's, so the
+    same numbers), without scipy's per-call overhead for one point."""
+
+    def __init__(self, ppoly: PPoly):
+        c = np.asarray(ppoly.c, dtype=float)
+        if c.shape[0] != 4 or c.ndim != 3:
+            raise ValueError(f"a cubic PPoly with vector values is needed, got coefficients {c.shape}")
+        #: per piece, per output: (c3, c2, c1, c0) of c3 + c2 s + c1 s^2 + c0 s^3
+        self._pieces = [list(zip(c[3, i].tolist(), c[2, i].tolist(), c[1, i].tolist(), c[0, i].tolist()))
+                        for i in range(c.shape[1])]
+        self._breaks = np.asarray(ppoly.x, dtype=float).tolist()
+        self._last = len(self._pieces) - 1
+
+    def __call__(self, q: float) -> list[float]:
+        # the piece [x_i, x_i+1) holding q, the end pieces extrapolated
+        i = min(max(bisect_right(self._breaks, q) - 1, 0), self._last)
+        s = q - self._breaks[i]
+        s2 = s * s
+        s3 = s2 * s
+        return [a + b * s + c * s2 + d * s3 for a, b, c, d in self._pieces[i]]
+
+
 class WaypointTrajectory:
     """Smooth time-parameterised reference through waypoints (a Trajectory).
 
@@ -449,7 +473,7 @@ class WaypointTrajectory:
             if not np.all(np.diff(breaks) > 0.0):
                 raise ValueError("path pieces too short to represent against the mission's path "
                                  "length: check waypoint spacing")
-            self._Y = _stacked(np.concatenate(cs, axis=1), breaks)
+            self._Y = _CubicTable(_stacked(np.concatenate(cs, axis=1), breaks))
             self._q_breaks = breaks[:-1].tolist()
             self._psi_ref = np.concatenate(psi_ref).tolist()
         # per-leg tables as Python lists: sample() works on floats
@@ -509,7 +533,7 @@ class WaypointTrajectory:
         U = self._speed[k]
         q = self._q0[k] + U * dt
         # Y(q) and its derivatives with respect to horizontal arc length q
-        (x, y, z, ax, ay, az, bx, by, bz, cx, cy, _) = self._Y(q).tolist()
+        (x, y, z, ax, ay, az, bx, by, bz, cx, cy, _) = self._Y(q)
         h2 = ax * ax + ay * ay  # = 1 to ~1e-6: the horizontal speed is U
         axb = ax * by - ay * bx
         adb = ax * bx + ay * by
@@ -519,7 +543,6 @@ class WaypointTrajectory:
         ref = self._psi_ref[j if j >= 0 else 0]
         psi = ref + math.remainder(math.atan2(ay, ax) - ref, 2.0 * math.pi)
         UU = U * U
-        p = np.array([x, y, z, psi])
-        p_dot = np.array([ax * U, ay * U, az * U, kappa * U])
-        v_dot = np.array([adb / math.sqrt(h2) * UU, 0.0, bz * UU, kappa_q * UU])
-        return Reference(t, p, p_dot, body_velocity(psi, p_dot), v_dot)
+        p_dot = [ax * U, ay * U, az * U, kappa * U]
+        v_dot = [adb / math.sqrt(h2) * UU, 0.0, bz * UU, kappa_q * UU]
+        return Reference(t, np.array([x, y, z, psi]), np.array(p_dot), body_velocity(psi, p_dot), np.array(v_dot))

@@ -191,25 +191,25 @@ class SlidingModeController:
     def force(self, v: np.ndarray, v_c: np.ndarray, v_c_dot: np.ndarray) -> SlidingModeTerms:
         """Eq. (17), (21), (24) solved for this step's demanded generalised force."""
         lam = self.settings.lam
-        e_v = [c - x for c, x in zip(v_c.tolist(), v.tolist())]
+        v_l = v.tolist()
+        e_v = [c - x for c, x in zip(v_c.tolist(), v_l)]
         if not self._engaged:
             # integral sliding mode: start on the surface (module docstring)
             self._engaged = True
             self._int = [-e / lam for e in e_v]
         one_c = 1.0 - self._c
-        s_list, a_list, sigma_list = [], [], []
-        for j, (e, integral, m_j, est, alpha, vcd) in enumerate(
-                zip(e_v, self._int, self._m, self._est, self._alpha, v_c_dot.tolist())):
+        n = self.model._nonlinear_forces(v_l)  # C_hat(v) v + D_hat(v) v + g_hat
+        s_list, e_v_dot, tau = [], [], []
+        for e, integral, m_j, est, alpha, vcd, n_j in zip(e_v, self._int, self._m, self._est, self._alpha,
+                                                           v_c_dot.tolist(), n):
             sigma = 2.0 * lam * e + lam * lam * integral  # eq. (17) without e_v_dot
             b = one_c * m_j * sigma - 0.5 * lam * m_j * e - est
             s = self._switching_root(alpha, b)
             s_list.append(s)
-            sigma_list.append(sigma)
-            a_list.append(vcd + sigma - s)  # the acceleration tau produces on the model
-        a = np.array(a_list)
-        tau = self.model.inverse_dynamics(v, a)
-        s_arr = np.array(s_list)
-        return SlidingModeTerms(np.array(e_v), s_arr - np.array(sigma_list), s_arr, tau)
+            e_v_dot.append(s - sigma)
+            # tau = M_hat a + n with a the acceleration tau produces on the model
+            tau.append(m_j * (vcd + sigma - s) + n_j)
+        return SlidingModeTerms(np.array(e_v), np.array(e_v_dot), np.array(s_list), np.array(tau))
 
     def advance(self, terms: SlidingModeTerms, saturated: bool) -> None:
         """Integrate int(e_v) and tau_est over one period, with anti-windup:

@@ -104,6 +104,11 @@ class NoiseModel(ABC):
     def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
         """Draw noise of the given shape."""
 
+    def draw(self, rng: np.random.Generator, size: int) -> list[float]:
+        """``size`` draws of :meth:`sample` as Python floats (the same numbers
+        from the same generator state)."""
+        return self.sample(rng, size).tolist()
+
     @property
     @abstractmethod
     def variance(self) -> float:
@@ -120,6 +125,9 @@ class NoNoise(NoiseModel):
 
     def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
         return np.zeros(shape)
+
+    def draw(self, rng: np.random.Generator, size: int) -> list[float]:
+        return [0.0] * size
 
     @property
     def variance(self) -> float:
@@ -140,6 +148,11 @@ class UniformNoise(NoiseModel):
     def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
         return rng.uniform(-self.half_width, self.half_width, shape)
 
+    def draw(self, rng: np.random.Generator, size: int) -> list[float]:
+        # Generator.uniform(low, high) is low + (high - low) * random()
+        low, width = -self.half_width, self.half_width - -self.half_width
+        return [low + width * u for u in rng.random(size).tolist()]
+
     @property
     def variance(self) -> float:
         return self.half_width ** 2 / 3.0
@@ -158,6 +171,11 @@ class GaussianNoise(NoiseModel):
 
     def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
         return rng.normal(0.0, self.sigma, shape)
+
+    def draw(self, rng: np.random.Generator, size: int) -> list[float]:
+        # Generator.normal(0, sigma) is 0 + sigma * standard_normal()
+        sigma = self.sigma
+        return [sigma * z for z in rng.standard_normal(size).tolist()]
 
     @property
     def variance(self) -> float:
@@ -232,6 +250,8 @@ class Sensor(ABC):
         variance = np.full(self.size, noise.variance)
         variance.setflags(write=False)
         self._variance = variance
+        self._no_variance = np.zeros(self.size)
+        self._no_variance.setflags(write=False)
         self._next_index = 0
 
     @property
@@ -253,28 +273,35 @@ class Sensor(ABC):
         self._next_index = max(self._next_index + 1, math.floor((t + self._tolerance) * self.rate_hz) + 1)
 
     @abstractmethod
-    def truth(self, p: np.ndarray, v: np.ndarray, v_dot: np.ndarray) -> np.ndarray:
-        """The exact quantity this sensor measures."""
+    def values(self, p: list[float], v: list[float], v_dot: list[float]) -> list[float]:
+        """The exact quantity this sensor measures, from the true state as
+        Python floats (a sensor reads a handful of numbers; numpy's per-call
+        overhead would dominate)."""
 
-    def finish(self, value: np.ndarray) -> np.ndarray:
+    def truth(self, p: np.ndarray, v: np.ndarray, v_dot: np.ndarray) -> np.ndarray:
+        """:meth:`values` as an array, from arrays."""
+        return np.array(self.values(*(np.asarray(a, dtype=float).tolist() for a in (p, v, v_dot))))
+
+    def finish(self, value: list[float]) -> list[float]:
         """Post-processing of the noisy value (e.g. angle wrapping)."""
         return value
 
-    def measure(self, t: float, p: np.ndarray, v: np.ndarray, v_dot: np.ndarray,
+    def measure(self, t: float, p: list[float], v: list[float], v_dot: list[float],
                 rng: np.random.Generator, noise: bool) -> Measurement:
-        value = np.array(self.truth(p, v, v_dot), dtype=float)
+        """One reading of the true state ``p``, ``v``, ``v_dot`` (floats)."""
+        value = self.values(p, v, v_dot)
         if noise and isinstance(self.noise, RangeGaussianNoise):
             sigma = self.noise.sigma_at(p)
-            value = value + rng.normal(0.0, sigma, self.size)
+            # Generator.normal(0, sigma) is 0 + sigma * standard_normal()
+            value = [x + sigma * z for x, z in zip(value, rng.standard_normal(self.size).tolist())]
             variance = np.full(self.size, sigma * sigma)
             variance.setflags(write=False)
         elif noise:
-            value = value + self.noise.sample(rng, self.size)
+            value = [x + n for x, n in zip(value, self.noise.draw(rng, self.size))]
             variance = self._variance
         else:
-            variance = np.zeros(self.size)
-            variance.setflags(write=False)
-        value = self.finish(value)
+            variance = self._no_variance
+        value = np.array(self.finish(value))
         value.setflags(write=False)
         return Measurement(self.kind, float(t), value, variance)
 
@@ -285,7 +312,7 @@ class PositionSensor(Sensor):
     kind = "position"
     size = 2
 
-    def truth(self, p, v, v_dot):
+    def values(self, p, v, v_dot):
         return p[0:2]
 
 
@@ -295,7 +322,7 @@ class DepthSensor(Sensor):
     kind = "depth"
     size = 1
 
-    def truth(self, p, v, v_dot):
+    def values(self, p, v, v_dot):
         return p[2:3]
 
     @staticmethod
@@ -311,11 +338,11 @@ class HeadingSensor(Sensor):
     kind = "heading"
     size = 1
 
-    def truth(self, p, v, v_dot):
+    def values(self, p, v, v_dot):
         return p[3:4]
 
     def finish(self, value):
-        return np.array([ssa(float(value[0]))])
+        return [ssa(value[0])]
 
 
 class VelocitySensor(Sensor):
@@ -324,7 +351,7 @@ class VelocitySensor(Sensor):
     kind = "velocity"
     size = 3
 
-    def truth(self, p, v, v_dot):
+    def values(self, p, v, v_dot):
         return v[0:3]
 
 
@@ -334,7 +361,7 @@ class YawRateSensor(Sensor):
     kind = "yaw_rate"
     size = 1
 
-    def truth(self, p, v, v_dot):
+    def values(self, p, v, v_dot):
         return v[3:4]
 
 
@@ -348,9 +375,9 @@ class Accelerometer(Sensor):
         super().__init__(rate_hz, noise, dropout)
         self.gravity = float(gravity)
 
-    def truth(self, p, v, v_dot):
+    def values(self, p, v, v_dot):
         u, vv, r = v[0], v[1], v[3]
-        return np.array([v_dot[0] - vv * r, v_dot[1] + u * r, v_dot[2] - self.gravity])
+        return [v_dot[0] - vv * r, v_dot[1] + u * r, v_dot[2] - self.gravity]
 
 
 _SENSOR_CLASSES: dict[str, type[Sensor]] = {
@@ -386,7 +413,6 @@ class SensorSuite:
         self.sensors: dict[str, Sensor] = {s.kind: s for s in sorted(sensors, key=lambda s: order[s.kind])}
         self.rng = rng
         self.noise = bool(noise)
-        self._zeros4 = np.zeros(4)
 
     @classmethod
     def from_config(cls, section: Section, rng: np.random.Generator, noise: bool = True) -> "SensorSuite":
@@ -432,9 +458,9 @@ class SensorSuite:
         [x, y, z, psi], body velocity ``v_true`` = [u, v, w, r] and its time
         derivative ``v_dot_true`` (zeros if omitted; only the accelerometer
         uses it)."""
-        p = np.asarray(p_true, dtype=float)
-        v = np.asarray(v_true, dtype=float)
-        v_dot = self._zeros4 if v_dot_true is None else np.asarray(v_dot_true, dtype=float)
+        p = np.asarray(p_true, dtype=float).tolist()
+        v = np.asarray(v_true, dtype=float).tolist()
+        v_dot = [0.0] * 4 if v_dot_true is None else np.asarray(v_dot_true, dtype=float).tolist()
         out = []
         for sensor in self.sensors.values():
             if sensor.due(t):

@@ -131,11 +131,16 @@ class SimulatedFalcon:
         self.tau_applied = self.model.thrusters.forces(self.T_bar_applied)
         n = max(1, int(round(duration / self.physics_dt)))
         h = duration / n
-        v_before = self.v
+        # the state as floats over the substeps (Falcon.rk4_state)
+        tau = self.tau_applied.tolist()
+        v_before = self.v.tolist()
+        x = self.p.tolist() + v_before
         for _ in range(n):
-            self.p, self.v = self.model.rk4_step(self.p, self.v, self.tau_applied, h)
-            self._surface()
-        self.v_dot = (self.v - v_before) / duration
+            x = self.model.rk4_state(x, tau, h)
+            if x[2] < 0.0:
+                _surface_state(x)
+        self.p, self.v = np.array(x[:4]), np.array(x[4:])
+        self.v_dot = np.array([(a - b) / duration for a, b in zip(x[4:], v_before)])
         self.t += duration
 
     def _step_true(self, duration: float) -> None:
@@ -167,3 +172,9 @@ class SimulatedFalcon:
             # (z = 0, no upward heave) instead of flying out of the water
             self.p[2] = 0.0
             self.v[2] = max(self.v[2], 0.0)
+
+
+def _surface_state(x: list[float]) -> None:
+    """:meth:`SimulatedFalcon._surface` on the 8-state [p, v] as floats."""
+    x[2] = 0.0
+    x[6] = max(x[6], 0.0)

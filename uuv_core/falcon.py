@@ -146,14 +146,23 @@ class Falcon:
                 (m22 - m11) * u * vv + (dl[3] + dq[3] * abs(r)) * r]
 
     def _state_derivative(self, x: list[float], tau: list[float]) -> list[float]:
-        """d/dt [p, v] from eq. (1) and (2) for the 8-state x = [p, v]."""
+        """d/dt [p, v] from eq. (1) and (2) for the 8-state x = [p, v]
+        (:meth:`_nonlinear_forces` written out: this runs four times per
+        RK4 step)."""
         psi, u, vv, w, r = x[3], x[4], x[5], x[6], x[7]
         c, s = math.cos(psi), math.sin(psi)
-        n = self._nonlinear_forces([u, vv, w, r])
-        mi = self._m_inv
+        m11, m22 = self._m11, self._m22
+        dl, dq, mi = self._d_l, self._d_q, self._m_inv
         return [c * u - s * vv, s * u + c * vv, w, r,
-                mi[0] * (tau[0] - n[0]), mi[1] * (tau[1] - n[1]),
-                mi[2] * (tau[2] - n[2]), mi[3] * (tau[3] - n[3])]
+                mi[0] * (tau[0] - (-m22 * vv * r + (dl[0] + dq[0] * abs(u)) * u)),
+                mi[1] * (tau[1] - (m11 * u * r + (dl[1] + dq[1] * abs(vv)) * vv)),
+                mi[2] * (tau[2] - ((dl[2] + dq[2] * abs(w)) * w + self._g_z)),
+                mi[3] * (tau[3] - ((m22 - m11) * u * vv + (dl[3] + dq[3] * abs(r)) * r))]
+
+    def rk4_state(self, x: list[float], tau: list[float], dt: float) -> list[float]:
+        """One classical Runge-Kutta step of eq. (1)-(2) on the 8-state
+        x = [p, v] as floats, tau held constant."""
+        return _rk4(lambda y: self._state_derivative(y, tau), x, dt)
 
     def acceleration_jacobian_rows(self, u: float, vv: float, w: float, r: float) -> list[list[float]]:
         """d v_dot / d v of eq. (2) (tau held) on floats, as rows of a 4x4:
@@ -223,15 +232,7 @@ class Falcon:
 
     def rk4_step(self, p: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """One classical Runge-Kutta step of eq. (1)-(2) with tau held constant."""
-        f = self._state_derivative
-        tau_l = tau.tolist()
-        x = p.tolist() + v.tolist()
-        k1 = f(x, tau_l)
-        k2 = f([a + 0.5 * dt * b for a, b in zip(x, k1)], tau_l)
-        k3 = f([a + 0.5 * dt * b for a, b in zip(x, k2)], tau_l)
-        k4 = f([a + dt * b for a, b in zip(x, k3)], tau_l)
-        h6 = dt / 6.0
-        x_next = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+        x_next = self.rk4_state(p.tolist() + v.tolist(), tau.tolist(), dt)
         return np.array(x_next[:4]), np.array(x_next[4:])
 
     def kinetic_energy(self, v: np.ndarray) -> float:
@@ -331,9 +332,10 @@ def relative_velocity(psi: float, v: np.ndarray, v_c_ned: np.ndarray) -> np.ndar
 
 def _rk4(f, x: list[float], dt: float) -> list[float]:
     """One classical Runge-Kutta step of x_dot = f(x)."""
+    half = 0.5 * dt
     k1 = f(x)
-    k2 = f([a + 0.5 * dt * b for a, b in zip(x, k1)])
-    k3 = f([a + 0.5 * dt * b for a, b in zip(x, k2)])
+    k2 = f([a + half * b for a, b in zip(x, k1)])
+    k3 = f([a + half * b for a, b in zip(x, k2)])
     k4 = f([a + dt * b for a, b in zip(x, k3)])
     h6 = dt / 6.0
     return [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]

@@ -137,4 +137,8 @@ def saturate(T_bar: np.ndarray) -> np.ndarray:
     non-finite or out-of-range value ever reaches a thruster.
     """
     demand = np.asarray(T_bar, dtype=float)
+    if demand.ndim == 1:
+        # one command: on a handful of floats Python is faster than numpy's calls
+        return np.array([(1.0 if x > 1.0 else -1.0 if x < -1.0 else x) if math.isfinite(x) else 0.0
+                         for x in demand.tolist()])
     return np.clip(np.where(np.isfinite(demand), demand, 0.0), -1.0, 1.0)
