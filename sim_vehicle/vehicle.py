@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -57,7 +58,7 @@ class ThrusterResponse:
     efficiency: np.ndarray  #: (5,) eta_i
     time_constant: float  #: tau_T, s
 
-    @property
+    @cached_property
     def ideal(self) -> bool:
         return self.time_constant == 0.0 and bool(np.all(self.efficiency == 1.0))
 

@@ -161,8 +161,33 @@ class Falcon:
 
     def rk4_state(self, x: list[float], tau: list[float], dt: float) -> list[float]:
         """One classical Runge-Kutta step of eq. (1)-(2) on the 8-state
-        x = [p, v] as floats, tau held constant."""
-        return _rk4(lambda y: self._state_derivative(y, tau), x, dt)
+        x = [p, v] as floats, tau held constant: :func:`_rk4` with
+        :meth:`_state_derivative`, written out for the physics loop (the
+        derivative depends on psi and v only; same operations, same numbers)."""
+        m11, m22 = self._m11, self._m22
+        dl0, dl1, dl2, dl3 = self._d_l
+        dq0, dq1, dq2, dq3 = self._d_q
+        mi0, mi1, mi2, mi3 = self._m_inv
+        t0, t1, t2, t3 = tau
+        gz = self._g_z
+        cos, sin = math.cos, math.sin
+
+        def f(psi, u, vv, w, r):
+            c, s = cos(psi), sin(psi)
+            return (c * u - s * vv, s * u + c * vv, w, r,
+                    mi0 * (t0 - (-m22 * vv * r + (dl0 + dq0 * abs(u)) * u)),
+                    mi1 * (t1 - (m11 * u * r + (dl1 + dq1 * abs(vv)) * vv)),
+                    mi2 * (t2 - ((dl2 + dq2 * abs(w)) * w + gz)),
+                    mi3 * (t3 - ((m22 - m11) * u * vv + (dl3 + dq3 * abs(r)) * r)))
+
+        half = 0.5 * dt
+        psi, u, vv, w, r = x[3:]
+        k1 = f(psi, u, vv, w, r)
+        k2 = f(psi + half * k1[3], u + half * k1[4], vv + half * k1[5], w + half * k1[6], r + half * k1[7])
+        k3 = f(psi + half * k2[3], u + half * k2[4], vv + half * k2[5], w + half * k2[6], r + half * k2[7])
+        k4 = f(psi + dt * k3[3], u + dt * k3[4], vv + dt * k3[5], w + dt * k3[6], r + dt * k3[7])
+        h6 = dt / 6.0
+        return [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
 
     def acceleration_jacobian_rows(self, u: float, vv: float, w: float, r: float) -> list[list[float]]:
         """d v_dot / d v of eq. (2) (tau held) on floats, as rows of a 4x4:
