@@ -99,6 +99,8 @@ class NoiseModel(ABC):
     """Additive, zero-mean, independent noise per component."""
 
     name: ClassVar[str]
+    #: whether the spread depends on the pose (:class:`RangeGaussianNoise`)
+    ranged: ClassVar[bool] = False
 
     @abstractmethod
     def sample(self, rng: np.random.Generator, shape: int | tuple[int, ...]) -> np.ndarray:
@@ -193,6 +195,7 @@ class RangeGaussianNoise(NoiseModel):
     per_metre: float  #: k, m of sigma per m of range
     beacon: tuple[float, float, float]
     name: ClassVar[str] = "gaussian_range"
+    ranged: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         if not all(math.isfinite(x) and x >= 0.0 for x in (self.sigma_0, self.per_metre)):
@@ -290,7 +293,7 @@ class Sensor(ABC):
                 rng: np.random.Generator, noise: bool) -> Measurement:
         """One reading of the true state ``p``, ``v``, ``v_dot`` (floats)."""
         value = self.values(p, v, v_dot)
-        if noise and isinstance(self.noise, RangeGaussianNoise):
+        if noise and self.noise.ranged:
             sigma = self.noise.sigma_at(p)
             # Generator.normal(0, sigma) is 0 + sigma * standard_normal()
             value = [x + sigma * z for x, z in zip(value, rng.standard_normal(self.size).tolist())]
