@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import time
@@ -53,9 +54,10 @@ if mode == "sweep":
         fly_in_process("fbstt", "noise", autopilot, sim, mission.waypoint_trajectory(), mission.helix,
                        duration, seed=seed)
 else:
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     fly_in_process("fbstt", "noise", autopilot, sim, trajectory, mission.helix, duration)
     out["run_s"] = time.perf_counter() - start
+    out["run_cpu_s"] = time.process_time() - cpu
     # the same loop, stage by stage (fly_in_process's order; recording is
     # what fly_in_process adds around it, so it is left out here)
     clock = time.perf_counter
@@ -90,15 +92,19 @@ def interpreter(checkout: Path) -> Path:
 
 def measure(checkout: Path, mode: str, runs: int, duration: float) -> dict:
     """One fresh process of ``checkout``: its JSON report plus ``wall_s``, the
-    wall time from launch to exit."""
+    wall time from launch to exit, and ``cpu_s``, the process's CPU time
+    (user + system; less disturbed than wall time by a busy machine)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     done = subprocess.run([str(interpreter(checkout)), "-c", _WORKER, mode, str(runs), str(duration)],
                           cwd=checkout, capture_output=True, text=True)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise SystemExit(f"bench_inprocess: {checkout} failed:\n{done.stderr}")
     report = json.loads(done.stdout.strip().splitlines()[-1])
     report["wall_s"] = wall
+    report["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return report
 
 
@@ -151,7 +157,9 @@ def _run(args) -> int:
     print("| | baseline | this | baseline / this |")
     print("|---|---|---|---|")
     for key, label in (("import_s", "imports (s)"), ("run_s", f"one {args.duration:g} s run (s)"),
-                       ("wall_s", "process: start, imports, run, exit (s)")):
+                       ("run_cpu_s", f"one {args.duration:g} s run, CPU (s)"),
+                       ("wall_s", "process: start, imports, run, exit (s)"),
+                       ("cpu_s", "process, CPU (s)")):
         b, t = med(base, key), med(this, key)
         print(f"| {label} | {b:.3f} | {t:.3f} | {b / t:.2f} |")
     print(f"| real-time factor of one run | {args.duration / med(base, 'run_s'):.0f}x | "
@@ -168,14 +176,15 @@ def _run(args) -> int:
     tb = sum(st[base].values())
     print(f"| all stages | {tb:.1f} | {total_this:.1f} | {tb / total_this:.2f} | 100 % |")
     if args.sweep_rounds:
-        b = median(m["wall_s"] for m in sweep[base])
-        t = median(m["wall_s"] for m in sweep[this])
         print(f"\nSweep: {args.sweep_runs} runs of {args.duration:g} s in one process (seeds 0-{args.sweep_runs - 1}), "
               f"interpreter start to exit, median of {args.sweep_rounds}:\n")
         print("| | baseline | this | baseline / this |")
         print("|---|---|---|---|")
-        print(f"| wall (s) | {b:.1f} | {t:.1f} | {b / t:.2f} |")
-        print(f"| per run (s) | {b / args.sweep_runs:.3f} | {t / args.sweep_runs:.3f} | |")
+        for key, label in (("wall_s", "wall"), ("cpu_s", "CPU")):
+            b = median(m[key] for m in sweep[base])
+            t = median(m[key] for m in sweep[this])
+            print(f"| {label} (s) | {b:.1f} | {t:.1f} | {b / t:.2f} |")
+            print(f"| {label} per run (s) | {b / args.sweep_runs:.3f} | {t / args.sweep_runs:.3f} | |")
     return 0
 
 
