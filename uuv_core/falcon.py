@@ -244,7 +244,11 @@ class Falcon:
 
     def acceleration(self, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Eq. (2) solved for v_dot = M^-1 (tau - C(v) v - D(v) v - g)."""
-        return self.M_inv_diag * (tau - self.nonlinear_forces(v))
+        n = self._nonlinear_forces(np.asarray(v, dtype=float).tolist())
+        tau = np.asarray(tau, dtype=float)
+        if tau.ndim != 1:
+            return self.M_inv_diag * (tau - np.array(n))
+        return np.array([mi * (t - f) for mi, t, f in zip(self._m_inv, tau.tolist(), n)])
 
     def inverse_dynamics(self, v: np.ndarray, v_dot: np.ndarray) -> np.ndarray:
         """Eq. (2) solved for tau."""

@@ -12,6 +12,6 @@ def ssa(angle):
     """Smallest signed angle: ``angle`` mapped to [-pi, pi) (Fossen 2021, eq. 2.296).
 
     Takes a float (returns a float) or an array (element-wise)."""
-    if isinstance(angle, float | int):
+    if type(angle) is float or isinstance(angle, float | int):
         return (angle + math.pi) % _TWO_PI - math.pi
     return (np.asarray(angle, dtype=float) + math.pi) % _TWO_PI - math.pi
