@@ -2,7 +2,12 @@
 tests/unit/data/inprocess_reference.json (made with
 tests/support/inprocess_reference.py): FBSTT and BSTT over the whole 100 s
 helix, MPC over its first 10 s (its whole runs: ``python
-tests/support/inprocess_reference.py --check``), both scenarios, to 1e-6."""
+tests/support/inprocess_reference.py --check``), both scenarios, to 1e-6.
+
+BSTT's runs saturate nearly every step, and there a change at the rounding
+level (1e-15) of any part grows to centimetres: a change meant to move the
+numbers (a new estimator, new gains) is followed by writing the file again
+(``python tests/support/inprocess_reference.py``)."""
 import pytest
 
 from tests.support.inprocess_reference import RUNS, differences, fingerprint, load
