@@ -153,6 +153,8 @@ class UniformNoise(NoiseModel):
     def draw(self, rng: np.random.Generator, size: int) -> list[float]:
         # Generator.uniform(low, high) is low + (high - low) * random()
         low, width = -self.half_width, self.half_width - -self.half_width
+        if size == 1:
+            return [low + width * rng.random()]
         return [low + width * u for u in rng.random(size).tolist()]
 
     @property
@@ -177,6 +179,8 @@ class GaussianNoise(NoiseModel):
     def draw(self, rng: np.random.Generator, size: int) -> list[float]:
         # Generator.normal(0, sigma) is 0 + sigma * standard_normal()
         sigma = self.sigma
+        if size == 1:
+            return [sigma * rng.standard_normal()]
         return [sigma * z for z in rng.standard_normal(size).tolist()]
 
     @property
