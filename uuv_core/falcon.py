@@ -146,14 +146,48 @@ class Falcon:
                 (m22 - m11) * u * vv + (dl[3] + dq[3] * abs(r)) * r]
 
     def _state_derivative(self, x: list[float], tau: list[float]) -> list[float]:
-        """d/dt [p, v] from eq. (1) and (2) for the 8-state x = [p, v]."""
+        """d/dt [p, v] from eq. (1) and (2) for the 8-state x = [p, v]
+        (:meth:`_nonlinear_forces` written out: this runs four times per
+        RK4 step)."""
         psi, u, vv, w, r = x[3], x[4], x[5], x[6], x[7]
         c, s = math.cos(psi), math.sin(psi)
-        n = self._nonlinear_forces([u, vv, w, r])
-        mi = self._m_inv
+        m11, m22 = self._m11, self._m22
+        dl, dq, mi = self._d_l, self._d_q, self._m_inv
         return [c * u - s * vv, s * u + c * vv, w, r,
-                mi[0] * (tau[0] - n[0]), mi[1] * (tau[1] - n[1]),
-                mi[2] * (tau[2] - n[2]), mi[3] * (tau[3] - n[3])]
+                mi[0] * (tau[0] - (-m22 * vv * r + (dl[0] + dq[0] * abs(u)) * u)),
+                mi[1] * (tau[1] - (m11 * u * r + (dl[1] + dq[1] * abs(vv)) * vv)),
+                mi[2] * (tau[2] - ((dl[2] + dq[2] * abs(w)) * w + self._g_z)),
+                mi[3] * (tau[3] - ((m22 - m11) * u * vv + (dl[3] + dq[3] * abs(r)) * r))]
+
+    def rk4_state(self, x: list[float], tau: list[float], dt: float) -> list[float]:
+        """One classical Runge-Kutta step of eq. (1)-(2) on the 8-state
+        x = [p, v] as floats, tau held constant: :func:`_rk4` with
+        :meth:`_state_derivative`, written out for the physics loop (the
+        derivative depends on psi and v only; same operations, same numbers)."""
+        m11, m22 = self._m11, self._m22
+        dl0, dl1, dl2, dl3 = self._d_l
+        dq0, dq1, dq2, dq3 = self._d_q
+        mi0, mi1, mi2, mi3 = self._m_inv
+        t0, t1, t2, t3 = tau
+        gz = self._g_z
+        cos, sin = math.cos, math.sin
+
+        def f(psi, u, vv, w, r):
+            c, s = cos(psi), sin(psi)
+            return (c * u - s * vv, s * u + c * vv, w, r,
+                    mi0 * (t0 - (-m22 * vv * r + (dl0 + dq0 * abs(u)) * u)),
+                    mi1 * (t1 - (m11 * u * r + (dl1 + dq1 * abs(vv)) * vv)),
+                    mi2 * (t2 - ((dl2 + dq2 * abs(w)) * w + gz)),
+                    mi3 * (t3 - ((m22 - m11) * u * vv + (dl3 + dq3 * abs(r)) * r)))
+
+        half = 0.5 * dt
+        psi, u, vv, w, r = x[3:]
+        k1 = f(psi, u, vv, w, r)
+        k2 = f(psi + half * k1[3], u + half * k1[4], vv + half * k1[5], w + half * k1[6], r + half * k1[7])
+        k3 = f(psi + half * k2[3], u + half * k2[4], vv + half * k2[5], w + half * k2[6], r + half * k2[7])
+        k4 = f(psi + dt * k3[3], u + dt * k3[4], vv + dt * k3[5], w + dt * k3[6], r + dt * k3[7])
+        h6 = dt / 6.0
+        return [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
 
     def acceleration_jacobian_rows(self, u: float, vv: float, w: float, r: float) -> list[list[float]]:
         """d v_dot / d v of eq. (2) (tau held) on floats, as rows of a 4x4:
@@ -210,7 +244,11 @@ class Falcon:
 
     def acceleration(self, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Eq. (2) solved for v_dot = M^-1 (tau - C(v) v - D(v) v - g)."""
-        return self.M_inv_diag * (tau - self.nonlinear_forces(v))
+        n = self._nonlinear_forces(np.asarray(v, dtype=float).tolist())
+        tau = np.asarray(tau, dtype=float)
+        if tau.ndim != 1:
+            return self.M_inv_diag * (tau - np.array(n))
+        return np.array([mi * (t - f) for mi, t, f in zip(self._m_inv, tau.tolist(), n)])
 
     def inverse_dynamics(self, v: np.ndarray, v_dot: np.ndarray) -> np.ndarray:
         """Eq. (2) solved for tau."""
@@ -223,15 +261,7 @@ class Falcon:
 
     def rk4_step(self, p: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """One classical Runge-Kutta step of eq. (1)-(2) with tau held constant."""
-        f = self._state_derivative
-        tau_l = tau.tolist()
-        x = p.tolist() + v.tolist()
-        k1 = f(x, tau_l)
-        k2 = f([a + 0.5 * dt * b for a, b in zip(x, k1)], tau_l)
-        k3 = f([a + 0.5 * dt * b for a, b in zip(x, k2)], tau_l)
-        k4 = f([a + dt * b for a, b in zip(x, k3)], tau_l)
-        h6 = dt / 6.0
-        x_next = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+        x_next = self.rk4_state(p.tolist() + v.tolist(), tau.tolist(), dt)
         return np.array(x_next[:4]), np.array(x_next[4:])
 
     def kinetic_energy(self, v: np.ndarray) -> float:
@@ -331,9 +361,10 @@ def relative_velocity(psi: float, v: np.ndarray, v_c_ned: np.ndarray) -> np.ndar
 
 def _rk4(f, x: list[float], dt: float) -> list[float]:
     """One classical Runge-Kutta step of x_dot = f(x)."""
+    half = 0.5 * dt
     k1 = f(x)
-    k2 = f([a + 0.5 * dt * b for a, b in zip(x, k1)])
-    k3 = f([a + 0.5 * dt * b for a, b in zip(x, k2)])
+    k2 = f([a + half * b for a, b in zip(x, k1)])
+    k3 = f([a + half * b for a, b in zip(x, k2)])
     k4 = f([a + dt * b for a, b in zip(x, k3)])
     h6 = dt / 6.0
     return [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
