@@ -29,8 +29,10 @@ PAPER_TABLE_III = {
     "fbstt": [0.9655, 0.8820, 0.9088, 0.8377, 0.4486],
     "bstt": [-38.5109, -25.3069, -38.4884, -25.2449, 0.4660],
 }
-COLOURS = {"fbstt": "tab:red", "bstt": "black", "mpc": "tab:blue"}
-LABELS = {"fbstt": "FBSTT", "bstt": "BSTT", "mpc": "MPC"}
+COLOURS = {"fbstt": "tab:red", "bstt": "black", "mpc": "tab:blue", "fbstt_robust": "tab:green"}
+LABELS = {"fbstt": "FBSTT", "bstt": "BSTT", "mpc": "MPC", "fbstt_robust": "FBSTT robust"}
+#: the tables' row order: the paper's controllers, then ours
+ORDER = ("fbstt", "bstt", "mpc", "fbstt_robust")
 
 
 def _fmt(x: float) -> str:
@@ -50,7 +52,7 @@ def tables_markdown(summaries: list[dict], desired_velocity=(1.0, 0.0, 0.5, 0.1)
     # Table I
     lines += ["## Table I. Maximum control velocities, constrained", "",
               "| | u_c (m/s) | v_c (m/s) | w_c (m/s) | r_c (rad/s) |", "|---|---|---|---|---|"]
-    for ctrl in ("fbstt", "bstt", "mpc"):
+    for ctrl in ORDER:
         s = by_key.get((ctrl, "constrained"))
         if s:
             lines.append(_row(f"{LABELS[ctrl]} (ours)", [s["max_vc"][a] for a in AXES_VEL]))
@@ -62,7 +64,7 @@ def tables_markdown(summaries: list[dict], desired_velocity=(1.0, 0.0, 0.5, 0.1)
         title = "constrained" if scenario == "constrained" else "with noise"
         lines += [f"## Table {number}. Maximum demanded normalised thrusts, {title}", "",
                   "| | T1 | T2 | T3 | T4 | T5 | saturated steps |", "|---|---|---|---|---|---|---|"]
-        for ctrl in ("fbstt", "bstt", "mpc"):
+        for ctrl in ORDER:
             s = by_key.get((ctrl, scenario))
             if s:
                 values = [s["max_thrust_demand"][f"T{i}"] for i in range(1, 6)]

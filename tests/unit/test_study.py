@@ -99,3 +99,16 @@ def test_bad_config_is_a_clear_error(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert "controllers: items must be among fbstt, bstt, mpc, fbstt_robust, got 'pid'" in done.stderr
+
+
+def test_fbstt_robust_joins_the_tables_and_figures(tmp_path):
+    """uuv-study --controllers fbstt_robust: its rows in the tables, its bar in Fig. 8."""
+    done = subprocess.run([sys.executable, "-m", "studies.study", "--out", str(tmp_path), "--controllers",
+                           "fbstt", "fbstt_robust", "--scenarios", "constrained", "--duration", "20"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    tables = (tmp_path / "tables.md").read_text()
+    assert "| FBSTT robust (ours) |" in tables and "| FBSTT (ours) |" in tables
+    runs = {r["controller"]: r for r in json.loads((tmp_path / "summary.json").read_text())["runs"]}
+    assert runs["fbstt_robust"]["saturated_fraction"] == 0.0
+    assert (tmp_path / "fig8_running_time.png").read_bytes().startswith(PNG_MAGIC)
