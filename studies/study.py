@@ -83,8 +83,9 @@ def run_study(args: argparse.Namespace) -> dict:
     (out / "tables.md").write_text(tables)
     if args.results is not None:
         write_section(args.results, "study", "The paper's study (uuv-study)", tables,
-                      f"uuv-study --out {out.name} --results {args.results}" + (f" --duration {duration:g}"
-                                                                          if args.duration else ""))
+                      f"uuv-study --out {out.name} --results {args.results}"
+                      + (f" --controllers {' '.join(args.controllers)}" if args.controllers else "")
+                      + (f" --duration {duration:g}" if args.duration else ""))
     if not args.no_figures:
         for scenario, figure in (("constrained", "fig6_constrained.png"), ("noise", "fig7_noise.png")):
             chosen = [r for r in records if r.scenario == scenario]
