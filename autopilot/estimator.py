@@ -549,24 +549,38 @@ class _FilterpyEKF(ExtendedKalmanFilter):
     def predict_x(self, u=0):
         self.x, self.F, self.Q = self._step(self.x, u)
 
-    def update_selection(self, z: np.ndarray, index: slice | np.ndarray, R: np.ndarray,
-                         residual: Callable[[np.ndarray, np.ndarray], np.ndarray] = np.subtract) -> None:
-        """The EKF update for z = x[index] + noise of covariance R (class docstring)."""
+    def update_selection(self, z: np.ndarray | list[float], index: slice | np.ndarray, R: np.ndarray,
+                         residual: Callable[[np.ndarray, np.ndarray], np.ndarray] = np.subtract, *,
+                         y: list[float] | None = None, PHT: np.ndarray | None = None,
+                         S: np.ndarray | None = None) -> None:
+        """The EKF update for z = x[index] + noise of covariance R (class docstring).
+
+        ``y`` (the residual), ``PHT`` (P H^T) and ``S`` (P[index, index] + R),
+        when given, are those of the current x and P, already formed by the
+        caller (the gating of :meth:`FalconEKF.handle_all`); they are then
+        not formed again.
+        """
         P = self.P
-        PHT = P[:, index]
-        S = PHT[index] + R
+        take = type(index) is not slice  # an index array: take() rather than fancy indexing
+        if PHT is None:
+            PHT = P.take(index, 1) if take else P[:, index]
+            S = (PHT.take(index, 0) if take else PHT[index]) + R
         _, KT, info = dposv(S, PHT.T, lower=1)  # S K^T = (P H^T)^T
         if info != 0:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite (LAPACK dposv info {info})")
         K = KT.T
-        y = residual(z, self.x[index])
-        self.x = self.x + np.dot(K, y)
-        A = P - np.dot(K, P[index])
+        z = np.array(z, dtype=float)
+        if y is None:
+            y = residual(z, self.x.take(index) if take else self.x[index])
+        else:
+            y = np.array(y)
+        self.x = self.x + K.dot(y)
+        A = P - K.dot(P.take(index, 0) if take else P[index])
         # A (I - K H)^T + K R K^T = A + (K R - A H^T) K^T
-        self.P = A + np.dot(np.dot(K, R) - A[:, index], KT)
+        self.P = A + (K.dot(R) - (A.take(index, 1) if take else A[:, index])).dot(KT)
         self.S, self.SI, self.K, self.y = S, None, K, y
         self._log_likelihood = self._likelihood = self._mahalanobis = None
-        self.z = np.array(z, copy=True)
+        self.z = z
         self.x_post = self.x.copy()
         self.P_post = self.P.copy()
 
