@@ -702,6 +702,33 @@ class _MeasurementModel:
         else:
             self.residual = np.subtract
 
+    def blocks(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P H^T, S = H P H^T + R) = (P[:, index], P[index, index] + R)."""
+        index = self.index
+        if type(index) is slice:
+            PHT = P[:, index]
+            return PHT, PHT[index] + self.R
+        PHT = P.take(index, 1)
+        return PHT, PHT.take(index, 0) + self.R
+
+
+class _BatchPlan:
+    """A batch's sequence of measurement kinds, resolved once: per entry its
+    sensor (None for a kind the filter does not fuse) and its offset in the
+    stacked vector of the batch's fused sensors, whose :class:`_MeasurementModel`
+    is ``model`` (None when there are none)."""
+
+    def __init__(self, entries: list[_SensorModel | None], model: _MeasurementModel | None):
+        self.entries = entries
+        self.known = [m for m in entries if m is not None]
+        self.model = model
+        self.offsets: list[int] = []
+        off = 0
+        for m in entries:
+            self.offsets.append(off)
+            if m is not None:
+                off += m.size
+
 
 class _Reading(NamedTuple):
     """A measurement given to an ``update_*`` method (Measurement-like)."""
@@ -756,6 +783,7 @@ class FalconEKF:
             self._sensors[name] = _SensorModel(name, sl, angular, R,
                                                float(chi2.ppf(settings.gate_probability, n)))
         self._models: dict[tuple[_SensorModel, ...], _MeasurementModel] = {}
+        self._plans: dict[tuple[str, ...], _BatchPlan] = {}
         self.ignored: dict[str, int] = {}
         self.t = 0.0
         self.reset(p0, v0)
@@ -938,44 +966,80 @@ class FalconEKF:
             mm = self._models[key] = _MeasurementModel(key, self.dim)
         return mm
 
+    def _plan(self, kinds: tuple[str, ...]) -> _BatchPlan:
+        """The (cached) plan of a batch of these kinds, in this order."""
+        plan = self._plans.get(kinds)
+        if plan is None:
+            if len(self._plans) > 64:
+                self._plans.clear()
+            entries = [self._sensors.get(kind) for kind in kinds]
+            known = [m for m in entries if m is not None]
+            plan = self._plans[kinds] = _BatchPlan(entries, self._measurement_model(known) if known else None)
+        return plan
+
     def _fuse(self, measurements: Iterable[Any]) -> list[bool]:
         """Gate, count and fuse Measurement-like objects (``kind``, ``value``,
         optional ``t``) of one instant.
 
         1. Parse, check and gate every measurement against the prior (the
            state before this call); nothing changes yet, so a malformed
-           measurement raises before any of them is used.
+           measurement raises before any of them is used.  The innovation
+           covariances are the diagonal blocks of the stacked S of all the
+           batch's measurements (:class:`_BatchPlan`, cached per sequence of
+           kinds: the sensors due at a step follow fixed rates, so a few
+           sequences repeat).
         2. In order: count, and collect the accepted ones; a measurement that
            resets its components (first measurement, reset after rejections)
            first fuses those collected so far, so the order of the sequence
            is kept; at the end the collected ones are fused in one filterpy
-           update with the stacked z, H, R.
+           update with the stacked z, H, R -- when all of them were accepted
+           against the prior, with the residuals, P H^T and S of step 1.
         """
+        if type(measurements) is not list and type(measurements) is not tuple:
+            measurements = list(measurements)
+        plan = self._plan(tuple([meas.kind for meas in measurements]))
         ekf = self._ekf
-        x = ekf.x.tolist()
-        P = ekf.P.tolist()
-        sensors = self._sensors
+        mm = plan.model
+        if mm is not None:
+            x = ekf.x.tolist()
+            PHT, S = mm.blocks(ekf.P)
+            Sl = S.tolist()
         parsed: list[tuple] = []
-        for meas in measurements:
-            kind = meas.kind
-            m = sensors.get(kind)
+        for meas, m, off in zip(measurements, plan.entries, plan.offsets):
             if m is None:
-                parsed.append((None, kind, None, None))
+                parsed.append((None, meas.kind, None, None, None))
                 continue
             value = meas.value
             if type(value) is np.ndarray and value.ndim == 1 and value.dtype == np.float64:
                 zl = value.tolist()  # what the sensors give: skip the conversion
             else:
                 zl = np.asarray(value, dtype=float).reshape(-1).tolist()
-            if len(zl) != m.size:
-                raise ValueError(f"{kind}: expected {m.size} values, got {len(zl)}")
-            finite = all(map(math.isfinite, zl))
-            parsed.append((m, getattr(meas, "t", None), zl, m.nis(zl, x, P) if finite else None))
+            n = m.size
+            if len(zl) != n:
+                raise ValueError(f"{meas.kind}: expected {n} values, got {len(zl)}")
+            if not all(map(math.isfinite, zl)):
+                parsed.append((m, getattr(meas, "t", None), zl, None, None))
+                continue
+            i = m.start
+            if n == 1:
+                e = zl[0] - x[i]
+                if m.angular:
+                    e = ssa(e)
+                yl = [e]
+                d2 = e * e / Sl[off][off]
+            else:
+                yl = [zk - xk for zk, xk in zip(zl, x[i:i + n])]
+                if m.angular:
+                    yl = [ssa(e) for e in yl]
+                d2 = _nis([row[off:off + n] for row in Sl[off:off + n]], yl)
+            parsed.append((m, getattr(meas, "t", None), zl, d2, yl))
         limit = self.settings.reset_after_rejections
         accepted: list[_SensorModel] = []
         z_accepted: list[float] = []
+        y_accepted: list[float] = []
+        prior = True  # nothing fused or reset yet in this batch
         results: list[bool] = []
-        for m, t, zl, d2 in parsed:
+        for m, t, zl, d2, yl in parsed:
             if m is None:
                 self.ignored[t] = self.ignored.get(t, 0) + 1  # t holds the kind here
                 results.append(False)
@@ -991,6 +1055,7 @@ class FalconEKF:
             if not d2 > m.gate:
                 accepted.append(m)
                 z_accepted.extend(zl)
+                y_accepted.extend(yl)
                 c.accepted += 1
                 c.consecutive_gated = 0
                 results.append(True)
@@ -999,6 +1064,7 @@ class FalconEKF:
                 # guess, so take the measurement (initialisation, not a reset)
                 self._fuse_accepted(accepted, z_accepted)
                 self._reset_components(m, zl)
+                prior = False
                 c.accepted += 1
                 results.append(True)
             else:
@@ -1007,12 +1073,17 @@ class FalconEKF:
                 if limit and c.consecutive_gated >= limit:
                     self._fuse_accepted(accepted, z_accepted)
                     self._reset_components(m, zl)
+                    prior = False
                     c.resets += 1
                     c.consecutive_gated = 0
                     results.append(True)
                 else:
                     results.append(False)
-        self._fuse_accepted(accepted, z_accepted)
+        if prior and len(accepted) == len(plan.known):
+            if accepted:  # all of the batch's sensors, against the prior: step 1's y, P H^T, S
+                ekf.update_selection(z_accepted, mm.index, mm.R, mm.residual, y=y_accepted, PHT=PHT, S=S)
+        else:
+            self._fuse_accepted(accepted, z_accepted)
         return results
 
     def _fuse_accepted(self, accepted: list[_SensorModel], z: list[float]) -> None:
@@ -1021,7 +1092,7 @@ class FalconEKF:
         if not accepted:
             return
         mm = self._measurement_model(accepted)
-        self._ekf.update_selection(np.array(z), mm.index, mm.R, mm.residual)
+        self._ekf.update_selection(z, mm.index, mm.R, mm.residual)
         accepted.clear()
         z.clear()
 
