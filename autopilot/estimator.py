@@ -714,18 +714,19 @@ class _MeasurementModel:
 
 class _BatchPlan:
     """A batch's sequence of measurement kinds, resolved once: per entry its
-    sensor (None for a kind the filter does not fuse) and its offset in the
-    stacked vector of the batch's fused sensors, whose :class:`_MeasurementModel`
-    is ``model`` (None when there are none)."""
+    sensor (None for a kind the filter does not fuse), its offset in the
+    stacked vector of the batch's fused sensors (whose
+    :class:`_MeasurementModel` is ``model``, None when there are none), its
+    size, the first state component it measures and whether it is an angle."""
 
-    def __init__(self, entries: list[_SensorModel | None], model: _MeasurementModel | None):
-        self.entries = entries
-        self.known = [m for m in entries if m is not None]
+    def __init__(self, sensors: list[_SensorModel | None], model: _MeasurementModel | None):
+        self.known = [m for m in sensors if m is not None]
         self.model = model
-        self.offsets: list[int] = []
+        #: per entry None or (sensor, offset, size, first state index, is an angle)
+        self.entries: list[tuple[_SensorModel, int, int, int, bool] | None] = []
         off = 0
-        for m in entries:
-            self.offsets.append(off)
+        for m in sensors:
+            self.entries.append(None if m is None else (m, off, m.size, m.start, m.angular))
             if m is not None:
                 off += m.size
 
@@ -1005,34 +1006,36 @@ class FalconEKF:
             PHT, S = mm.blocks(ekf.P)
             Sl = S.tolist()
         parsed: list[tuple] = []
-        for meas, m, off in zip(measurements, plan.entries, plan.offsets):
-            if m is None:
-                parsed.append((None, meas.kind, None, None, None))
+        append = parsed.append
+        for meas, entry in zip(measurements, plan.entries):
+            if entry is None:
+                append((None, meas.kind, None, None, None))
                 continue
+            m, off, n, i, angular = entry
             value = meas.value
             if type(value) is np.ndarray and value.ndim == 1 and value.dtype == np.float64:
                 zl = value.tolist()  # what the sensors give: skip the conversion
             else:
                 zl = np.asarray(value, dtype=float).reshape(-1).tolist()
-            n = m.size
             if len(zl) != n:
                 raise ValueError(f"{meas.kind}: expected {n} values, got {len(zl)}")
-            if not all(map(math.isfinite, zl)):
-                parsed.append((m, getattr(meas, "t", None), zl, None, None))
-                continue
-            i = m.start
             if n == 1:
-                e = zl[0] - x[i]
-                if m.angular:
+                z0 = zl[0]
+                if not math.isfinite(z0):
+                    append((m, getattr(meas, "t", None), zl, None, None))
+                    continue
+                e = z0 - x[i]
+                if angular:
                     e = ssa(e)
-                yl = [e]
-                d2 = e * e / Sl[off][off]
-            else:
-                yl = [zk - xk for zk, xk in zip(zl, x[i:i + n])]
-                if m.angular:
-                    yl = [ssa(e) for e in yl]
-                d2 = _nis([row[off:off + n] for row in Sl[off:off + n]], yl)
-            parsed.append((m, getattr(meas, "t", None), zl, d2, yl))
+                append((m, getattr(meas, "t", None), zl, e * e / Sl[off][off], [e]))
+                continue
+            if not all(map(math.isfinite, zl)):
+                append((m, getattr(meas, "t", None), zl, None, None))
+                continue
+            yl = [zk - xk for zk, xk in zip(zl, x[i:i + n])]
+            if angular:
+                yl = [ssa(e) for e in yl]
+            append((m, getattr(meas, "t", None), zl, _nis([row[off:off + n] for row in Sl[off:off + n]], yl), yl))
         limit = self.settings.reset_after_rejections
         accepted: list[_SensorModel] = []
         z_accepted: list[float] = []
