@@ -101,7 +101,16 @@ the two values straddle the threshold.
 The process model and the gating run on Python floats (numpy's per-call
 overhead dominates on 4- and 8-vectors), the prediction writes into
 preallocated F and Q, and the update runs once per step for the whole
-batch rather than once per measurement.
+batch rather than once per measurement.  The sensors due at a step follow
+fixed rates, so a few sequences of kinds repeat: each is resolved once into
+a plan (its sensors, offsets, stacked index and R), the gating reads its
+S_k as the diagonal blocks of the batch's stacked S = P[idx, idx] + R, and
+when every measurement of the batch is accepted against the prior the
+update reuses that S, P H^T and the gating's residuals.  The covariance
+products stay numpy's dense 8x8 ones (filterpy's F P F^T + Q and the
+Joseph form on index arrays): at this size a product costs about one
+numpy call whatever F's sparsity, and a blockwise form would need more
+calls, not fewer.
 """
 from __future__ import annotations
 
@@ -537,7 +546,10 @@ class _FilterpyEKF(ExtendedKalmanFilter):
     z, x_post, P_post), except ``SI``, which is not formed (None).  On this
     filter's 8x8 covariance with up to 8 measured components the general
     form's products with the 0/1 matrix H, the inverse and filterpy's
-    per-call argument handling are most of an update's time.
+    per-call argument handling are most of an update's time; an index
+    array is applied with ``take`` (numpy's fancy indexing costs more per
+    call on arrays this small).  filterpy's object is kept: its predict,
+    attributes and tests are the reference this update is checked against.
     """
 
     def __init__(self, step: Callable[[np.ndarray, Any], tuple[np.ndarray, np.ndarray, np.ndarray]],

@@ -607,3 +607,32 @@ def test_selection_update_is_filterpys_update(settings, kinds):
     with pytest.raises(np.linalg.LinAlgError):
         f.P = np.zeros((8, 8))
         f.update_selection(z, mm.index, -mm.R, mm.residual)
+
+
+@pytest.mark.parametrize("kinds", [("depth", "heading", "yaw_rate"), ("velocity",),
+                                   ("position", "depth", "heading", "velocity", "yaw_rate")])
+def test_selection_update_with_the_gating_blocks_is_the_same_update(settings, kinds):
+    """update_selection given the residual, P H^T and S that handle_all's
+    gating formed (_MeasurementModel.blocks) = update_selection forming them
+    itself, bit for bit, across +-pi."""
+    rng = np.random.default_rng(7)
+    ekf = FalconEKF(settings)
+    A = rng.normal(size=(8, 8))
+    P = A @ A.T * 0.05 + np.eye(8) * 1e-3
+    x = np.r_[rng.normal(size=3), math.pi - 0.01, rng.normal(size=4)]
+    mm = ekf._measurement_model([ekf._sensors[k] for k in kinds])
+    z = mm.Hx(x) + rng.normal(size=mm.R.shape[0]) * 0.05
+    f = ekf.filter
+    results = []
+    for prepared in (False, True):
+        f.x, f.P = x.copy(), P.copy()
+        if prepared:
+            PHT, S = mm.blocks(f.P)
+            f.update_selection(z.tolist(), mm.index, mm.R, mm.residual,
+                               y=mm.residual(z, mm.Hx(x)).tolist(), PHT=PHT, S=S)
+        else:
+            f.update_selection(z, mm.index, mm.R, mm.residual)
+        results.append((f.x.copy(), f.P.copy(), f.K.copy(), f.S.copy(), np.asarray(f.y).copy(), f.z.copy()))
+    for a, b in zip(*results):
+        assert np.array_equal(a, b)
+    assert np.all(np.abs(results[0][4]) < 0.5)  # wrapped residuals, not 2 pi off
