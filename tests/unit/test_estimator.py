@@ -622,6 +622,8 @@ def test_selection_update_with_the_gating_blocks_is_the_same_update(settings, ki
     x = np.r_[rng.normal(size=3), math.pi - 0.01, rng.normal(size=4)]
     mm = ekf._measurement_model([ekf._sensors[k] for k in kinds])
     z = mm.Hx(x) + rng.normal(size=mm.R.shape[0]) * 0.05
+    heading = np.arange(8)[mm.index] == 3
+    z[heading] = ssa(x[3] + 0.03)  # just past +pi: -pi + 0.02
     f = ekf.filter
     results = []
     for prepared in (False, True):
