@@ -650,22 +650,6 @@ class _SensorModel:
     def __post_init__(self) -> None:
         self.start = self.sl.start
         self.size = self.sl.stop - self.sl.start
-        self.R_rows: list[list[float]] = self.R.tolist()
-
-    def nis(self, z: list[float], x: list[float], P: list[list[float]]) -> float:
-        """Squared Mahalanobis distance of z from the state (x, P), P as rows
-        of floats: S = P[sl, sl] + R element by element."""
-        i, n = self.start, self.size
-        if n == 1:
-            y = z[0] - x[i]
-            if self.angular:
-                y = ssa(y)
-            return y * y / (P[i][i] + self.R_rows[0][0])
-        y = [zk - xk for zk, xk in zip(z, x[i:i + n])]
-        if self.angular:
-            y = [ssa(e) for e in y]
-        S = [[p + r for p, r in zip(P_row[i:i + n], R_row)] for P_row, R_row in zip(P[i:i + n], self.R_rows)]
-        return _nis(S, y)
 
 
 class _MeasurementModel:
