@@ -101,7 +101,16 @@ the two values straddle the threshold.
 The process model and the gating run on Python floats (numpy's per-call
 overhead dominates on 4- and 8-vectors), the prediction writes into
 preallocated F and Q, and the update runs once per step for the whole
-batch rather than once per measurement.
+batch rather than once per measurement.  The sensors due at a step follow
+fixed rates, so a few sequences of kinds repeat: each is resolved once into
+a plan (its sensors, offsets, stacked index and R), the gating reads its
+S_k as the diagonal blocks of the batch's stacked S = P[idx, idx] + R, and
+when every measurement of the batch is accepted against the prior the
+update reuses that S, P H^T and the gating's residuals.  The covariance
+products stay numpy's dense 8x8 ones (filterpy's F P F^T + Q and the
+Joseph form on index arrays): at this size a product costs about one
+numpy call whatever F's sparsity, and a blockwise form would need more
+calls, not fewer.
 """
 from __future__ import annotations
 
@@ -537,7 +546,10 @@ class _FilterpyEKF(ExtendedKalmanFilter):
     z, x_post, P_post), except ``SI``, which is not formed (None).  On this
     filter's 8x8 covariance with up to 8 measured components the general
     form's products with the 0/1 matrix H, the inverse and filterpy's
-    per-call argument handling are most of an update's time.
+    per-call argument handling are most of an update's time; an index
+    array is applied with ``take`` (numpy's fancy indexing costs more per
+    call on arrays this small).  filterpy's object is kept: its predict,
+    attributes and tests are the reference this update is checked against.
     """
 
     def __init__(self, step: Callable[[np.ndarray, Any], tuple[np.ndarray, np.ndarray, np.ndarray]],
@@ -549,24 +561,38 @@ class _FilterpyEKF(ExtendedKalmanFilter):
     def predict_x(self, u=0):
         self.x, self.F, self.Q = self._step(self.x, u)
 
-    def update_selection(self, z: np.ndarray, index: slice | np.ndarray, R: np.ndarray,
-                         residual: Callable[[np.ndarray, np.ndarray], np.ndarray] = np.subtract) -> None:
-        """The EKF update for z = x[index] + noise of covariance R (class docstring)."""
+    def update_selection(self, z: np.ndarray | list[float], index: slice | np.ndarray, R: np.ndarray,
+                         residual: Callable[[np.ndarray, np.ndarray], np.ndarray] = np.subtract, *,
+                         y: list[float] | None = None, PHT: np.ndarray | None = None,
+                         S: np.ndarray | None = None) -> None:
+        """The EKF update for z = x[index] + noise of covariance R (class docstring).
+
+        ``y`` (the residual), ``PHT`` (P H^T) and ``S`` (P[index, index] + R),
+        when given, are those of the current x and P, already formed by the
+        caller (the gating of :meth:`FalconEKF.handle_all`); they are then
+        not formed again.
+        """
         P = self.P
-        PHT = P[:, index]
-        S = PHT[index] + R
+        take = type(index) is not slice  # an index array: take() rather than fancy indexing
+        if PHT is None:
+            PHT = P.take(index, 1) if take else P[:, index]
+            S = (PHT.take(index, 0) if take else PHT[index]) + R
         _, KT, info = dposv(S, PHT.T, lower=1)  # S K^T = (P H^T)^T
         if info != 0:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite (LAPACK dposv info {info})")
         K = KT.T
-        y = residual(z, self.x[index])
-        self.x = self.x + np.dot(K, y)
-        A = P - np.dot(K, P[index])
+        z = np.array(z, dtype=float)
+        if y is None:
+            y = residual(z, self.x.take(index) if take else self.x[index])
+        else:
+            y = np.array(y)
+        self.x = self.x + K.dot(y)
+        A = P - K.dot(P.take(index, 0) if take else P[index])
         # A (I - K H)^T + K R K^T = A + (K R - A H^T) K^T
-        self.P = A + np.dot(np.dot(K, R) - A[:, index], KT)
+        self.P = A + (K.dot(R) - (A.take(index, 1) if take else A[:, index])).dot(KT)
         self.S, self.SI, self.K, self.y = S, None, K, y
         self._log_likelihood = self._likelihood = self._mahalanobis = None
-        self.z = np.array(z, copy=True)
+        self.z = z
         self.x_post = self.x.copy()
         self.P_post = self.P.copy()
 
@@ -624,22 +650,6 @@ class _SensorModel:
     def __post_init__(self) -> None:
         self.start = self.sl.start
         self.size = self.sl.stop - self.sl.start
-        self.R_rows: list[list[float]] = self.R.tolist()
-
-    def nis(self, z: list[float], x: list[float], P: list[list[float]]) -> float:
-        """Squared Mahalanobis distance of z from the state (x, P), P as rows
-        of floats: S = P[sl, sl] + R element by element."""
-        i, n = self.start, self.size
-        if n == 1:
-            y = z[0] - x[i]
-            if self.angular:
-                y = ssa(y)
-            return y * y / (P[i][i] + self.R_rows[0][0])
-        y = [zk - xk for zk, xk in zip(z, x[i:i + n])]
-        if self.angular:
-            y = [ssa(e) for e in y]
-        S = [[p + r for p, r in zip(P_row[i:i + n], R_row)] for P_row, R_row in zip(P[i:i + n], self.R_rows)]
-        return _nis(S, y)
 
 
 class _MeasurementModel:
@@ -687,6 +697,34 @@ class _MeasurementModel:
             self.residual = residual
         else:
             self.residual = np.subtract
+
+    def blocks(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P H^T, S = H P H^T + R) = (P[:, index], P[index, index] + R)."""
+        index = self.index
+        if type(index) is slice:
+            PHT = P[:, index]
+            return PHT, PHT[index] + self.R
+        PHT = P.take(index, 1)
+        return PHT, PHT.take(index, 0) + self.R
+
+
+class _BatchPlan:
+    """A batch's sequence of measurement kinds, resolved once: per entry its
+    sensor (None for a kind the filter does not fuse), its offset in the
+    stacked vector of the batch's fused sensors (whose
+    :class:`_MeasurementModel` is ``model``, None when there are none), its
+    size, the first state component it measures and whether it is an angle."""
+
+    def __init__(self, sensors: list[_SensorModel | None], model: _MeasurementModel | None):
+        self.known = [m for m in sensors if m is not None]
+        self.model = model
+        #: per entry None or (sensor, offset, size, first state index, is an angle)
+        self.entries: list[tuple[_SensorModel, int, int, int, bool] | None] = []
+        off = 0
+        for m in sensors:
+            self.entries.append(None if m is None else (m, off, m.size, m.start, m.angular))
+            if m is not None:
+                off += m.size
 
 
 class _Reading(NamedTuple):
@@ -742,6 +780,7 @@ class FalconEKF:
             self._sensors[name] = _SensorModel(name, sl, angular, R,
                                                float(chi2.ppf(settings.gate_probability, n)))
         self._models: dict[tuple[_SensorModel, ...], _MeasurementModel] = {}
+        self._plans: dict[tuple[str, ...], _BatchPlan] = {}
         self.ignored: dict[str, int] = {}
         self.t = 0.0
         self.reset(p0, v0)
@@ -924,44 +963,82 @@ class FalconEKF:
             mm = self._models[key] = _MeasurementModel(key, self.dim)
         return mm
 
+    def _plan(self, kinds: tuple[str, ...]) -> _BatchPlan:
+        """The (cached) plan of a batch of these kinds, in this order."""
+        plan = self._plans.get(kinds)
+        if plan is None:
+            if len(self._plans) > 64:
+                self._plans.clear()
+            entries = [self._sensors.get(kind) for kind in kinds]
+            known = [m for m in entries if m is not None]
+            plan = self._plans[kinds] = _BatchPlan(entries, self._measurement_model(known) if known else None)
+        return plan
+
     def _fuse(self, measurements: Iterable[Any]) -> list[bool]:
         """Gate, count and fuse Measurement-like objects (``kind``, ``value``,
         optional ``t``) of one instant.
 
         1. Parse, check and gate every measurement against the prior (the
            state before this call); nothing changes yet, so a malformed
-           measurement raises before any of them is used.
+           measurement raises before any of them is used.  The innovation
+           covariances are the diagonal blocks of the stacked S of all the
+           batch's measurements (:class:`_BatchPlan`, cached per sequence of
+           kinds: the sensors due at a step follow fixed rates, so a few
+           sequences repeat).
         2. In order: count, and collect the accepted ones; a measurement that
            resets its components (first measurement, reset after rejections)
            first fuses those collected so far, so the order of the sequence
            is kept; at the end the collected ones are fused in one filterpy
-           update with the stacked z, H, R.
+           update with the stacked z, H, R -- when all of them were accepted
+           against the prior, with the residuals, P H^T and S of step 1.
         """
+        if type(measurements) is not list and type(measurements) is not tuple:
+            measurements = list(measurements)
+        plan = self._plan(tuple([meas.kind for meas in measurements]))
         ekf = self._ekf
-        x = ekf.x.tolist()
-        P = ekf.P.tolist()
-        sensors = self._sensors
+        mm = plan.model
+        if mm is not None:
+            x = ekf.x.tolist()
+            PHT, S = mm.blocks(ekf.P)
+            Sl = S.tolist()
         parsed: list[tuple] = []
-        for meas in measurements:
-            kind = meas.kind
-            m = sensors.get(kind)
-            if m is None:
-                parsed.append((None, kind, None, None))
+        append = parsed.append
+        for meas, entry in zip(measurements, plan.entries):
+            if entry is None:
+                append((None, meas.kind, None, None, None))
                 continue
+            m, off, n, i, angular = entry
             value = meas.value
             if type(value) is np.ndarray and value.ndim == 1 and value.dtype == np.float64:
                 zl = value.tolist()  # what the sensors give: skip the conversion
             else:
                 zl = np.asarray(value, dtype=float).reshape(-1).tolist()
-            if len(zl) != m.size:
-                raise ValueError(f"{kind}: expected {m.size} values, got {len(zl)}")
-            finite = all(map(math.isfinite, zl))
-            parsed.append((m, getattr(meas, "t", None), zl, m.nis(zl, x, P) if finite else None))
+            if len(zl) != n:
+                raise ValueError(f"{meas.kind}: expected {n} values, got {len(zl)}")
+            if n == 1:
+                z0 = zl[0]
+                if not math.isfinite(z0):
+                    append((m, getattr(meas, "t", None), zl, None, None))
+                    continue
+                e = z0 - x[i]
+                if angular:
+                    e = ssa(e)
+                append((m, getattr(meas, "t", None), zl, e * e / Sl[off][off], [e]))
+                continue
+            if not all(map(math.isfinite, zl)):
+                append((m, getattr(meas, "t", None), zl, None, None))
+                continue
+            yl = [zk - xk for zk, xk in zip(zl, x[i:i + n])]
+            if angular:
+                yl = [ssa(e) for e in yl]
+            append((m, getattr(meas, "t", None), zl, _nis([row[off:off + n] for row in Sl[off:off + n]], yl), yl))
         limit = self.settings.reset_after_rejections
         accepted: list[_SensorModel] = []
         z_accepted: list[float] = []
+        y_accepted: list[float] = []
+        prior = True  # nothing fused or reset yet in this batch
         results: list[bool] = []
-        for m, t, zl, d2 in parsed:
+        for m, t, zl, d2, yl in parsed:
             if m is None:
                 self.ignored[t] = self.ignored.get(t, 0) + 1  # t holds the kind here
                 results.append(False)
@@ -977,6 +1054,7 @@ class FalconEKF:
             if not d2 > m.gate:
                 accepted.append(m)
                 z_accepted.extend(zl)
+                y_accepted.extend(yl)
                 c.accepted += 1
                 c.consecutive_gated = 0
                 results.append(True)
@@ -985,6 +1063,7 @@ class FalconEKF:
                 # guess, so take the measurement (initialisation, not a reset)
                 self._fuse_accepted(accepted, z_accepted)
                 self._reset_components(m, zl)
+                prior = False
                 c.accepted += 1
                 results.append(True)
             else:
@@ -993,12 +1072,17 @@ class FalconEKF:
                 if limit and c.consecutive_gated >= limit:
                     self._fuse_accepted(accepted, z_accepted)
                     self._reset_components(m, zl)
+                    prior = False
                     c.resets += 1
                     c.consecutive_gated = 0
                     results.append(True)
                 else:
                     results.append(False)
-        self._fuse_accepted(accepted, z_accepted)
+        if prior and len(accepted) == len(plan.known):
+            if accepted:  # all of the batch's sensors, against the prior: step 1's y, P H^T, S
+                ekf.update_selection(z_accepted, mm.index, mm.R, mm.residual, y=y_accepted, PHT=PHT, S=S)
+        else:
+            self._fuse_accepted(accepted, z_accepted)
         return results
 
     def _fuse_accepted(self, accepted: list[_SensorModel], z: list[float]) -> None:
@@ -1007,7 +1091,7 @@ class FalconEKF:
         if not accepted:
             return
         mm = self._measurement_model(accepted)
-        self._ekf.update_selection(np.array(z), mm.index, mm.R, mm.residual)
+        self._ekf.update_selection(z, mm.index, mm.R, mm.residual)
         accepted.clear()
         z.clear()
 
