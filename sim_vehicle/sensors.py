@@ -66,7 +66,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -79,9 +79,9 @@ KINDS: tuple[str, ...] = ("position", "depth", "heading", "velocity", "yaw_rate"
 
 
 # -- measurements -----------------------------------------------------------
-@dataclass(frozen=True)
-class Measurement:
-    """One sensor reading.
+class Measurement(NamedTuple):
+    """One sensor reading (immutable plain data; ``value`` and ``variance``
+    are read-only arrays).
 
     ``variance`` is the sensor's nominal noise variance per component (the
     variance of the noise actually added; zeros with ``noise=False``).  It is
@@ -111,6 +111,10 @@ class NoiseModel(ABC):
         from the same generator state)."""
         return self.sample(rng, size).tolist()
 
+    def add(self, rng: np.random.Generator, value: list[float]) -> list[float]:
+        """``value`` plus one :meth:`draw` per component, x + n."""
+        return [x + n for x, n in zip(value, self.draw(rng, len(value)))]
+
     @property
     @abstractmethod
     def variance(self) -> float:
@@ -130,6 +134,9 @@ class NoNoise(NoiseModel):
 
     def draw(self, rng: np.random.Generator, size: int) -> list[float]:
         return [0.0] * size
+
+    def add(self, rng: np.random.Generator, value: list[float]) -> list[float]:
+        return [x + 0.0 for x in value]
 
     @property
     def variance(self) -> float:
@@ -157,6 +164,12 @@ class UniformNoise(NoiseModel):
             return [low + width * rng.random()]
         return [low + width * u for u in rng.random(size).tolist()]
 
+    def add(self, rng: np.random.Generator, value: list[float]) -> list[float]:
+        low, width = -self.half_width, self.half_width - -self.half_width
+        if len(value) == 1:
+            return [value[0] + (low + width * rng.random())]
+        return [x + (low + width * u) for x, u in zip(value, rng.random(len(value)).tolist())]
+
     @property
     def variance(self) -> float:
         return self.half_width ** 2 / 3.0
@@ -182,6 +195,12 @@ class GaussianNoise(NoiseModel):
         if size == 1:
             return [sigma * rng.standard_normal()]
         return [sigma * z for z in rng.standard_normal(size).tolist()]
+
+    def add(self, rng: np.random.Generator, value: list[float]) -> list[float]:
+        sigma = self.sigma
+        if len(value) == 1:
+            return [value[0] + sigma * rng.standard_normal()]
+        return [x + sigma * z for x, z in zip(value, rng.standard_normal(len(value)).tolist())]
 
     @property
     def variance(self) -> float:
@@ -259,7 +278,10 @@ class Sensor(ABC):
         self._variance = variance
         self._no_variance = np.zeros(self.size)
         self._no_variance.setflags(write=False)
+        #: the post-processing step, None where :meth:`finish` is the identity
+        self._finish = None if type(self).finish is Sensor.finish else self.finish
         self._next_index = 0
+        self._next_time = 0.0
 
     @property
     def variance(self) -> np.ndarray:
@@ -268,16 +290,19 @@ class Sensor(ABC):
     def reset(self) -> None:
         """Start again at t = 0 (the next sample is due at t = 0)."""
         self._next_index = 0
+        self._next_time = 0.0
 
     @property
     def next_time(self) -> float:
-        return self._next_index * self.period
+        """The nominal time k / f of the next sample (k the integer index)."""
+        return self._next_time
 
     def due(self, t: float) -> bool:
-        return t + self._tolerance >= self._next_index * self.period
+        return t + self._tolerance >= self._next_time
 
     def _advance(self, t: float) -> None:
         self._next_index = max(self._next_index + 1, math.floor((t + self._tolerance) * self.rate_hz) + 1)
+        self._next_time = self._next_index * self.period
 
     @abstractmethod
     def values(self, p: list[float], v: list[float], v_dot: list[float]) -> list[float]:
@@ -297,18 +322,20 @@ class Sensor(ABC):
                 rng: np.random.Generator, noise: bool) -> Measurement:
         """One reading of the true state ``p``, ``v``, ``v_dot`` (floats)."""
         value = self.values(p, v, v_dot)
-        if noise and self.noise.ranged:
+        if not noise:
+            variance = self._no_variance
+        elif self.noise.ranged:
             sigma = self.noise.sigma_at(p)
             # Generator.normal(0, sigma) is 0 + sigma * standard_normal()
             value = [x + sigma * z for x, z in zip(value, rng.standard_normal(self.size).tolist())]
             variance = np.full(self.size, sigma * sigma)
             variance.setflags(write=False)
-        elif noise:
-            value = [x + n for x, n in zip(value, self.noise.draw(rng, self.size))]
-            variance = self._variance
         else:
-            variance = self._no_variance
-        value = np.array(self.finish(value))
+            value = self.noise.add(rng, value)
+            variance = self._variance
+        if self._finish is not None:
+            value = self._finish(value)
+        value = np.array(value)
         value.setflags(write=False)
         return Measurement(self.kind, float(t), value, variance)
 
@@ -418,6 +445,7 @@ class SensorSuite:
             raise ValueError(f"duplicate sensor kinds: {kinds}")
         order = {k: i for i, k in enumerate(KINDS)}
         self.sensors: dict[str, Sensor] = {s.kind: s for s in sorted(sensors, key=lambda s: order[s.kind])}
+        self._ordered: tuple[Sensor, ...] = tuple(self.sensors.values())
         self.rng = rng
         self.noise = bool(noise)
 
@@ -465,15 +493,18 @@ class SensorSuite:
         [x, y, z, psi], body velocity ``v_true`` = [u, v, w, r] and its time
         derivative ``v_dot_true`` (zeros if omitted; only the accelerometer
         uses it)."""
-        p = np.asarray(p_true, dtype=float).tolist()
-        v = np.asarray(v_true, dtype=float).tolist()
-        v_dot = [0.0] * 4 if v_dot_true is None else np.asarray(v_dot_true, dtype=float).tolist()
         out = []
-        for sensor in self.sensors.values():
-            if sensor.due(t):
-                if self.noise and sensor.dropout and self.rng.random() < sensor.dropout:
+        p = None
+        rng, noise = self.rng, self.noise
+        for sensor in self._ordered:
+            if t + sensor._tolerance >= sensor._next_time:  # Sensor.due
+                if p is None:  # the truth as floats, once, when a sensor fires
+                    p = np.asarray(p_true, dtype=float).tolist()
+                    v = np.asarray(v_true, dtype=float).tolist()
+                    v_dot = [0.0] * 4 if v_dot_true is None else np.asarray(v_dot_true, dtype=float).tolist()
+                if noise and sensor.dropout and rng.random() < sensor.dropout:
                     sensor.dropped += 1
                 else:
-                    out.append(sensor.measure(t, p, v, v_dot, self.rng, self.noise))
+                    out.append(sensor.measure(t, p, v, v_dot, rng, noise))
                 sensor._advance(t)
         return out

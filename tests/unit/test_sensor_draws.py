@@ -19,3 +19,18 @@ def test_draw_is_sample_as_floats(model, size):
         assert all(type(x) is float for x in drawn)
         assert drawn == model.sample(b, size).tolist()
     assert a.random() == b.random()
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: f"{m.name}")
+@pytest.mark.parametrize("size", [1, 2, 3])
+def test_add_is_value_plus_draw(model, size):
+    """``add`` gives x + n with n the numbers ``draw`` gives, bit for bit
+    (including -0.0 + 0.0), and leaves the generator where ``draw`` does."""
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    value = [-0.0, 1.25, -3.5][:size]
+    for _ in range(200):
+        noisy = model.add(a, value)
+        expected = [x + n for x, n in zip(value, model.draw(b, size))]
+        assert all(type(x) is float for x in noisy)
+        assert [x.hex() for x in noisy] == [x.hex() for x in expected]
+    assert a.random() == b.random()
