@@ -103,8 +103,9 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         fresh = sensors.sample(t, vehicle.p, vehicle.v, vehicle.v_dot)
         ekf.handle_all(fresh)
         for m in fresh:
-            if m.kind in _POSE_COLUMNS:
-                p_meas[k, _POSE_COLUMNS[m.kind]] = m.value
+            columns = _POSE_COLUMNS.get(m.kind)
+            if columns is not None:
+                p_meas[k, columns] = m.value
         p_hat, v_hat = ekf.p, ekf.v
         start = clock()
         if observe_current is not None:
@@ -116,8 +117,8 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         v_true[k] = vehicle.v
         # the desired pose at the path time the controller tracked (behind t
         # by a reference governor's lag, autopilot/reference_governor.py)
-        t_path[k] = out.reference.t
-        p_desired[k] = desired.sample(t_path[k]).p
+        t_path[k] = t_ref = out.reference.t
+        p_desired[k] = desired.sample(t_ref).p
         p_est[k] = p_hat
         v_c[k] = out.v_c
         T_dem[k] = out.T_bar
