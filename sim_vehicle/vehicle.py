@@ -136,12 +136,14 @@ class SimulatedFalcon:
         tau = self.tau_applied.tolist()
         v_before = self.v.tolist()
         x = self.p.tolist() + v_before
+        rk4_state = self.model.rk4_state
         for _ in range(n):
-            x = self.model.rk4_state(x, tau, h)
+            x = rk4_state(x, tau, h)
             if x[2] < 0.0:
                 _surface_state(x)
-        self.p, self.v = np.array(x[:4]), np.array(x[4:])
-        self.v_dot = np.array([(a - b) / duration for a, b in zip(x[4:], v_before)])
+        v_after = x[4:]
+        self.p, self.v = np.array(x[:4]), np.array(v_after)
+        self.v_dot = np.array([(a - b) / duration for a, b in zip(v_after, v_before)])
         self.t += duration
 
     def _step_true(self, duration: float) -> None:

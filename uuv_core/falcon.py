@@ -162,9 +162,13 @@ class Falcon:
     def rk4_state(self, x: list[float], tau: list[float], dt: float) -> list[float]:
         """One classical Runge-Kutta step of eq. (1)-(2) on the 8-state
         x = [p, v] as floats, tau held constant: :func:`_rk4` with
-        :meth:`_state_derivative`, written out for the physics loop (the
-        derivative depends on psi and v only; same operations, same numbers)."""
-        m11, m22 = self._m11, self._m22
+        :meth:`_state_derivative`, written out for the physics loop (same
+        operations, same numbers).  The derivative depends on psi and v only,
+        and its z and psi rows are w and r themselves, so each stage ``f``
+        returns the other six rows (x_dot, y_dot, u_dot, v_dot, w_dot, r_dot)
+        and the stages' w and r are carried as the w_i, r_i below."""
+        m11 = self._m11
+        n22, d21 = -self._m22, self._m22 - m11  # -m22 and m22 - m11 of eq. (2)'s C(v) v
         dl0, dl1, dl2, dl3 = self._d_l
         dq0, dq1, dq2, dq3 = self._d_q
         mi0, mi1, mi2, mi3 = self._m_inv
@@ -174,20 +178,26 @@ class Falcon:
 
         def f(psi, u, vv, w, r):
             c, s = cos(psi), sin(psi)
-            return (c * u - s * vv, s * u + c * vv, w, r,
-                    mi0 * (t0 - (-m22 * vv * r + (dl0 + dq0 * abs(u)) * u)),
+            return (c * u - s * vv, s * u + c * vv,
+                    mi0 * (t0 - (n22 * vv * r + (dl0 + dq0 * abs(u)) * u)),
                     mi1 * (t1 - (m11 * u * r + (dl1 + dq1 * abs(vv)) * vv)),
                     mi2 * (t2 - ((dl2 + dq2 * abs(w)) * w + gz)),
-                    mi3 * (t3 - ((m22 - m11) * u * vv + (dl3 + dq3 * abs(r)) * r)))
+                    mi3 * (t3 - (d21 * u * vv + (dl3 + dq3 * abs(r)) * r)))
 
         half = 0.5 * dt
-        psi, u, vv, w, r = x[3:]
-        k1 = f(psi, u, vv, w, r)
-        k2 = f(psi + half * k1[3], u + half * k1[4], vv + half * k1[5], w + half * k1[6], r + half * k1[7])
-        k3 = f(psi + half * k2[3], u + half * k2[4], vv + half * k2[5], w + half * k2[6], r + half * k2[7])
-        k4 = f(psi + dt * k3[3], u + dt * k3[4], vv + dt * k3[5], w + dt * k3[6], r + dt * k3[7])
+        x0, y0, z0, psi, u, vv, w, r = x
+        xd1, yd1, ud1, vd1, wd1, rd1 = f(psi, u, vv, w, r)
+        w2, r2 = w + half * wd1, r + half * rd1
+        xd2, yd2, ud2, vd2, wd2, rd2 = f(psi + half * r, u + half * ud1, vv + half * vd1, w2, r2)
+        w3, r3 = w + half * wd2, r + half * rd2
+        xd3, yd3, ud3, vd3, wd3, rd3 = f(psi + half * r2, u + half * ud2, vv + half * vd2, w3, r3)
+        w4, r4 = w + dt * wd3, r + dt * rd3
+        xd4, yd4, ud4, vd4, wd4, rd4 = f(psi + dt * r3, u + dt * ud3, vv + dt * vd3, w4, r4)
         h6 = dt / 6.0
-        return [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+        return [x0 + h6 * (xd1 + 2.0 * xd2 + 2.0 * xd3 + xd4), y0 + h6 * (yd1 + 2.0 * yd2 + 2.0 * yd3 + yd4),
+                z0 + h6 * (w + 2.0 * w2 + 2.0 * w3 + w4), psi + h6 * (r + 2.0 * r2 + 2.0 * r3 + r4),
+                u + h6 * (ud1 + 2.0 * ud2 + 2.0 * ud3 + ud4), vv + h6 * (vd1 + 2.0 * vd2 + 2.0 * vd3 + vd4),
+                w + h6 * (wd1 + 2.0 * wd2 + 2.0 * wd3 + wd4), r + h6 * (rd1 + 2.0 * rd2 + 2.0 * rd3 + rd4)]
 
     def acceleration_jacobian_rows(self, u: float, vv: float, w: float, r: float) -> list[list[float]]:
         """d v_dot / d v of eq. (2) (tau held) on floats, as rows of a 4x4:
