@@ -445,7 +445,6 @@ class SensorSuite:
             raise ValueError(f"duplicate sensor kinds: {kinds}")
         order = {k: i for i, k in enumerate(KINDS)}
         self.sensors: dict[str, Sensor] = {s.kind: s for s in sorted(sensors, key=lambda s: order[s.kind])}
-        self._ordered: tuple[Sensor, ...] = tuple(self.sensors.values())
         self.rng = rng
         self.noise = bool(noise)
 
@@ -496,7 +495,7 @@ class SensorSuite:
         out = []
         p = None
         rng, noise = self.rng, self.noise
-        for sensor in self._ordered:
+        for sensor in self.sensors.values():
             if t + sensor._tolerance >= sensor._next_time:  # Sensor.due
                 if p is None:  # the truth as floats, once, when a sensor fires
                     p = np.asarray(p_true, dtype=float).tolist()
