@@ -579,6 +579,19 @@ def test_predict_matches_transition_and_process_noise(settings, model):
         assert np.array_equal(ekf.filter.F, F) and np.array_equal(ekf.filter.Q, Q)
 
 
+def _stacked_case(settings, kinds, seed):
+    """(ekf, x, P, measurement model, z): a correlated covariance, the heading
+    near +pi, the sensors ``kinds`` stacked, a noisy measurement."""
+    rng = np.random.default_rng(seed)
+    ekf = FalconEKF(settings)
+    A = rng.normal(size=(8, 8))
+    P = A @ A.T * 0.05 + np.eye(8) * 1e-3
+    x = np.r_[rng.normal(size=3), math.pi - 0.01, rng.normal(size=4)]
+    mm = ekf._measurement_model([ekf._sensors[k] for k in kinds])
+    z = mm.Hx(x) + rng.normal(size=mm.R.shape[0]) * 0.05
+    return ekf, x, P, mm, z
+
+
 @pytest.mark.parametrize("kinds", [("position",), ("heading",), ("depth", "heading", "velocity", "yaw_rate"),
                                    ("position", "depth", "heading", "velocity", "yaw_rate"),
                                    ("yaw_rate", "position", "heading")])
@@ -588,13 +601,7 @@ def test_selection_update_is_filterpys_update(settings, kinds):
     correlated covariance and across +-pi, for contiguous and scattered
     stacks."""
     from filterpy.kalman import ExtendedKalmanFilter
-    rng = np.random.default_rng(len(kinds))
-    ekf = FalconEKF(settings)
-    A = rng.normal(size=(8, 8))
-    P = A @ A.T * 0.05 + np.eye(8) * 1e-3
-    x = np.r_[rng.normal(size=3), math.pi - 0.01, rng.normal(size=4)]
-    mm = ekf._measurement_model([ekf._sensors[k] for k in kinds])
-    z = mm.Hx(x) + rng.normal(size=mm.R.shape[0]) * 0.05
+    ekf, x, P, mm, z = _stacked_case(settings, kinds, len(kinds))
     f = ekf.filter
     ref = ExtendedKalmanFilter(8, mm.R.shape[0])
     for flt in (f, ref):
@@ -615,13 +622,7 @@ def test_selection_update_with_the_gating_blocks_is_the_same_update(settings, ki
     """update_selection given the residual, P H^T and S that handle_all's
     gating formed (_MeasurementModel.blocks) = update_selection forming them
     itself, bit for bit, across +-pi."""
-    rng = np.random.default_rng(7)
-    ekf = FalconEKF(settings)
-    A = rng.normal(size=(8, 8))
-    P = A @ A.T * 0.05 + np.eye(8) * 1e-3
-    x = np.r_[rng.normal(size=3), math.pi - 0.01, rng.normal(size=4)]
-    mm = ekf._measurement_model([ekf._sensors[k] for k in kinds])
-    z = mm.Hx(x) + rng.normal(size=mm.R.shape[0]) * 0.05
+    ekf, x, P, mm, z = _stacked_case(settings, kinds, 7)
     heading = np.arange(8)[mm.index] == 3
     z[heading] = ssa(x[3] + 0.03)  # just past +pi: -pi + 0.02
     f = ekf.filter
