@@ -179,6 +179,23 @@ def test_the_truth_is_a_translucent_box_at_the_simulators_pose(flight):
         assert same_rotation(xyzw(cube.pose.orientation), (qx, qy, qz, qw))
 
 
+#: SceneBuilder's default bound on a path's points
+MAX_PATH_POINTS = 2000
+
+
+def _assert_path_of(line, samples) -> None:
+    """A scene path is every sample so far, or, past MAX_PATH_POINTS (a long
+    flight: lockstep runs fast), a thinned subsequence keeping the first and the newest."""
+    points = [(q.x, q.y, q.z) for q in line.points]
+    if len(samples) <= MAX_PATH_POINTS:
+        np.testing.assert_allclose(points, samples, atol=1e-6)
+        return
+    assert len(points) <= MAX_PATH_POINTS
+    np.testing.assert_allclose([points[0], points[-1]], [samples[0], samples[-1]], atol=1e-6)
+    seen = {tuple(np.round(q, 4)) for q in samples}
+    assert all(tuple(np.round(q, 4)) in seen for q in points)
+
+
 @pytest.mark.hil
 def test_the_paths_have_a_point_per_sample(flight):
     _, records, _ = flight
@@ -192,13 +209,9 @@ def test_the_paths_have_a_point_per_sample(flight):
         elif topic == TOPIC_SCENE_PATHS:
             lines = {e.id: e.lines[0] for e in m.entities}
             assert all(e.frame_id == FRAME_NED for e in m.entities)
-            travelled = lines[ENTITY_TRAVELLED_PATH]
-            assert len(travelled.points) == len(positions)
-            np.testing.assert_allclose([(q.x, q.y, q.z) for q in travelled.points], positions, atol=1e-6)
+            _assert_path_of(lines[ENTITY_TRAVELLED_PATH], positions)
             if ENTITY_REFERENCE_PATH in lines:
-                reference = lines[ENTITY_REFERENCE_PATH]
-                assert len(reference.points) == len(targets)
-                np.testing.assert_allclose([(q.x, q.y, q.z) for q in reference.points], targets, atol=1e-6)
+                _assert_path_of(lines[ENTITY_REFERENCE_PATH], targets)
             checked += 1
     assert checked >= 5 and len(positions) > 50 and len(targets) > 50
     # the last update drew a path that moved: the helix has a radius of 10 m

@@ -265,7 +265,9 @@ def test_plan_upload_start_mission_fly_and_return(vehicle, tmp_path):
     in_mission = beats[next(i for i, m in enumerate(beats) if flight_mode(m) == "Mission"):]
     armed = in_mission[next(i for i, m in enumerate(in_mission) if m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED):]
     assert {flight_mode(m) for m in in_mission} == {"Mission"}
-    assert all(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED for m in armed) and len(armed) > 5
+    # HEARTBEAT is 1 Hz of wall time: as many as the helix took seconds (lockstep flies it in a few)
+    assert all(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED for m in armed)
+    assert len(armed) >= max(2, int(t_last - t_start) - 2), (len(armed), t_last - t_start)
     reached = [m.seq for t, m in timeline if m.get_type() == "MISSION_ITEM_REACHED" and t >= t_start]
     assert reached == waypoints, f"MISSION_ITEM_REACHED {reached[:5]}...{reached[-5:]}"
     flying = [m for t, m in timeline if m.get_type() == "MISSION_CURRENT" and qgc.from_vehicle(m)

@@ -479,6 +479,9 @@ def test_signing_timestamp_survives_a_sigkill_and_the_key_appears_in_no_log(tmp_
             time.sleep(1.0)
             session.autopilot.kill()
             session.autopilot.wait(5)
+            # what the killed program sent is all received before the cut
+            # (its last telemetry datagrams can still be on the way)
+            time.sleep(0.3)
             killed = time.monotonic()
             before = max(s for _, s in stamps)
             store = tmp_path / "falcon.key.autopilot.timestamp"

@@ -39,7 +39,7 @@ def record(prediction: str, duration: float = 20.0, every: int = 50, **settings_
         ref = helix.sample(t)
         fresh = sensors.sample(t, ref.p + np.array([1000.0, 0.0, 0.0, 0.0]), ref.v, ref.v_dot)
         if 10.0 <= t < 10.6 or 15.0 <= t < 17.0:
-            fresh = [replace(m, value=m.value + offset) if m.kind == "position" else m for m in fresh]
+            fresh = [m._replace(value=m.value + offset) if m.kind == "position" else m for m in fresh]
         ekf.handle_all(fresh)
         ekf.predict(DT, model.inverse_dynamics(ref.v, ref.v_dot))
         if k % every == 0:
