@@ -13,7 +13,8 @@ water current's NED velocity [V_n, V_e] (m/s), a random walk of density
 ``current_psd``: x = [x, y, z, psi, u, v, w, r, V_n, V_e].  The first eight
 keep their meaning (v is over the ground, as the DVL's bottom track
 measures it); v_dot is then eq. (2) in the current, the hydrodynamic terms
-on the velocity through the water (:func:`acceleration_in_current`).  With
+on the velocity through the water
+(:meth:`uuv_core.falcon.Falcon.acceleration_in_current`).  With
 the kinematic prediction the current would not be observable: refused.
 
 Heading convention.  ``psi`` in the state is *continuous* (unwrapped): it is
@@ -242,15 +243,6 @@ _F_VEL = np.array([8 * i + j for i in range(4, 8) for j in range(4, 8)])
 _I4_FLAT = np.eye(4).reshape(-1).tolist()
 
 
-def _acceleration(model: Falcon, v: list[float], tau: list[float]) -> list[float]:
-    """:meth:`uuv_core.falcon.Falcon.acceleration` on floats: eq. (2) solved
-    for v_dot = M^-1 (tau - C(v) v - D(v) v - g), element by element (the
-    same operations, so the same numbers)."""
-    n = model._nonlinear_forces(v)
-    mi = model._m_inv
-    return [mi[0] * (tau[0] - n[0]), mi[1] * (tau[1] - n[1]), mi[2] * (tau[2] - n[2]), mi[3] * (tau[3] - n[3])]
-
-
 def dynamics_jacobian(model: Falcon, v: np.ndarray) -> np.ndarray:
     """A = d v_dot / d v of ``model.acceleration`` (tau held), 4x4
     (:meth:`uuv_core.falcon.Falcon.acceleration_jacobian_rows`)."""
@@ -345,48 +337,6 @@ def transition(x: np.ndarray, dt: float, model: Falcon | None = None,
 _F_POSE_10 = np.array([10 * i + j for i in range(4) for j in range(3, 8)])
 
 
-def acceleration_in_current(model: Falcon, psi: float, v: list[float], c: list[float],
-                            tau: list[float]) -> tuple[list[float], list[list[float]]]:
-    """v_dot of eq. (2) in the horizontal current c = [V_n, V_e] and its
-    Jacobian rows (4x7) with respect to [psi, u, v, w, r, V_n, V_e].
-
-    The same equations as :meth:`uuv_core.falcon.Falcon.derivatives_in_current`
-    (Fossen 2011, eq. 8.3 form: rigid-body terms on v, added-mass Coriolis
-    and damping on v_r, plus M_A v_c_dot for the body-frame current's
-    rotation), written out on floats with their derivatives.  With
-    u_c = c psi V_n + s psi V_e, v_c = -s psi V_n + c psi V_e and
-    u_r = u - u_c, v_r = v - v_c, the acceleration depends on psi and c only
-    through (u_c, v_c): d/dpsi = v_c d/du_c - u_c d/dv_c, d/dV_n =
-    cos psi d/du_c - sin psi d/dv_c, d/dV_e = sin psi d/du_c + cos psi d/dv_c.
-    """
-    p = model.params
-    m, au, av = p.mass, float(p.added_mass[0]), float(p.added_mass[1])
-    mi, dl, dq, gz = model._m_inv, model._d_l, model._d_q, model._g_z
-    u, vv, w, r = v
-    cs, sn = math.cos(psi), math.sin(psi)
-    u_c, v_c = cs * c[0] + sn * c[1], -sn * c[0] + cs * c[1]
-    ur, vr = u - u_c, vv - v_c
-    dav = av - au
-    n0 = -m * vv * r - av * vr * r + (dl[0] + dq[0] * abs(ur)) * ur
-    n1 = m * u * r + au * ur * r + (dl[1] + dq[1] * abs(vr)) * vr
-    n2 = (dl[2] + dq[2] * abs(w)) * w + gz
-    n3 = dav * ur * vr + (dl[3] + dq[3] * abs(r)) * r
-    a = [mi[0] * (tau[0] - n0 + au * r * v_c), mi[1] * (tau[1] - n1 - av * r * u_c),
-         mi[2] * (tau[2] - n2), mi[3] * (tau[3] - n3)]
-    d0, d1 = dl[0] + 2.0 * dq[0] * abs(ur), dl[1] + 2.0 * dq[1] * abs(vr)
-    d2, d3 = dl[2] + 2.0 * dq[2] * abs(w), dl[3] + 2.0 * dq[3] * abs(r)
-    # rows over [u, v, w, r, u_c, v_c]
-    rows = [[-mi[0] * d0, mi[0] * (m + av) * r, 0.0, mi[0] * (m * vv + av * vr + au * v_c),
-             mi[0] * d0, mi[0] * (au - av) * r],
-            [-mi[1] * (m + au) * r, -mi[1] * d1, 0.0, -mi[1] * (m * u + au * ur + av * u_c),
-             mi[1] * (au - av) * r, mi[1] * d1],
-            [0.0, 0.0, -mi[2] * d2, 0.0, 0.0, 0.0],
-            [-mi[3] * dav * vr, -mi[3] * dav * ur, 0.0, -mi[3] * d3, mi[3] * dav * vr, mi[3] * dav * ur]]
-    Ja = [[ru * v_c - rv * u_c, r0, r1, r2, r3, ru * cs - rv * sn, ru * sn + rv * cs]
-          for r0, r1, r2, r3, ru, rv in rows]
-    return a, Ja
-
-
 #: flat indices of rows 0..7 x columns 3..9 of a 10x10 F: d [p, v]_next / d [psi, v, c]
 _F_BLOCK_10 = np.array([10 * i + j for i in range(8) for j in range(3, 10)])
 
@@ -442,7 +392,7 @@ def transition_in_current(x: np.ndarray, dt: float, model: Falcon, tau: np.ndarr
         F = np.eye(DIM_X + 2)
         F.reshape(-1)[_F_POSE_10] = pose
         return np.array(x8 + xl[DIM_X:]), F
-    a, Ja = acceleration_in_current(model, xl[3], xl[4:8], xl[8:10], np.asarray(tau, dtype=float).tolist())
+    a, Ja = model.acceleration_in_current(xl[3], xl[4:8], xl[8:10], np.asarray(tau, dtype=float).tolist())
     x_next, block = _transition_in_current(xl, dt, a, Ja)
     F = np.eye(DIM_X + 2)
     F.reshape(-1)[_F_BLOCK_10] = block
@@ -897,7 +847,7 @@ class FalconEKF:
             return self._step_in_current(x, dt, tau)
         xl = x.tolist()
         if tau is not None and self.dynamic:
-            a = _acceleration(self.model, xl[4:8], tau)
+            a = self.model.acceleration_of(xl[4:8], tau)
             A = self.model.acceleration_jacobian_rows(xl[4], xl[5], xl[6], xl[7])
             q = self._q_dynamic
         else:
@@ -925,7 +875,7 @@ class FalconEKF:
             F.reshape(-1)[_F_POSE_10] = pose
         else:
             q = self._q_dynamic
-            a, Ja = acceleration_in_current(self.model, xl[3], xl[4:8], xl[8:10], tau)
+            a, Ja = self.model.acceleration_in_current(xl[3], xl[4:8], xl[8:10], tau)
             x_next, block = _transition_in_current(xl, dt, a, Ja)
             F.reshape(-1)[_F_BLOCK_10] = block
         self._F = F

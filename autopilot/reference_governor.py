@@ -78,7 +78,7 @@ class GovernorSettings:
     rate: float  #: 1/s
     catch_up: float
     candidates: int
-    catch_up_limit: float = 0.85
+    catch_up_limit: float
 
     @classmethod
     def from_config(cls, section: Section) -> "GovernorSettings":
@@ -114,8 +114,7 @@ class ReferenceGovernor:
         self._t = t
         if h <= 0.0:
             return time_scaled(trajectory.sample(self.tau), self.tau, self.sigma, 0.0)
-        chosen = self._choose(h, trajectory, peak_demand)
-        sigma, ref = chosen
+        sigma, ref = self._choose(h, trajectory, peak_demand)
         self.tau = ref.t
         self.sigma = sigma
         return ref

@@ -37,7 +37,7 @@ from .constrained_allocation import PARAMS as ALLOCATION_PARAMS, PrioritisedAllo
 from .kinematic_control import KinematicController
 from .reference import Reference, Trajectory
 from .reference_governor import PARAMS as GOVERNOR_PARAMS, ReferenceGovernor
-from .robust_sliding_mode import PARAMS as SMC_PARAMS, RobustSlidingModeController
+from .robust_sliding_mode import PARAMS as SMC_PARAMS
 from .thrust_allocation import ThrustAllocator
 from .trajectory_controller import ControlOutput
 
@@ -68,6 +68,7 @@ class RobustCascadeController(CascadeController):
         self.steps = 0
         #: the estimated water current [V_n, V_e] (m/s), from the estimator before each step
         self.current = np.zeros(2)
+        self._evaluated = None
 
     def observe_current(self, current_ne: np.ndarray) -> None:
         """The estimator's current estimate for the next step (zeros without current states)."""
@@ -87,11 +88,18 @@ class RobustCascadeController(CascadeController):
         return {"unconstrained_peak": self.peak_unconstrained,
                 "qp_active_fraction": self.allocation_active_steps / max(1, self.steps)}
 
-    def predicted_peak(self, p: np.ndarray, v: np.ndarray, ref: Reference) -> float:
-        """max_i |T_bar_i| of eq. (8) that this step would demand for ``ref``
-        (the laws evaluated, nothing advanced)."""
+    def _evaluate(self, p: np.ndarray, v: np.ndarray, ref: Reference):
+        """(v_c, sliding-mode terms, eq. (8) demand) for ``ref``: the laws
+        evaluated, nothing advanced.  The last evaluation is kept, so the step
+        reuses the governor's prediction of the reference it chose."""
         v_c, v_c_dot, _ = self.kinematic.command(p, v, ref)
-        return float(np.max(np.abs(self.allocator.allocate(self.dynamic.force(v, v_c, v_c_dot).tau))))
+        terms = self.dynamic.force(v, v_c, v_c_dot)
+        self._evaluated = (ref, v_c, terms, self.allocator.allocate(terms.tau))
+        return self._evaluated[1:]
+
+    def predicted_peak(self, p: np.ndarray, v: np.ndarray, ref: Reference) -> float:
+        """max_i |T_bar_i| of eq. (8) that this step would demand for ``ref``."""
+        return float(np.max(np.abs(self._evaluate(p, v, ref)[2])))
 
     def update(self, t: float, p: np.ndarray, v: np.ndarray, trajectory: Trajectory) -> ControlOutput:
         water = getattr(self.dynamic, "in_water", None)
@@ -101,9 +109,11 @@ class RobustCascadeController(CascadeController):
             ref = trajectory.sample(t)
         else:
             ref = self.governor.reference(t, trajectory, lambda r: self.predicted_peak(p, v, r))
-        v_c, v_c_dot, _ = self.kinematic.command(p, v, ref)
-        terms = self.dynamic.force(v, v_c, v_c_dot)
-        demand = self.allocator.allocate(terms.tau)  # eq. (8)
+        if self._evaluated is not None and self._evaluated[0] is ref:
+            _, v_c, terms, demand = self._evaluated  # the governor's prediction of this very step
+        else:
+            v_c, terms, demand = self._evaluate(p, v, ref)  # eq. (8)
+        self._evaluated = None
         self.steps += 1
         peak = float(np.max(np.abs(demand)))
         saturated = peak > 1.0

@@ -254,11 +254,16 @@ class Falcon:
 
     def acceleration(self, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Eq. (2) solved for v_dot = M^-1 (tau - C(v) v - D(v) v - g)."""
-        n = self._nonlinear_forces(np.asarray(v, dtype=float).tolist())
+        v = np.asarray(v, dtype=float).tolist()
         tau = np.asarray(tau, dtype=float)
         if tau.ndim != 1:
-            return self.M_inv_diag * (tau - np.array(n))
-        return np.array([mi * (t - f) for mi, t, f in zip(self._m_inv, tau.tolist(), n)])
+            return self.M_inv_diag * (tau - np.array(self._nonlinear_forces(v)))
+        return np.array(self.acceleration_of(v, tau.tolist()))
+
+    def acceleration_of(self, v: list[float], tau: list[float]) -> list[float]:
+        """:meth:`acceleration` of one state on Python floats, element by element."""
+        n = self._nonlinear_forces(v)
+        return [mi * (t - f) for mi, t, f in zip(self._m_inv, tau, n)]
 
     def inverse_dynamics(self, v: np.ndarray, v_dot: np.ndarray) -> np.ndarray:
         """Eq. (2) solved for tau."""
@@ -325,6 +330,44 @@ class Falcon:
                 m * u * r + au * ur * r + (dl[1] + dq[1] * abs(vr)) * vr,
                 (dl[2] + dq[2] * abs(wr)) * wr + gz,
                 (av - au) * ur * vr + (dl[3] + dq[3] * abs(r)) * r]
+
+    def acceleration_in_current(self, psi: float, v: list[float], c: list[float],
+                                tau: list[float]) -> tuple[list[float], list[list[float]]]:
+        """v_dot of eq. (2) in the horizontal current c = [V_n, V_e] and its
+        Jacobian rows (4x7) with respect to [psi, u, v, w, r, V_n, V_e].
+
+        The same equations as :meth:`derivatives_in_current`
+        (Fossen 2011, eq. 8.3 form: rigid-body terms on v, added-mass Coriolis
+        and damping on v_r, plus M_A v_c_dot for the body-frame current's
+        rotation), written out on floats with their derivatives.  With
+        u_c = c psi V_n + s psi V_e, v_c = -s psi V_n + c psi V_e and
+        u_r = u - u_c, v_r = v - v_c, the acceleration depends on psi and c only
+        through (u_c, v_c): d/dpsi = v_c d/du_c - u_c d/dv_c, d/dV_n =
+        cos psi d/du_c - sin psi d/dv_c, d/dV_e = sin psi d/du_c + cos psi d/dv_c.
+        """
+        m = self.params.mass
+        au, av = self._added_mass[0], self._added_mass[1]
+        mi, dl, dq = self._m_inv, self._d_l, self._d_q
+        u, vv, w, r = v
+        cs, sn = math.cos(psi), math.sin(psi)
+        u_c, v_c = cs * c[0] + sn * c[1], -sn * c[0] + cs * c[1]
+        ur, vr = u - u_c, vv - v_c
+        dav = av - au
+        n0, n1, n2, n3 = self._nonlinear_forces_in_current(v, [ur, vr, w])
+        a = [mi[0] * (tau[0] - n0 + au * r * v_c), mi[1] * (tau[1] - n1 - av * r * u_c),
+             mi[2] * (tau[2] - n2), mi[3] * (tau[3] - n3)]
+        d0, d1 = dl[0] + 2.0 * dq[0] * abs(ur), dl[1] + 2.0 * dq[1] * abs(vr)
+        d2, d3 = dl[2] + 2.0 * dq[2] * abs(w), dl[3] + 2.0 * dq[3] * abs(r)
+        # rows over [u, v, w, r, u_c, v_c]
+        rows = [[-mi[0] * d0, mi[0] * (m + av) * r, 0.0, mi[0] * (m * vv + av * vr + au * v_c),
+                 mi[0] * d0, mi[0] * (au - av) * r],
+                [-mi[1] * (m + au) * r, -mi[1] * d1, 0.0, -mi[1] * (m * u + au * ur + av * u_c),
+                 mi[1] * (au - av) * r, mi[1] * d1],
+                [0.0, 0.0, -mi[2] * d2, 0.0, 0.0, 0.0],
+                [-mi[3] * dav * vr, -mi[3] * dav * ur, 0.0, -mi[3] * d3, mi[3] * dav * vr, mi[3] * dav * ur]]
+        Ja = [[ru * v_c - rv * u_c, r0, r1, r2, r3, ru * cs - rv * sn, ru * sn + rv * cs]
+              for r0, r1, r2, r3, ru, rv in rows]
+        return a, Ja
 
     def _state_derivative_in_current(self, x: list[float], tau: list[float],
                                      v_c_ned: list[float]) -> list[float]:

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from autopilot.configuration import AutopilotConfig
-from autopilot.estimator import (EstimatorSettings, FalconEKF, _ProcessNoise, acceleration_in_current,
+from autopilot.estimator import (EstimatorSettings, FalconEKF, _ProcessNoise,
                                  transition, transition_in_current)
 from autopilot.reference import Helix
 from sim_vehicle.configuration import SimConfig
@@ -80,16 +80,16 @@ def numerical_jacobian(f, x, eps=1e-6):
 def test_acceleration_in_current_is_the_falcon_model(seed, model):
     rng = np.random.default_rng(seed)
     psi, v, c, tau = rng.uniform(-4, 4), rng.uniform(-1, 1, 4), rng.uniform(-0.5, 0.5, 2), rng.uniform(-200, 200, 4)
-    a, Ja = acceleration_in_current(model, psi, v.tolist(), c.tolist(), tau.tolist())
+    a, Ja = model.acceleration_in_current(psi, v.tolist(), c.tolist(), tau.tolist())
     _, v_dot = model.derivatives_in_current(np.array([0.0, 0.0, 0.0, psi]), v, tau, np.r_[c, 0.0])
     assert np.allclose(a, v_dot, rtol=0.0, atol=1e-12)
 
     def f(s):
-        return np.array(acceleration_in_current(model, s[0], s[1:5].tolist(), s[5:7].tolist(), tau.tolist())[0])
+        return np.array(model.acceleration_in_current(s[0], s[1:5].tolist(), s[5:7].tolist(), tau.tolist())[0])
 
     assert np.allclose(Ja, numerical_jacobian(f, np.r_[psi, v, c]), atol=1e-7)
     # no current: eq. (2) in still water and its Jacobian
-    a0, Ja0 = acceleration_in_current(model, psi, v.tolist(), [0.0, 0.0], tau.tolist())
+    a0, Ja0 = model.acceleration_in_current(psi, v.tolist(), [0.0, 0.0], tau.tolist())
     assert np.allclose(a0, model.acceleration(v, tau), atol=1e-12)
     assert np.allclose(np.array(Ja0)[:, 1:5], model.acceleration_jacobian(v), atol=1e-12)
 
