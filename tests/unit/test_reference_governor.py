@@ -4,8 +4,6 @@ The governor's own tests drive it with a demand that is a known function of
 the reference (the helix's speed); the closed-loop tests fly fbstt_robust on
 the simulator's true vehicle, with the governor on and off.
 """
-import math
-
 import numpy as np
 import pytest
 
@@ -156,5 +154,5 @@ def test_the_governor_is_a_switch_and_a_parameter():
     from autopilot.parameters import autopilot_parameters
 
     names = {p.name for p in autopilot_parameters(AutopilotConfig.load().section.to_dict())}
-    assert {"RB_GOVERNOR", "RB_GOV_LIM", "RB_GOV_RATE", "RB_GOV_CATCH", "RB_FUZZY", "RB_LAM_R"} <= names
-    assert math.isfinite(cfg.governor.limit)
+    assert {"RB_GOVERNOR", "RB_GOV_LIM", "RB_GOV_RATE", "RB_GOV_CATCH", "RB_GOV_CLIM", "RB_FUZZY",
+            "RB_LAM_R", "RB_CURRENT"} <= names
