@@ -35,6 +35,10 @@ reply, says so, holds zero thrust and freewheels in real time until the
 autopilot answers again, marking each step so reached (HIL_SENSOR
 fields_updated bit 31, HIL_SENSOR_UPDATED_RESET).  --realtime steps on the
 wall clock instead (--speed X times real time) with the latest command.
+--max-speed X keeps lockstep but paces it (PX4's speed factor): a step is
+taken no sooner than its simulation time / X of wall time, so the flight is
+the same and a ground station watching it sees at most X times the
+real-time message rates.
 """
 
 EPILOG = """\
@@ -44,6 +48,7 @@ Examples:
   uuv-sim                         lockstep on 127.0.0.1:4560, the paper's noise
   uuv-sim --no-noise --duration 100
   uuv-sim --realtime --speed 2 --initial-pose 0 -10 0 0
+  uuv-sim --max-speed 1           lockstep, paced to real time (for a person watching)
   uuv-sim --current 0.2 90        a 0.2 m/s current flowing east
   uuv-sim --set true_vehicle.thruster_efficiency=[0.8,1,1,1,1]
 """
@@ -103,6 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="step on the wall clock with the latest command instead of lockstep")
     parser.add_argument("--speed", type=_positive, default=None, metavar="X",
                         help="real-time speed factor (implies --realtime; default 1)")
+    parser.add_argument("--max-speed", type=_positive, default=None, metavar="X",
+                        help="lockstep paced to at most X times real time (default: as fast as the autopilot)")
     parser.add_argument("--no-noise", action="store_true",
                         help="exact sensors (the paper's noise-free case); default: the noise of sensors.toml")
     parser.add_argument("--seed", type=_seed, default=None,
@@ -150,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
         host = args.host if args.host is not None else settings.host
         port = args.port if args.port is not None else settings.port
         realtime = args.realtime or args.speed is not None
+        if realtime and args.max_speed is not None:
+            parser.error("--max-speed paces lockstep; with --realtime use --speed")
         speed = args.speed if args.speed is not None else 1.0
         pose = None if args.initial_pose is None else np.array(args.initial_pose, dtype=float)
         signing = None
@@ -163,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as exc:
             print(f"uuv-sim: cannot bind {host}:{port}: {exc}", file=sys.stderr, flush=True)
             return 2
-        sim = HilSimulator(config, link, realtime=realtime, speed=speed,
+        sim = HilSimulator(config, link, realtime=realtime, speed=speed, max_speed=args.max_speed,
                            noise=False if args.no_noise else None, seed=args.seed,
                            initial_pose=pose, duration=args.duration, quiet=args.quiet)
     except (ConfigError, ValueError) as exc:

@@ -24,6 +24,13 @@ Modes (:class:`Mode`):
                the most recent command; a command older than
                ``autopilot_timeout`` counts as zero thrust.
 
+Lockstep may be paced (``--max-speed X``, PX4's speed factor with lockstep):
+the reply for step k is held until t_{k+1} / X of wall time has passed since
+contact, so the flight is the same, step for step, and a ground station
+watching it sees at most X times the real-time message rates.  A paced
+simulator that falls behind (the autopilot is slower than X) does not hurry
+to catch up: the pace restarts from where it is.
+
 Choices the contract leaves open, made here:
 
 - A reply that arrives during FREEWHEEL for a step sent in the last
@@ -298,14 +305,18 @@ class HilSimulator:
     """
 
     def __init__(self, config, link, *, clock: Callable[[], float] = time.monotonic,
-                 realtime: bool = False, speed: float = 1.0, noise: bool | None = None,
-                 seed: int | None = None, initial_pose=None, duration: float | None = None,
+                 realtime: bool = False, speed: float = 1.0, max_speed: float | None = None,
+                 noise: bool | None = None, seed: int | None = None, initial_pose=None, duration: float | None = None,
                  quiet: bool = False, status_period: float = 10.0,
                  say: Callable[[str], None] | None = None):
         if config.hil is None:
             raise ValueError("the simulator config has no [hil] table")
         if not (math.isfinite(speed) and speed > 0.0):
             raise ValueError(f"speed must be a positive number, got {speed}")
+        if max_speed is not None and not (math.isfinite(max_speed) and max_speed > 0.0):
+            raise ValueError(f"max_speed must be a positive number, got {max_speed}")
+        if max_speed is not None and realtime:
+            raise ValueError("max_speed paces lockstep; real time is paced by speed")
         if duration is not None and not (math.isfinite(duration) and duration > 0.0):
             raise ValueError(f"duration must be a positive number of seconds, got {duration}")
         self.settings = config.hil
@@ -316,6 +327,8 @@ class HilSimulator:
         self.clock = clock
         self.realtime = bool(realtime)
         self.speed = float(speed)
+        #: paced lockstep: at most this many times real time (None: as fast as the autopilot)
+        self.max_speed = None if max_speed is None else float(max_speed)
         self.duration = duration
         self.quiet = quiet
         self.status_period = status_period
@@ -344,6 +357,8 @@ class HilSimulator:
         self._recent: collections.deque = collections.deque()  # (time_usec, wall) sent in freewheel
         self._latest: tuple[np.ndarray, float] | None = None  # real time: (T_bar, wall)
         self._silent = False  # real time: the latest command is stale
+        self._held_reply: np.ndarray | None = None  # paced lockstep: the current step's T_bar, until due
+        self._pace = (now, 0.0)  # paced lockstep: (wall, simulation time) the pace counts from
         self._status_wall = now
         self._status_t = 0.0
         self.started_wall: float | None = None
@@ -388,6 +403,8 @@ class HilSimulator:
         self._maybe_status()
 
     def _next_deadline(self) -> float | None:
+        if self.mode is Mode.LOCKSTEP and self._held_reply is not None:
+            return self._due
         if self.mode is Mode.LOCKSTEP:
             return min(self._sent_last + self.settings.resend_timeout,
                        self._last_alive + self.settings.autopilot_timeout)
@@ -501,13 +518,16 @@ class HilSimulator:
                 self._say("RC_CHANNELS_OVERRIDE ignored: it carries no step time, so it only drives "
                           "the thrusters in real-time mode (--realtime)")
             return
-        if self._answers(cmd, self.time_usec):
+        if self._answers(cmd, self.time_usec) and self._held_reply is None:
             self._accept_peer(address)
             self.counters.replies += 1
             if self.mode is Mode.FREEWHEEL:
                 self._resume(now, f"a reply for t = {self.t:.2f} s")
             self._last_alive = now
-            self._advance(cmd.T_bar)
+            if self.max_speed is None:
+                self._advance(cmd.T_bar)
+            else:
+                self._hold_until_due(cmd.T_bar, now)
             return
         if self.mode is Mode.FREEWHEEL and any(self._answers(cmd, usec) for usec, _ in self._recent):
             self._accept_peer(address)
@@ -517,6 +537,19 @@ class HilSimulator:
             return
         self.counters.stale += 1
 
+    def _hold_until_due(self, T_bar: np.ndarray, now: float) -> None:
+        """Paced lockstep: step with ``T_bar`` once t_{k+1} / max_speed of
+        wall time has passed since the pace's start (at once when late)."""
+        wall0, t0 = self._pace
+        due = wall0 + (self.t + self.dt - t0) / self.max_speed
+        if now - due > MAX_LAG:  # behind the pace: restart it here instead of hurrying
+            self._pace = (now, self.t + self.dt)
+            due = now
+        if due <= now:
+            self._advance(T_bar)
+        else:
+            self._held_reply, self._due = T_bar, due
+
     @staticmethod
     def _answers(cmd: Command, usec: int) -> bool:
         if cmd.source == "servo":
@@ -525,6 +558,7 @@ class HilSimulator:
 
     def _contact(self, now: float) -> None:
         self.started_wall = now
+        self._pace = (now, self.t)
         self._status_wall, self._status_t = now, self.t
         self._last_alive = now
         if self.realtime:
@@ -534,11 +568,13 @@ class HilSimulator:
                       f"dt {self.dt:g} s")
         else:
             self.mode = Mode.LOCKSTEP
-            self._say(f"autopilot at {_format_address(self.link.peer)}: lockstep, dt {self.dt:g} s")
+            pace = "" if self.max_speed is None else f" at most x{self.max_speed:g} real time,"
+            self._say(f"autopilot at {_format_address(self.link.peer)}: lockstep,{pace} dt {self.dt:g} s")
         self._send_new_batch(now)
 
     def _resume(self, now: float, why: str) -> None:
         self.mode = Mode.LOCKSTEP
+        self._pace = (now, self.t)
         self._recent.clear()
         self._say(f"autopilot answered again ({why}) after {now - self._last_alive:.1f} s: "
                   f"lockstep resumed at t = {self.t:.2f} s")
@@ -553,6 +589,12 @@ class HilSimulator:
     # -- stepping ----------------------------------------------------------
     def do_due_work(self) -> None:
         now = self.clock()
+        if self.mode is Mode.LOCKSTEP and self._held_reply is not None:
+            if now >= self._due:
+                T_bar, self._held_reply = self._held_reply, None
+                self._last_alive = now  # the wait was ours, not the autopilot's
+                self._advance(T_bar)
+            return
         if self.mode is Mode.LOCKSTEP:
             if now >= self._last_alive + self.settings.autopilot_timeout:
                 self.counters.freewheels += 1

@@ -69,7 +69,11 @@ def live(tmp_path_factory):
     """(session, view process, ws port): the vehicle flying its helix, watched live."""
     workdir = tmp_path_factory.mktemp("live")
     cli_port, ws_port = free_udp_port(), free_tcp_port()
-    session = HilSession(workdir, autopilot_args=["--gcs", f"127.0.0.1:{cli_port}"]).start()
+    # paced to at most 2x real time, as a person watches: unpaced, a fast
+    # machine's lockstep floods the view (and its client) with 25x the
+    # real-time rates, and the server drops the oldest messages
+    session = HilSession(workdir, sim_args=["--max-speed", "2"],
+                         autopilot_args=["--gcs", f"127.0.0.1:{cli_port}"]).start()
     view_out = open(workdir / "view.log", "w")
     view = subprocess.Popen(program("uuv-gcs", "gcs_tools") + ["--connect", f"udpin:127.0.0.1:{cli_port}", "view",
                                                                  "--port", str(ws_port), "--duration", "120"],

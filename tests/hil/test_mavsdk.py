@@ -6,10 +6,12 @@ starts the mission, follows its progress to the end, holds, returns
 configuration, the site origin and the helix.
 
 The simulator runs in lockstep, so the flight is the same whatever else
-the machine is doing.  MAVSDK waits for answers on the wall clock: the
-autopilot answers commands and the mission protocol at once and sends its
-HEARTBEAT on the wall clock in either mode (its other streams are timed in
-simulated seconds, so they come faster here than in real time).
+the machine is doing, paced to at most 5x real time (``--max-speed``, PX4's
+speed factor): the autopilot's streams are timed in simulated seconds, and
+unpaced on a fast machine they come 25x faster than real time, more than
+MAVSDK's Python subscriptions keep up with (it drops callbacks).  MAVSDK
+waits for answers on the wall clock: the autopilot answers commands and the
+mission protocol at once and sends its HEARTBEAT on the wall clock.
 """
 from __future__ import annotations
 
@@ -43,8 +45,9 @@ pytestmark = pytest.mark.hil
 
 ROOT = Path(__file__).resolve().parents[2]
 #: lockstep waits out a loaded machine's scheduling stalls instead of
-#: freewheeling after 0.5 s (the failsafes are not what is tested here)
-SIM_ARGS = ["--set", "hil.autopilot_timeout=10.0"]
+#: freewheeling after 0.5 s (the failsafes are not what is tested here),
+#: paced to at most 5x real time
+SIM_ARGS = ["--set", "hil.autopilot_timeout=10.0", "--max-speed", "5"]
 #: the logging streams (truth and controller internals, 50 Hz of simulated
 #: time each) are off: no ground station here reads them, and they would be
 #: the bulk of the traffic each client parses
@@ -291,8 +294,8 @@ def test_mavsdk_flies_the_helix_then_holds_returns_and_disarms(vehicle):
     assert set(rec.between("in_air", t["armed"] + 0.5, t["disarm"])) == {True}
     progress = [p.current for p in rec.between("progress", t_mission, t_done)]
     # item by item: never backwards, and most items seen (MAVSDK's subscription
-    # may coalesce updates when the lockstep loop runs far faster than real time;
-    # every MISSION_ITEM_REACHED in order is checked on the wire by the QGC replay)
+    # may coalesce updates that come faster than it reads them; every
+    # MISSION_ITEM_REACHED in order is checked on the wire by the QGC replay)
     assert progress == sorted(progress) and len(set(progress)) > 50
 
     # MAVSDK's position (the EKF estimate): on the helix over its second half, at its end when it completes

@@ -525,10 +525,13 @@ def test_help_and_bad_arguments():
     shown = subprocess.run(run + ["--help"], cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert shown.returncode == 0
     for word in ("HIL_SENSOR", "HIL_ACTUATOR_CONTROLS", "lockstep", "--realtime", "--no-noise",
-                 "--initial-pose", "--duration"):
+                 "--initial-pose", "--duration", "--max-speed"):
         assert word in shown.stdout
     bad = subprocess.run(run + ["--speed", "nan"], cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "--speed" in bad.stderr
+    both = subprocess.run(run + ["--realtime", "--max-speed", "2"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=30)
+    assert both.returncode == 2 and "--max-speed paces lockstep" in both.stderr
 
 
 def test_port_in_use_is_an_error(start_sim):
@@ -628,3 +631,76 @@ def test_loop_timing_on_a_fake_clock():
     sim.poll_once()
     assert sim.mode is Mode.LOCKSTEP and sim.counters.steps == 51
     assert np.allclose(sim.vehicle.T_bar_applied, FORWARD)
+
+
+class PromptLink(FakeLink):
+    """A fake link whose wait returns at once when a message is waiting, as a socket's does."""
+
+    def wait(self, timeout):
+        if not self.inbox:
+            super().wait(timeout)
+
+
+def test_paced_lockstep_on_a_fake_clock():
+    """--max-speed 2: each step waits for its simulation time / 2 of wall
+    time, a duplicate reply is stale, and a pace lost to a slow autopilot
+    restarts instead of bursting to catch up."""
+    link = PromptLink()
+    sim = HilSimulator(SimConfig.load(), link, clock=lambda: link.now, max_speed=2.0, say=lambda line: None)
+    link.inject(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, 0, 0, 0, 0, 3))
+    sim.poll_once()
+    contact = link.now
+
+    def answer(duplicate: bool = False) -> None:
+        k = sim.k
+        link.inject(mavlink.MAVLink_hil_actuator_controls_message(sim.time_usec, FORWARD + [0.0] * 11, ARMED, 1))
+        if duplicate:
+            link.inject(mavlink.MAVLink_hil_actuator_controls_message(sim.time_usec, [0.0] * 16, ARMED, 1))
+        while sim.k == k:
+            sim.poll_once()
+
+    for _ in range(50):
+        answer()
+    assert sim.mode is Mode.LOCKSTEP and sim.k == 50
+    # step k is taken at t_k / 2 of wall time after contact, not before
+    assert link.now - contact == pytest.approx(sim.t / 2.0, abs=1e-9)
+    assert sim.counters.resends == 0 and sim.counters.freewheels == 0
+    assert link.sensor_times() == [k * DT_US for k in range(51)]
+    # a second reply for the held step is stale: one step, with the first reply's thrust
+    answer(duplicate=True)
+    assert sim.k == 51 and sim.counters.stale == 1
+    assert np.allclose(sim.vehicle.T_bar_applied, FORWARD)
+    # an autopilot 1 s late: its step is taken at once, and the pace restarts from there
+    link.now += 1.0
+    late = link.now
+    answer()
+    assert link.now == late
+    for _ in range(10):
+        answer()
+    assert link.now - late == pytest.approx(10 * DT_US * 1e-6 / 2.0, abs=1e-9)
+    assert sim.counters.freewheels == 0
+
+
+def test_paced_lockstep_flies_the_same_steps(start_sim):
+    """The real program with --max-speed 5: the same truth, step for step, as
+    unpaced lockstep under the same replies, and never faster than 5x."""
+    runs = {}
+    for args in ((), ("--max-speed", "5")):
+        sim, client = start_sim("--quiet", "--no-noise", *args)
+        start = time.monotonic()  # before contact: the pace counts from contact
+        client.heartbeat()
+        batch = client.batch()
+        truth = []
+        for _ in range(100):
+            usec = sensor_of(batch).time_usec
+            client.reply(usec, FORWARD)
+            batch = client.batch(after=usec)
+            hsq = truth_of(batch)
+            truth.append((hsq.time_usec, hsq.lat, hsq.lon, hsq.vx, hsq.vy))
+        runs[args] = (truth, time.monotonic() - start)
+        assert sim.stop() == 0
+        if args:
+            assert sim.find("lockstep, at most x5 real time"), sim.output()
+    (free, _), (paced, wall) = runs.values()
+    assert paced == free
+    assert wall >= 100 * DT_US * 1e-6 / 5.0 - 1e-3  # 2 s of simulation: at least 0.4 s of wall time
