@@ -14,13 +14,19 @@ uuv-gcs would), flies the paper's 100 s helix in lockstep and prints:
    measured by uuv-sim), autopilot (EKF, controller, the rest of its step,
    from its CTRL telemetry), and what is left of the step period: the wire
    (two loopback datagram hops, parsing) and the process switches;
-3. real-time mode (--speed 1): the simulator's step period jitter (p50, p99).
+3. the same rounds with every telemetry stream off, beside them: how much of
+   the HIL's cost the ground-station traffic is;
+4. the autopilot's side of a step timed inside it (bench.timed_autopilot):
+   what is on the lockstep's critical path (parse, control step, reply) and
+   what overlaps with the simulator's step (the telemetry built after the reply);
+5. real-time mode (--speed 1): the simulator's step period jitter (p50, p99).
 
 Usage: python -m bench.bench_hil [--rounds 3] [--realtime-seconds 5]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import subprocess
 import sys
@@ -35,7 +41,7 @@ from studies.results import results_argument, run_with_results
 ROOT = Path(__file__).resolve().parent.parent
 
 from gcs_tools.flight_record import _name
-from tests.support.hil_harness import HilSession
+from tests.support.hil_harness import HilSession, _env
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from uuv_core.signing import generate_key, write_key
 
@@ -45,15 +51,47 @@ def _timing(log: str, label: str) -> tuple[float, float]:
     return (float(match.group(1)), float(match.group(2))) if match else (float("nan"), float("nan"))
 
 
-def lockstep(workdir: Path) -> dict:
-    session = HilSession(workdir, noise=True).start()
+class _TimedSession(HilSession):
+    """A session whose autopilot runs under bench.timed_autopilot, which
+    writes the phases of its simulator-link poll to ``phases``."""
+
+    def __init__(self, workdir: Path, phases: Path, **kwargs):
+        super().__init__(workdir, **kwargs)
+        self.phases = phases
+
+    def start_autopilot(self) -> None:
+        args = [sys.executable, "-m", "bench.timed_autopilot", str(self.phases), "--sim",
+                f"127.0.0.1:{self.sim_port}", "--gcs", f"127.0.0.1:{self.gcs_port}"] + self.autopilot_args
+        self.ap_out = open(self.workdir / f"autopilot-{time.monotonic_ns()}.log", "w")
+        self.autopilot = subprocess.Popen(args, stdout=self.ap_out, stderr=subprocess.STDOUT, env=_env(), cwd=ROOT)
+
+
+def _streams_off() -> list[str]:
+    """--set arguments that turn every telemetry stream of configs/autopilot.toml off."""
+    from uuv_core.config import Section
+
+    rates = Section.load("autopilot.toml").section("telemetry")
+    names = [name for name in rates.keys() if name.isupper()]
+    return [arg for name in names for arg in ("--set", f"telemetry.{name}=0.0")]
+
+
+def lockstep(workdir: Path, autopilot_args=(), phases: Path | None = None) -> dict:
+    if phases is None:
+        session = HilSession(workdir, noise=True, autopilot_args=autopilot_args).start()
+    else:
+        session = _TimedSession(workdir, phases, noise=True, autopilot_args=autopilot_args).start()
     try:
         wall = session.fly_helix()
         ctrl = [m for m in session.recorded("DEBUG_FLOAT_ARRAY") if _name(m.name) == "CTRL"]
         received = session.link.received
     finally:
         session.stop()
+        if phases is not None:
+            session.autopilot.wait(10)  # its phases are written at exit
     log = session.sim_log()
+    if not ctrl:  # every stream off: the wall time is all there is
+        return {"wall": wall, "steps": 0, "received": received, "sim": _timing(log, "compute per step"),
+                "period": _timing(log, "step period")}
     data = np.array([list(m.data) for m in ctrl])
     mission = np.isfinite(data[:, CTRL_LAYOUT["mission_time"].start])
     part = {name: data[mission, CTRL_LAYOUT[name].start] for name in ("estimator_us", "controller_us", "autopilot_us")}
@@ -126,8 +164,13 @@ def _run(args) -> int:
         for i in range(max(args.rounds, 1)):
             print(f"round {i + 1}: the helix in lockstep with a ground station, then in process ...", file=sys.stderr)
             hil = lockstep(Path(tmp))
-            turns.append((hil, in_process()))
+            silent = lockstep(Path(tmp), _streams_off())
+            turns.append((hil, in_process(), silent))
         r = min((t[0] for t in turns), key=lambda x: x["wall"])  # the least disturbed run for the breakdown
+        print("the helix once more, the autopilot's phases timed ...", file=sys.stderr)
+        phases_path = Path(tmp) / "phases.json"
+        timed = lockstep(Path(tmp), phases=phases_path)
+        phases = json.loads(phases_path.read_text())
         print("lockstep without a ground station process ...", file=sys.stderr)
         alone = lockstep_without_receiver(Path(tmp))
         print("lockstep, alone, signed and unsigned side by side ...", file=sys.stderr)
@@ -145,13 +188,18 @@ def _run(args) -> int:
           "Measured in turns, in the same run.\n")
     print("| round | HIL wall (s) | HIL x real time | in process wall (s) | in process x real time | HIL / in process |")
     print("|---|---|---|---|---|---|")
-    for i, (hil, inproc) in enumerate(turns, 1):
+    for i, (hil, inproc, _) in enumerate(turns, 1):
         print(f"| {i} | {hil['wall']:.2f} | {100 / hil['wall']:.1f} | {inproc:.2f} | {100 / inproc:.1f} "
               f"| {inproc / hil['wall']:.2f} |")
     hil_rtf = float(np.median([100 / t[0]["wall"] for t in turns]))
     inproc_rtf = float(np.median([100 / t[1] for t in turns]))
     ratio = float(np.median([t[1] / t[0]["wall"] for t in turns]))
     print(f"| **median** | | **{hil_rtf:.1f}** | | **{inproc_rtf:.1f}** | **{ratio:.2f}** |")
+    silent_rtf = float(np.median([100 / t[2]["wall"] for t in turns]))
+    print(f"\nThe same rounds with every telemetry stream off (the ground station then gets "
+          f"{turns[0][2]['received']} messages, not {turns[0][0]['received']}): **{silent_rtf:.1f}x real time**, "
+          f"{silent_rtf / hil_rtf:.2f} of the speed with them on; per round "
+          + ", ".join(f"{100 / t[2]['wall']:.1f}x" for t in turns) + ".")
     print(f"\n- HIL with a ground station: **{hil_rtf:.1f}x real time**; in process: **{inproc_rtf:.1f}x**; "
           f"ratio **{ratio:.2f}** (median of the rounds' ratios)")
     print(f"- ground station received {r['received']} messages in the run below\n")
@@ -164,6 +212,21 @@ def _run(args) -> int:
     for name, value in rows:
         print(f"| {name} | {value:.0f} | {100 * value / period:.0f} % |")
     print(f"| **step period** | **{period:.0f}** | 100 % |")
+    tperiod = timed["wall"] / max(timed["steps"], 1) * 1e6
+    print(f"\nThe autopilot's side of a step, timed inside it (bench.timed_autopilot; one more flight, "
+          f"{100 / timed['wall']:.1f}x real time, step period {tperiod:.0f} us with the timers):\n")
+    print("| phase of the autopilot | per step (us) | on the critical path |")
+    print("|---|---|---|")
+    critical = {"parse": "yes", "other simulator messages": "yes (before the HIL_SENSOR)",
+                "control step (HIL_SENSOR, until the reply)": "yes",
+                "sends (reply and telemetry)": "the reply only",
+                "telemetry built after the reply": "no: overlaps the simulator's step",
+                "waiting (blocking select)": "the simulator's step and the wire"}
+    for name in critical:
+        value = phases["phases"].get(name, {}).get("per_step_us", float("nan"))
+        print(f"| {name} | {value:.0f} | {critical[name]} |")
+    whole = phases["phases"].get("whole poll of a simulator datagram", {}).get("per_step_us", float("nan"))
+    print(f"| whole poll of the simulator's datagrams | {whole:.0f} | |")
     print(f"\nSimulator step period in lockstep: p50 {r['period'][0]:.0f} us, p99 {r['period'][1]:.0f} us")
     print("\n## Lockstep, simulator + autopilot only (telemetry sent, no ground-station process on the cores)\n")
     print(f"- step period p50 {alone[0]:.0f} us, p99 {alone[1]:.0f} us: **{20000 / alone[0]:.0f}x real time** (at p50)")
