@@ -53,6 +53,16 @@ class Stop(Exception):
     """Ctrl-C or SIGTERM: finish cleanly."""
 
 
+def _rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 def _signals() -> None:
     def handler(signum, frame):
         raise Stop()
@@ -125,6 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     view.add_argument("--port", type=int, default=8765, help="TCP port (default 8765, Foxglove's usual; 0: any free)")
     view.add_argument("--duration", type=float, help="stop after this many seconds")
+    view.add_argument("--max-rate", type=_rate, default=50.0, metavar="HZ",
+                      help="at most HZ messages a second of wall time on each channel (default 50: lockstep runs "
+                      "many times faster than real time, a person needs 10-50 Hz; the log keeps everything; "
+                      "0: every message)")
 
     fly = sub.add_parser("fly", help="upload, arm, start, record to MCAP until the mission ends, summarise")
     fly.add_argument("--mission", type=Path, help="a .plan or WPL file (default: the vehicle's current mission)")
@@ -358,7 +372,8 @@ def cmd_log(args, origin: Origin) -> int:
 def cmd_view(args, origin: Origin) -> int:
     from .live_view import run_view
 
-    return run_view(lambda view: open_link(args, view), origin, args.host, args.port, args.duration, Stop)
+    return run_view(lambda view: open_link(args, view), origin, args.host, args.port, args.duration, Stop,
+                    max_rate=args.max_rate)
 
 
 def fly(link: VehicleLink, recorder: Recorder, items, timeout: float, quiet: bool = False) -> dict:

@@ -19,6 +19,15 @@ works on a running flight as on a log:
 Every message's log time is its receive time (wall clock, ns), as in the
 log.  The server binds to loopback unless told otherwise: the telemetry of
 a vehicle is not for the whole network by default.
+
+Each channel carries at most ``max_rate`` messages a second of wall time
+(50 by default): lockstep runs many times faster than real time, and a
+person, and Foxglove's panels, need 10-50 Hz, while a flood at 25x the
+real-time rates fills the server's per-client backlog until it drops what
+waited longest (the scene's paths among it).  The scene builder still sees
+every message, so the paths gain every sample; ``/log`` (STATUSTEXT) and
+the paths (their own period) are never thinned.  The MCAP log keeps
+everything.
 """
 from __future__ import annotations
 
@@ -34,17 +43,19 @@ from foxglove.messages import FrameTransform, Log, LogLevel, Quaternion, Timesta
 
 from uuv_core.geodesy import Origin
 
-from .foxglove_scene import FRAME_NED, SceneBuilder
+from .foxglove_scene import FRAME_NED, TOPIC_SCENE_PATHS, SceneBuilder
 from .mcap_log import (
     FRAME_BASE_LINK, FRAME_WORLD, SEVERITY_TO_FOXGLOVE_LEVEL, TOPIC_LOG, TOPIC_TF, mavlink_json_schema,
     mavlink_record,
 )
 
-__all__ = ["LiveView", "DEFAULT_HOST", "DEFAULT_PORT", "run_view"]
+__all__ = ["LiveView", "DEFAULT_HOST", "DEFAULT_PORT", "DEFAULT_MAX_RATE", "run_view"]
 
 DEFAULT_HOST = "127.0.0.1"
 #: Foxglove's usual WebSocket port
 DEFAULT_PORT = 8765
+#: messages a second of wall time per channel (module docstring)
+DEFAULT_MAX_RATE = 50.0
 #: the rotation of ``ned`` in ``world`` (ENU): 180 deg about (1, 1, 0)/sqrt(2), as in the log
 _NED_IN_WORLD = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
 _WORLD_TF_PERIOD_NS = 1_000_000_000
@@ -70,13 +81,22 @@ class LiveView:
     :param host: the address to bind (default loopback).
     :param port: the TCP port (0: any free one; :attr:`port` tells which).
     :param scene: the scene builder (default ``SceneBuilder(origin)``).
+    :param max_rate: at most this many messages a second of wall (log)
+        time on each channel, the first after each 1 / max_rate s served and
+        those between them not (module docstring); 0 serves every message.
 
     Call it with each received message (from the link's receive thread);
-    :meth:`close` stops the server.
+    :meth:`close` stops the server.  :attr:`count` is what was served,
+    :attr:`thinned` what the rate cap held back.
     """
 
     def __init__(self, origin: Origin | None = None, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 scene: SceneBuilder | None = None, name: str = "uuv-gcs"):
+                 scene: SceneBuilder | None = None, name: str = "uuv-gcs", max_rate: float = DEFAULT_MAX_RATE):
+        if not (math.isfinite(max_rate) and max_rate >= 0.0):
+            raise ValueError(f"max_rate must be a finite number >= 0 (messages a second), got {max_rate}")
+        self._period_ns = int(1e9 / max_rate) if max_rate > 0.0 else 0
+        self._next_ns: dict[str, int] = {}
+        self.thinned = 0
         self.origin = origin
         self.scene = scene if scene is not None else SceneBuilder(origin)
         self.context = foxglove.Context()
@@ -91,6 +111,19 @@ class LiveView:
     @property
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
+
+    def _due(self, topic: str, now: int) -> bool:
+        """Whether ``topic`` may carry a message at ``now`` (ns) under the rate cap."""
+        if not self._period_ns:
+            return True
+        due = self._next_ns.get(topic)
+        if due is not None and now < due:
+            self.thinned += 1
+            return False
+        # on the period's grid while messages keep coming, restarted after a gap
+        self._next_ns[topic] = now + self._period_ns if due is None or now - due >= self._period_ns \
+            else due + self._period_ns
+        return True
 
     def _channel(self, key, make: Callable[[], object]):
         channel = self._channels.get(key)
@@ -111,11 +144,13 @@ class LiveView:
             topic, message_encoding="json", context=self.context,
             schema=foxglove.Schema(name=f"mavlink.{cls.msgname}", encoding="jsonschema",
                                    data=json.dumps(mavlink_json_schema(cls)).encode())))
-        channel.log(json.dumps(record, separators=(",", ":"), allow_nan=False).encode(), log_time=now)
-        self.count += 1
-        for scene_topic, scene_msg in self.scene.update(msg, now):
-            self._channel(scene_topic, lambda: SceneUpdateChannel(scene_topic, context=self.context)).log(
-                scene_msg, log_time=now)
+        if cls.msgname == "STATUSTEXT" or self._due(topic, now):
+            channel.log(json.dumps(record, separators=(",", ":"), allow_nan=False).encode(), log_time=now)
+            self.count += 1
+        for scene_topic, scene_msg in self.scene.update(msg, now):  # every message: the paths gain every sample
+            if scene_topic == TOPIC_SCENE_PATHS or self._due(scene_topic, now):
+                self._channel(scene_topic, lambda: SceneUpdateChannel(scene_topic, context=self.context)).log(
+                    scene_msg, log_time=now)
         self._transforms(msg, now)
         if cls.msgname == "STATUSTEXT":
             level = _LEVELS[SEVERITY_TO_FOXGLOVE_LEVEL.get(int(msg.severity), 0)]
@@ -131,7 +166,8 @@ class LiveView:
                                   translation=Vector3(x=0.0, y=0.0, z=0.0),
                                   rotation=Quaternion(x=_NED_IN_WORLD[0], y=_NED_IN_WORLD[1], z=_NED_IN_WORLD[2],
                                                       w=_NED_IN_WORLD[3])), log_time=now)
-        if msg.get_type() == "HIL_STATE_QUATERNION" and self.origin is not None:
+        if msg.get_type() == "HIL_STATE_QUATERNION" and self.origin is not None \
+                and self._due(f"{TOPIC_TF} {FRAME_BASE_LINK}", now):
             n, e, d = self.origin.to_local(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
             qw, qx, qy, qz = (float(c) for c in msg.attitude_quaternion)
             if all(math.isfinite(v) for v in (n, e, d, qw, qx, qy, qz)):
@@ -145,11 +181,11 @@ class LiveView:
 
 
 def run_view(open_link: Callable[[LiveView], object], origin: Origin | None, host: str, port: int,
-             duration: float | None, stop: type[BaseException]) -> int:
+             duration: float | None, stop: type[BaseException], max_rate: float = DEFAULT_MAX_RATE) -> int:
     """``uuv-gcs view``: serve until ``duration`` s have passed or ``stop``
     (Ctrl-C, SIGTERM) is raised; ``open_link(view)`` opens the vehicle link
     that feeds the view."""
-    view = LiveView(origin, host=host, port=port)
+    view = LiveView(origin, host=host, port=port, max_rate=max_rate)
     try:
         link = open_link(view)
     except BaseException:
@@ -166,5 +202,5 @@ def run_view(open_link: Callable[[LiveView], object], origin: Origin | None, hos
     finally:
         link.close()
         view.close()
-    print(f"served {view.count} messages")
+    print(f"served {view.count} messages ({view.thinned} held back by the cap of {max_rate:g} a second a channel)")
     return 0

@@ -21,6 +21,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
@@ -210,6 +211,11 @@ def test_a_client_subscribes_to_the_scene_and_decodes_it(live):
     lengths = [len(e.lines[0].points) for _, u in got[TOPIC_SCENE_PATHS] for e in u.entities
                if e.id == "path/travelled"]
     assert len(lengths) >= 2 and lengths[-1] > lengths[0] >= 2
+    # the CTRL channel is capped at 50 a second of wall time (uuv-gcs view's default
+    # --max-rate; paced at 2x, the autopilot sends it at 100 a second): on the cap's
+    # 20 ms grid, n messages span more than n - 2 periods
+    times = [log_time for log_time, _ in got[CTRL]]
+    assert times[-1] - times[0] > (len(times) - 2) * 20_000_000, np.diff(times)
     # the MAVLink channels are the log's JSON records
     for _, record in got[CTRL]:
         assert record["name"] == "CTRL" and len(record["data"]) == 58
