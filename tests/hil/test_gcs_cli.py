@@ -38,6 +38,10 @@ def test_help_explains_every_subcommand():
     for word in ("mission", "arm", "disarm", "mode", "start", "param", "log", "fly", "report", "demo"):
         assert word in out
     assert "--save" in gcs("mission", "helix", "--help").stdout
+    assert "--max-rate" in gcs("view", "--help").stdout
+    for bad in ("-1", "nan"):
+        refused = gcs("view", "--max-rate", bad, check=False)
+        assert refused.returncode == 2 and "--max-rate" in refused.stderr
 
 
 def test_helix_save_writes_both_formats(tmp_path):
