@@ -14,7 +14,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from studies.sweep import dask_client, execute, fly_run
+from studies.sweep import dask_client, execute
+from studies.sweep_run import fly_run
 from studies.results import results_argument, run_with_results
 from studies.sweep_spec import parse_spec
 

@@ -29,7 +29,7 @@ import pandas as pd  # noqa: E402
 from gcs_tools.paper_report import COLOURS, LABELS  # noqa: E402
 
 from .results import write_section
-from .sweep import METRICS  # noqa: E402
+from .sweep_run import METRICS  # noqa: E402
 from .sweep_spec import Run, SweepSpec, toml_value  # noqa: E402
 
 RMS_LIMIT = 0.1  #: m

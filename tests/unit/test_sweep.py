@@ -9,7 +9,8 @@ import json
 import pandas as pd
 import pytest
 
-from studies.sweep import METRICS, dask_client, run_sweep
+from studies.sweep import dask_client, run_sweep
+from studies.sweep_run import METRICS
 from studies.sweep_report import update_results_file
 from studies.sweep_spec import SpecError, load_spec, parse_spec
 
