@@ -109,7 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--speed", type=_positive, default=None, metavar="X",
                         help="real-time speed factor (implies --realtime; default 1)")
     parser.add_argument("--max-speed", type=_positive, default=None, metavar="X",
-                        help="lockstep paced to at most X times real time (default: as fast as the autopilot)")
+                        help="lockstep paced to at most X times real time (default: as fast as the autopilot; "
+                        "below 0.04 a 20 ms step waits longer than the autopilot's 0.5 s sensor timeout)")
     parser.add_argument("--no-noise", action="store_true",
                         help="exact sensors (the paper's noise-free case); default: the noise of sensors.toml")
     parser.add_argument("--seed", type=_seed, default=None,
