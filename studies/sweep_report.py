@@ -172,7 +172,10 @@ def write_report(spec: SweepSpec, table: pd.DataFrame, runs: list[Run], results:
 def update_results_file(path: Path, name: str, body: str) -> None:
     """Write ``body`` into the section ``sweep-NAME`` of ``path`` (docs/results.md),
     replacing what is there (:func:`studies.results.write_section`)."""
-    write_section(path, f"sweep-{name}", f"Robustness sweep: {name}", body, f"uuv-sweep configs/sweeps/{name}.toml --out {name} --results {Path(path).parent.name}/{Path(path).name}")
+    target = Path(path)
+    shown = f"{target.parent.name}/{target.name}" if target.parent.name else target.name
+    write_section(path, f"sweep-{name}", f"Robustness sweep: {name}", body,
+                  f"uuv-sweep configs/sweeps/{name}.toml --out {name} --results {shown}")
 
 
 # -- figures ---------------------------------------------------------------
