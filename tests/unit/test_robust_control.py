@@ -210,6 +210,14 @@ def test_the_shipped_robust_specs_plan_the_same_draws_for_every_controller():
     drawn = [d.key for d in robustness.draws]
     assert [{k: r.values[k] for k in drawn} for r in measures.plan() if r.case == "all on"] == [
         {k: values[k] for k in drawn} for values in by_controller["fbstt_robust"][:20]]
+    # robust_catch_up.toml: the robustness draws, each at both catch-up limits
+    catch_up = load_spec("robust_catch_up.toml").plan()
+    limits = sorted({r.values["autopilot.robust.catch_up_limit"] for r in catch_up})
+    assert limits == [0.85, 0.9] and len(catch_up) == 200
+    for limit in limits:
+        assert [{k: r.values[k] for k in drawn} for r in catch_up
+                if r.values["autopilot.robust.catch_up_limit"] == limit] == [
+            {k: values[k] for k in drawn} for values in by_controller["fbstt_robust"]]
 
 
 def test_the_model_in_the_estimated_current_leaves_the_integrators_little_to_learn(falcon):
