@@ -28,8 +28,9 @@ Lockstep may be paced (``--max-speed X``, PX4's speed factor with lockstep):
 the reply for step k is held until t_{k+1} / X of wall time has passed since
 contact, so the flight is the same, step for step, and a ground station
 watching it sees at most X times the real-time message rates.  A paced
-simulator that falls behind (the autopilot is slower than X) does not hurry
-to catch up: the pace restarts from where it is.
+simulator that falls more than ``MAX_LAG`` (0.25 s) behind the pace (the
+autopilot is slower than X) does not hurry to catch up: the pace restarts
+from where it is.
 
 Choices the contract leaves open, made here:
 
