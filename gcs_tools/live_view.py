@@ -25,9 +25,11 @@ Each channel carries at most ``max_rate`` messages a second of wall time
 person, and Foxglove's panels, need 10-50 Hz, while a flood at 25x the
 real-time rates fills the server's per-client backlog until it drops what
 waited longest (the scene's paths among it).  The scene builder still sees
-every message, so the paths gain every sample; ``/log`` (STATUSTEXT) and
-the paths (their own period) are never thinned.  The MCAP log keeps
-everything.
+every message, so the paths gain every sample.  What is not a stream of
+state is never thinned: STATUSTEXT (and ``/log``), the answers and events of
+the parameter, command and mission protocols (:func:`_event`: a
+PARAM_VALUE burst is a parameter list, each one needed), and the paths
+(their own period).  The MCAP log keeps everything.
 """
 from __future__ import annotations
 
@@ -61,6 +63,11 @@ _NED_IN_WORLD = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
 _WORLD_TF_PERIOD_NS = 1_000_000_000
 _LEVELS = {int(level.value): level for level in (LogLevel.Unknown, LogLevel.Debug, LogLevel.Info, LogLevel.Warning,
                                                    LogLevel.Error, LogLevel.Fatal)}
+
+
+def _event(msgname: str) -> bool:
+    """A message that is an event or a protocol answer, not a stream of state: never thinned."""
+    return msgname in ("STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK") or msgname.startswith("MISSION_")
 
 
 def _stamp(ns: int) -> Timestamp:
@@ -144,7 +151,7 @@ class LiveView:
             topic, message_encoding="json", context=self.context,
             schema=foxglove.Schema(name=f"mavlink.{cls.msgname}", encoding="jsonschema",
                                    data=json.dumps(mavlink_json_schema(cls)).encode())))
-        if cls.msgname == "STATUSTEXT" or self._due(topic, now):
+        if _event(cls.msgname) or self._due(topic, now):
             channel.log(json.dumps(record, separators=(",", ":"), allow_nan=False).encode(), log_time=now)
             self.count += 1
         for scene_topic, scene_msg in self.scene.update(msg, now):  # every message: the paths gain every sample

@@ -1,6 +1,7 @@
 """`uuv-gcs view`'s rate cap: each Foxglove channel carries at most
 ``max_rate`` messages a second of wall (log) time, while the scene builder
-sees every message and STATUSTEXT is never held back."""
+sees every message, and STATUSTEXT and the protocols' answers and events
+are never held back."""
 from __future__ import annotations
 
 import pytest
@@ -57,6 +58,22 @@ def test_streams_under_the_cap_pass_whole():
     finally:
         view.close()
     assert view.thinned == 0 and view.count == 20 + 20 + 1
+
+
+def test_protocol_answers_and_events_pass_whole():
+    """A parameter list arrives as a burst of PARAM_VALUE, each one needed;
+    MISSION_ITEM_REACHED and COMMAND_ACK are events: none is held back."""
+    view = LiveView(port=0, max_rate=50.0)
+    try:
+        now = 10**18
+        for i in range(64):
+            view(parsed(mavlink.MAVLink_param_value_message(f"P{i}".encode(), float(i), 9, 64, i)), now)
+        for seq in range(10):
+            view(parsed(mavlink.MAVLink_mission_item_reached_message(seq)), now)
+        view(parsed(mavlink.MAVLink_command_ack_message(400, 0)), now)
+    finally:
+        view.close()
+    assert view.count == 64 + 10 + 1 and view.thinned == 0
 
 
 @pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
