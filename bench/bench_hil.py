@@ -41,7 +41,7 @@ from studies.results import results_argument, run_with_results
 ROOT = Path(__file__).resolve().parent.parent
 
 from gcs_tools.flight_record import _name
-from tests.support.hil_harness import HilSession, _env
+from tests.support.hil_harness import HilSession
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from uuv_core.signing import generate_key, write_key
 
@@ -49,21 +49,6 @@ from uuv_core.signing import generate_key, write_key
 def _timing(log: str, label: str) -> tuple[float, float]:
     match = re.search(label + r" p50 (\d+) us, p99 (\d+) us", log)
     return (float(match.group(1)), float(match.group(2))) if match else (float("nan"), float("nan"))
-
-
-class _TimedSession(HilSession):
-    """A session whose autopilot runs under bench.timed_autopilot, which
-    writes the phases of its simulator-link poll to ``phases``."""
-
-    def __init__(self, workdir: Path, phases: Path, **kwargs):
-        super().__init__(workdir, **kwargs)
-        self.phases = phases
-
-    def start_autopilot(self) -> None:
-        args = [sys.executable, "-m", "bench.timed_autopilot", str(self.phases), "--sim",
-                f"127.0.0.1:{self.sim_port}", "--gcs", f"127.0.0.1:{self.gcs_port}"] + self.autopilot_args
-        self.ap_out = open(self.workdir / f"autopilot-{time.monotonic_ns()}.log", "w")
-        self.autopilot = subprocess.Popen(args, stdout=self.ap_out, stderr=subprocess.STDOUT, env=_env(), cwd=ROOT)
 
 
 def _streams_off() -> list[str]:
@@ -76,18 +61,16 @@ def _streams_off() -> list[str]:
 
 
 def lockstep(workdir: Path, autopilot_args=(), phases: Path | None = None) -> dict:
-    if phases is None:
-        session = HilSession(workdir, noise=True, autopilot_args=autopilot_args).start()
-    else:
-        session = _TimedSession(workdir, phases, noise=True, autopilot_args=autopilot_args).start()
+    """The helix flown in lockstep with a ground station; with ``phases``,
+    the autopilot runs under bench.timed_autopilot, which writes there."""
+    timed = None if phases is None else [sys.executable, "-m", "bench.timed_autopilot", str(phases)]
+    session = HilSession(workdir, noise=True, autopilot_args=autopilot_args, autopilot_program=timed).start()
     try:
         wall = session.fly_helix()
         ctrl = [m for m in session.recorded("DEBUG_FLOAT_ARRAY") if _name(m.name) == "CTRL"]
         received = session.link.received
     finally:
-        session.stop()
-        if phases is not None:
-            session.autopilot.wait(10)  # its phases are written at exit
+        session.stop()  # SIGTERM: the autopilot exits through main, and the timers write their file
     log = session.sim_log()
     if not ctrl:  # every stream off: the wall time is all there is
         return {"wall": wall, "steps": 0, "received": received, "sim": _timing(log, "compute per step"),
@@ -170,7 +153,7 @@ def _run(args) -> int:
         print("the helix once more, the autopilot's phases timed ...", file=sys.stderr)
         phases_path = Path(tmp) / "phases.json"
         timed = lockstep(Path(tmp), phases=phases_path)
-        phases = json.loads(phases_path.read_text())
+        phases = json.loads(phases_path.read_text()) if phases_path.exists() else {"phases": {}}
         print("lockstep without a ground station process ...", file=sys.stderr)
         alone = lockstep_without_receiver(Path(tmp))
         print("lockstep, alone, signed and unsigned side by side ...", file=sys.stderr)

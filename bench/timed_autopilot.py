@@ -5,8 +5,9 @@ The autopilot is the real one (``autopilot.__main__.main``); the timers wrap,
 for each datagram from the simulator, the parse (``receive``), the handling
 of each message (the HIL_SENSOR one is the control step and builds the
 reply), the step's telemetry (built after the reply, with ``reply_first``)
-and every send, and the blocking waits in ``select``.  At exit the sums and
-medians (us per step) go to OUT.json.
+and every send, and the blocking waits in ``select`` (``select.select`` is
+replaced for the whole process: the autopilot's main loop is its only
+caller).  At exit the sums and medians (us per step) go to OUT.json.
 
 This splits the lockstep step into what is on its critical path (parse,
 control step, reply) and what overlaps with the simulator's work (the

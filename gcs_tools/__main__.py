@@ -58,8 +58,8 @@ def _rate(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and value >= 0.0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    if not (math.isfinite(value) and (value == 0.0 or value >= 1e-3)):
+        raise argparse.ArgumentTypeError(f"must be 0 (every message) or a finite number >= 0.001, got {text}")
     return value
 
 

@@ -65,9 +65,16 @@ _LEVELS = {int(level.value): level for level in (LogLevel.Unknown, LogLevel.Debu
                                                    LogLevel.Error, LogLevel.Fatal)}
 
 
+#: the answers and events among the messages a vehicle sends (and MISSION_*): never thinned
+_EVENTS = frozenset({"STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK", "AUTOPILOT_VERSION", "PROTOCOL_VERSION",
+                     "GPS_GLOBAL_ORIGIN"})
+#: the smallest rate cap (a message a quarter of an hour); 0 is no cap
+MIN_RATE = 1e-3
+
+
 def _event(msgname: str) -> bool:
     """A message that is an event or a protocol answer, not a stream of state: never thinned."""
-    return msgname in ("STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK") or msgname.startswith("MISSION_")
+    return msgname in _EVENTS or msgname.startswith("MISSION_")
 
 
 def _stamp(ns: int) -> Timestamp:
@@ -93,14 +100,16 @@ class LiveView:
         those between them not (module docstring); 0 serves every message.
 
     Call it with each received message (from the link's receive thread);
-    :meth:`close` stops the server.  :attr:`count` is what was served,
-    :attr:`thinned` what the rate cap held back.
+    :meth:`close` stops the server.  :attr:`count` is the MAVLink messages
+    served, :attr:`thinned` those the rate cap dropped (the scene is thinned
+    alike and not counted).
     """
 
     def __init__(self, origin: Origin | None = None, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  scene: SceneBuilder | None = None, name: str = "uuv-gcs", max_rate: float = DEFAULT_MAX_RATE):
-        if not (math.isfinite(max_rate) and max_rate >= 0.0):
-            raise ValueError(f"max_rate must be a finite number >= 0 (messages a second), got {max_rate}")
+        if not (math.isfinite(max_rate) and (max_rate == 0.0 or max_rate >= MIN_RATE)):
+            raise ValueError(f"max_rate must be 0 (no cap) or a finite number >= {MIN_RATE:g} "
+                             f"(messages a second), got {max_rate}")
         self._period_ns = int(1e9 / max_rate) if max_rate > 0.0 else 0
         self._next_ns: dict[str, int] = {}
         self.thinned = 0
@@ -124,12 +133,12 @@ class LiveView:
         if not self._period_ns:
             return True
         due = self._next_ns.get(topic)
-        if due is not None and now < due:
-            self.thinned += 1
+        if due is not None and due - self._period_ns <= now < due:
             return False
-        # on the period's grid while messages keep coming, restarted after a gap
-        self._next_ns[topic] = now + self._period_ns if due is None or now - due >= self._period_ns \
-            else due + self._period_ns
+        # on the period's grid while messages keep coming; restarted after a gap,
+        # or when the wall clock was stepped back (the log time is time.time_ns)
+        on_grid = due is not None and due <= now < due + self._period_ns
+        self._next_ns[topic] = due + self._period_ns if on_grid else now + self._period_ns
         return True
 
     def _channel(self, key, make: Callable[[], object]):
@@ -154,6 +163,8 @@ class LiveView:
         if _event(cls.msgname) or self._due(topic, now):
             channel.log(json.dumps(record, separators=(",", ":"), allow_nan=False).encode(), log_time=now)
             self.count += 1
+        else:
+            self.thinned += 1
         for scene_topic, scene_msg in self.scene.update(msg, now):  # every message: the paths gain every sample
             if scene_topic == TOPIC_SCENE_PATHS or self._due(scene_topic, now):
                 self._channel(scene_topic, lambda: SceneUpdateChannel(scene_topic, context=self.context)).log(
@@ -209,5 +220,5 @@ def run_view(open_link: Callable[[LiveView], object], origin: Origin | None, hos
     finally:
         link.close()
         view.close()
-    print(f"served {view.count} messages ({view.thinned} held back by the cap of {max_rate:g} a second a channel)")
+    print(f"served {view.count} messages ({view.thinned} dropped by the cap of {max_rate:g} a second a channel)")
     return 0

@@ -159,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
         port = args.port if args.port is not None else settings.port
         realtime = args.realtime or args.speed is not None
         if realtime and args.max_speed is not None:
-            parser.error("--max-speed paces lockstep; with --realtime use --speed")
+            parser.error("--max-speed paces lockstep; it does not combine with --realtime or --speed "
+                         "(real time, paced by --speed)")
         speed = args.speed if args.speed is not None else 1.0
         pose = None if args.initial_pose is None else np.array(args.initial_pose, dtype=float)
         signing = None

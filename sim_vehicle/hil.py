@@ -26,11 +26,11 @@ Modes (:class:`Mode`):
 
 Lockstep may be paced (``--max-speed X``, PX4's speed factor with lockstep):
 the reply for step k is held until t_{k+1} / X of wall time has passed since
-contact, so the flight is the same, step for step, and a ground station
-watching it sees at most X times the real-time message rates.  A paced
-simulator that falls more than ``MAX_LAG`` (0.25 s) behind the pace (the
-autopilot is slower than X) does not hurry to catch up: the pace restarts
-from where it is.
+the pace started (at contact, at a resume after a freewheel, and at every
+reply that came later than its due time), so the flight is the same, step
+for step, and a ground station watching it sees at most X times the
+real-time message rates.  A paced simulator whose autopilot is late does not
+hurry to catch up: the pace starts again from the late step.
 
 Choices the contract leaves open, made here:
 
@@ -540,13 +540,13 @@ class HilSimulator:
 
     def _hold_until_due(self, T_bar: np.ndarray, now: float) -> None:
         """Paced lockstep: step with ``T_bar`` once t_{k+1} / max_speed of
-        wall time has passed since the pace's start (at once when late)."""
+        wall time has passed since the pace's start; a reply that comes later
+        than that is taken at once and the pace starts again from it, so no
+        stretch of the flight runs faster than ``max_speed``."""
         wall0, t0 = self._pace
         due = wall0 + (self.t + self.dt - t0) / self.max_speed
-        if now - due > MAX_LAG:  # behind the pace: restart it here instead of hurrying
+        if due <= now:  # on time or behind the pace: step now, and count the pace from here
             self._pace = (now, self.t + self.dt)
-            due = now
-        if due <= now:
             self._advance(T_bar)
         else:
             self._held_reply, self._due = T_bar, due

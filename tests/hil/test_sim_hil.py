@@ -532,6 +532,9 @@ def test_help_and_bad_arguments():
     both = subprocess.run(run + ["--realtime", "--max-speed", "2"], cwd=ROOT, capture_output=True, text=True,
                           timeout=30)
     assert both.returncode == 2 and "--max-speed paces lockstep" in both.stderr
+    both = subprocess.run(run + ["--speed", "2", "--max-speed", "2"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=30)
+    assert both.returncode == 2 and "--max-speed paces lockstep" in both.stderr
 
 
 def test_port_in_use_is_an_error(start_sim):
@@ -643,8 +646,8 @@ class PromptLink(FakeLink):
 
 def test_paced_lockstep_on_a_fake_clock():
     """--max-speed 2: each step waits for its simulation time / 2 of wall
-    time, a duplicate reply is stale, and a pace lost to a slow autopilot
-    restarts instead of bursting to catch up."""
+    time, a duplicate reply is stale, and a reply later than its due time
+    starts the pace again instead of letting the flight burst to catch up."""
     link = PromptLink()
     sim = HilSimulator(SimConfig.load(), link, clock=lambda: link.now, max_speed=2.0, say=lambda line: None)
     link.inject(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, 0, 0, 0, 0, 3))
@@ -670,14 +673,26 @@ def test_paced_lockstep_on_a_fake_clock():
     answer(duplicate=True)
     assert sim.k == 51 and sim.counters.stale == 1
     assert np.allclose(sim.vehicle.T_bar_applied, FORWARD)
-    # an autopilot 1 s late: its step is taken at once, and the pace restarts from there
-    link.now += 1.0
+    # an autopilot late by 0.3 s (the step resent meanwhile, no freewheel yet):
+    # its step is taken when the reply comes, and the pace counts from there
+    k = sim.k
+    stall = link.now
+    while link.now - stall < 0.3:
+        sim.poll_once()
+    assert sim.k == k and sim.counters.resends == 6
     late = link.now
     answer()
     assert link.now == late
     for _ in range(10):
         answer()
     assert link.now - late == pytest.approx(10 * DT_US * 1e-6 / 2.0, abs=1e-9)
+    # late by 5 ms, less than a paced step's 10 ms: no catching up either
+    link.now += 0.015
+    late = link.now
+    answer()
+    assert link.now == late
+    answer()
+    assert link.now - late == pytest.approx(DT_US * 1e-6 / 2.0, abs=1e-9)
     assert sim.counters.freewheels == 0
 
 

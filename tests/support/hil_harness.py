@@ -35,8 +35,11 @@ RECORDED = {"HIL_STATE_QUATERNION", "DEBUG_FLOAT_ARRAY", "STATUSTEXT", "HEARTBEA
 
 class HilSession:
     def __init__(self, workdir: Path, noise: bool = False, sim_args=(), autopilot_args=(), record: bool = True,
-                 signing_key: Path | None = None):
+                 signing_key: Path | None = None, autopilot_program=None):
         self.workdir = Path(workdir)
+        #: the command that starts the autopilot, before its arguments (default: uuv-autopilot)
+        self.autopilot_program = list(autopilot_program) if autopilot_program else program("uuv-autopilot",
+                                                                                            "autopilot")
         #: a MAVLink 2 signing key file for all three ends (None: unsigned)
         self.signing_key = signing_key
         self.sim_port, self.gcs_port = free_udp_port(), free_udp_port()
@@ -60,8 +63,8 @@ class HilSession:
         self.sim = subprocess.Popen(args, stdout=self.sim_out, stderr=subprocess.STDOUT, env=_env())
 
     def start_autopilot(self) -> None:
-        args = program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{self.sim_port}",
-                                                        "--gcs", f"127.0.0.1:{self.gcs_port}"] + self.autopilot_args
+        args = self.autopilot_program + ["--sim", f"127.0.0.1:{self.sim_port}",
+                                         "--gcs", f"127.0.0.1:{self.gcs_port}"] + self.autopilot_args
         self.ap_out = open(self.workdir / f"autopilot-{time.monotonic_ns()}.log", "w")
         self.autopilot = subprocess.Popen(args, stdout=self.ap_out, stderr=subprocess.STDOUT, env=_env())
 
@@ -191,7 +194,7 @@ class RelayedSession(HilSession):
     def start_autopilot(self) -> None:
         sim = self.sim_relay.address if self.sim_relay else f"127.0.0.1:{self.sim_port}"
         gcs = [r.address for r in self.gcs_relays] or [f"127.0.0.1:{self.gcs_port}"]
-        args = program("uuv-autopilot", "autopilot") + ["--sim", sim]
+        args = self.autopilot_program + ["--sim", sim]
         for address in gcs:
             args += ["--gcs", address]
         self.ap_out = open(self.workdir / f"autopilot-{time.monotonic_ns()}.log", "w")

@@ -37,7 +37,7 @@ def test_each_channel_carries_at_most_max_rate_messages_a_second():
     # 2 s at 50 a second: 100 ATTITUDE, 100 LOCAL_POSITION_NED, 100 scene vehicle boxes;
     # the 5 STATUSTEXT all served; the paths (1 a second) as the scene builder makes them
     assert view.count == 100 + 100 + 5
-    assert view.thinned == (500 - 100) * 3
+    assert view.thinned == (500 - 100) * 2  # the MAVLink messages dropped (the scene's are not counted)
     # the scene builder saw every sample: the travelled path has all 500
     assert len(view.scene.travelled) == 500
 
@@ -76,7 +76,22 @@ def test_protocol_answers_and_events_pass_whole():
     assert view.count == 64 + 10 + 1 and view.thinned == 0
 
 
-@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_a_clock_stepped_back_restarts_the_cap():
+    """The log time is the wall clock: stepped back by 10 s, the channels
+    carry on at the cap at once instead of going silent for 10 s."""
+    view = LiveView(port=0, max_rate=50.0)
+    try:
+        feed(view, seconds=1.0, rate_hz=250.0)
+        served = view.count
+        back = 10**18 - 10 * 10**9
+        for k in range(50):  # 0.2 s at 250 Hz, 10 s before the feed
+            view(parsed(mavlink.MAVLink_attitude_message(k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)), back + k * 4_000_000)
+    finally:
+        view.close()
+    assert view.count - served == 10  # 0.2 s at 50 a second
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), 1e-300])
 def test_a_bad_rate_is_refused(bad):
     with pytest.raises(ValueError, match="max_rate"):
         LiveView(port=0, max_rate=bad)
