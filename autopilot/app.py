@@ -109,14 +109,15 @@ class Autopilot:
     @staticmethod
     def _flush(link: Link, messages=(), now: float | None = None, wait: float | None = None) -> None:
         """Add ``messages`` to the link's datagrams and send them all, or
-        (``wait`` given) only once the oldest has waited ``wait`` s at ``now``."""
-        try:
-            link.batcher.add(messages, now)
-            since = link.batcher.since
-            if wait is None or (since is not None and now - since >= wait):
-                link.batcher.flush()
-        except OSError:
-            pass  # nobody listening there (yet): UDP
+        (``wait`` given) only once the oldest has waited ``wait`` s at ``now``.
+
+        A datagram nobody is listening for (ECONNREFUSED on loopback UDP) is
+        dropped by pymavlink's ``mavudp.write``, which swallows socket errors:
+        a UDP link sends on whether or not a ground station is there yet."""
+        link.batcher.add(messages, now)
+        since = link.batcher.since
+        if wait is None or (since is not None and now - since >= wait):
+            link.batcher.flush()
 
     def log(self, line: str) -> None:
         print(f"[autopilot] {line}", file=self.out, flush=True)

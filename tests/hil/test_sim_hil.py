@@ -698,11 +698,11 @@ def test_paced_lockstep_on_a_fake_clock():
 
 def test_paced_lockstep_flies_the_same_steps(start_sim):
     """The real program with --max-speed 5: the same truth, step for step, as
-    unpaced lockstep under the same replies, and never faster than 5x."""
+    unpaced lockstep under the same replies (the pace itself is asserted on
+    the fake clock above; wall time is not asserted here)."""
     runs = {}
     for args in ((), ("--max-speed", "5")):
         sim, client = start_sim("--quiet", "--no-noise", *args)
-        start = time.monotonic()  # before contact: the pace counts from contact
         client.heartbeat()
         batch = client.batch()
         truth = []
@@ -712,10 +712,9 @@ def test_paced_lockstep_flies_the_same_steps(start_sim):
             batch = client.batch(after=usec)
             hsq = truth_of(batch)
             truth.append((hsq.time_usec, hsq.lat, hsq.lon, hsq.vx, hsq.vy))
-        runs[args] = (truth, time.monotonic() - start)
+        runs[args] = truth
         assert sim.stop() == 0
         if args:
             assert sim.find("lockstep, at most x5 real time"), sim.output()
-    (free, _), (paced, wall) = runs.values()
-    assert paced == free
-    assert wall >= 100 * DT_US * 1e-6 / 5.0 - 1e-3  # 2 s of simulation: at least 0.4 s of wall time
+    free, paced = runs.values()
+    assert len(paced) == 100 and paced == free
