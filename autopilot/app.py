@@ -96,6 +96,8 @@ class Autopilot:
         wall millisecond: one ground-station wake-up per full datagram, not
         one per step); anything else, e.g. a protocol answer, goes at once,
         after what waited, in order."""
+        if not (output.sim or output.gcs or output.log):
+            return  # most messages produce nothing to send
         now = self.clock()
         self._flush(self.sim_link, output.sim)
         for link in self.gcs_links:
@@ -168,14 +170,21 @@ class Autopilot:
                 continue
             try:
                 if link.is_sim:
-                    self.send(self.core.handle_sim(msg), step=True)
-                    self.send(self.core.step_telemetry(), step=True)
+                    self.send(self.core.handle_sim(msg), step=True)  # the reply, when msg is a HIL_SENSOR
                 else:
                     self.send(self.core.handle_gcs(msg))
             except Exception as exc:  # noqa: BLE001 -- one bad message must not stop the vehicle
                 self.counters["bad_datagrams"] += 1
                 self.send(self.core.outbox.drain())  # what it said before failing
                 self.log(f"ignored {msg.get_type()}: {exc!r}")
+        if link.is_sim and messages:
+            # the datagram's step answered: its telemetry is built while the simulator steps
+            try:
+                self.send(self.core.step_telemetry(), step=True)
+            except Exception as exc:  # noqa: BLE001
+                self.counters["bad_datagrams"] += 1
+                self.send(self.core.outbox.drain())
+                self.log(f"telemetry failed: {exc!r}")
 
     def wall_tasks(self, now: float) -> None:
         self.send(self.core.tick(now))

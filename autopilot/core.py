@@ -60,6 +60,9 @@ class AutopilotCore:
         #: that the program sends the actuator reply before the telemetry is built
         self.reply_first = False
         self._telemetry_due = False
+        self._truth_due = False
+        #: the lockstep step, us (the next HIL_SENSOR's time_usec is this much later)
+        self._step_us = round(config.dt * 1e6)
         settings = config.runtime
         self.state = VehicleState()
         self.outbox = Outbox()
@@ -89,9 +92,17 @@ class AutopilotCore:
 
     # -- inputs ------------------------------------------------------------------
     def handle_sim(self, msg) -> Output:
-        """One message from the simulator; a HIL_SENSOR closes a step and is answered."""
+        """One message from the simulator; a HIL_SENSOR closes a step and is
+        answered; the truth (the step before's, docs/hil_protocol.md) is
+        relayed, at its own stream's rate."""
         tick = self.sim.accept(msg)
-        if tick is not None:
+        if tick is None:
+            if self.sim.truth is not None and self.sim.truth.message is msg:
+                if self.reply_first:
+                    self._truth_due = True  # relayed after the reply of the step it comes with
+                else:
+                    self.telemetry.relay_truth()
+        else:
             if tick.duplicate:
                 if self.sim.last_actuator is not None:
                     self.outbox.to_sim(self.sim.last_actuator)
@@ -153,10 +164,17 @@ class AutopilotCore:
             self.telemetry.stream()
 
     def step_telemetry(self) -> Output:
-        """With ``reply_first``: the telemetry of the last control step (nothing if it is out)."""
+        """With ``reply_first``: the truth that came with the last datagram,
+        then the telemetry of its control step (nothing if neither is out)."""
+        if self._truth_due:
+            self._truth_due = False
+            self.telemetry.relay_truth()
         if self._telemetry_due:
             self._telemetry_due = False
             self.telemetry.stream()
+            # the next step is dt later; its dt as _sensor_tick will compute it
+            s = self.state
+            self.flight.predict_ahead((s.time_usec + self._step_us) * 1e-6 - s.sim_time)
         return self.output()
 
     def _demand(self) -> np.ndarray:

@@ -547,6 +547,30 @@ class _FilterpyEKF(ExtendedKalmanFilter):
         self.P_post = self.P.copy()
 
 
+@dataclass
+class _Prediction:
+    """A prediction computed ahead (:meth:`FalconEKF.predict_ahead`): its
+    input, the x and P it started from, and x, P and the priors after it."""
+
+    dt: float
+    tau: list[float] | None
+    x_from: np.ndarray  #: the filter's x and P objects it started from ...
+    P_from: np.ndarray
+    x_values: np.ndarray  #: ... and their values then
+    P_values: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    x_prior: np.ndarray
+    P_prior: np.ndarray
+
+    def applies(self, dt: float, tau: list[float] | None, ekf) -> bool:
+        return (dt == self.dt and tau == self.tau and ekf.x is self.x_from and ekf.P is self.P_from
+                and np.array_equal(ekf.x, self.x_values) and np.array_equal(ekf.P, self.P_values))
+
+    def install(self, ekf) -> None:
+        ekf.x, ekf.P, ekf.x_prior, ekf.P_prior = self.x, self.P, self.x_prior, self.P_prior
+
+
 # -- sensors -------------------------------------------------------------------
 @dataclass
 class SensorCounters:
@@ -733,6 +757,7 @@ class FalconEKF:
         self._plans: dict[tuple[str, ...], _BatchPlan] = {}
         self.ignored: dict[str, int] = {}
         self.t = 0.0
+        self._ahead: _Prediction | None = None
         self.reset(p0, v0)
 
     @classmethod
@@ -804,9 +829,12 @@ class FalconEKF:
         at least one accepted update since the last reset from each of
         ``converged_sensors`` (default position, heading, velocity)."""
         s, c = self.settings, self._sensors
-        return (all(c[name].counters.accepted > 0 for name in s.converged_sensors)
-                and float(np.max(self.position_std)) < s.converged_position_std
-                and self.heading_std < s.converged_heading_std)
+        if not all(c[name].counters.accepted > 0 for name in s.converged_sensors):
+            return False
+        diag = self._ekf.P.diagonal().tolist()
+        # std < threshold, a NaN or negative variance failing it (as NaN < x does)
+        return (all(var >= 0.0 and math.sqrt(var) < s.converged_position_std for var in diag[0:3])
+                and diag[3] >= 0.0 and math.sqrt(diag[3]) < s.converged_heading_std)
 
     @property
     def counters(self) -> dict[str, dict[str, float]]:
@@ -824,6 +852,7 @@ class FalconEKF:
         """State to (p0, v0) (zeros if omitted), P to the initial covariance,
         counters cleared; the next measurement of every sensor is ungated.
         The current estimate, with the current states, restarts at zero."""
+        self._ahead = None
         x = np.zeros(self.dim)
         if p0 is not None:
             x[0:4] = np.asarray(p0, dtype=float)
@@ -881,14 +910,10 @@ class FalconEKF:
         self._F = F
         return np.array(x_next), F, q.into_buffer(dt, xl[3])
 
-    def predict(self, dt: float, tau: np.ndarray | None = None) -> None:
-        """Propagate by ``dt`` seconds; ``tau`` is the applied generalised force
-        [X, Y, Z, N] over the step (used by the dynamic prediction only)."""
+    def _prediction_input(self, dt: float, tau) -> tuple[float, list[float] | None]:
         dt = float(dt)
         if not math.isfinite(dt) or dt < 0.0:
             raise ValueError(f"dt must be finite and >= 0, got {dt}")
-        if dt == 0.0:
-            return
         if tau is not None and self.dynamic:
             tau_a = np.asarray(tau, dtype=float)
             tau = tau_a.tolist() if tau_a.shape == (4,) else None
@@ -896,11 +921,50 @@ class FalconEKF:
                 tau = None
         else:
             tau = None  # the kinematic prediction does not use it
+        return dt, tau
+
+    def predict(self, dt: float, tau: np.ndarray | None = None) -> None:
+        """Propagate by ``dt`` seconds; ``tau`` is the applied generalised force
+        [X, Y, Z, N] over the step (used by the dynamic prediction only).
+
+        When :meth:`predict_ahead` computed this prediction (the same dt and
+        tau, from the same x and P), its result is installed instead of
+        computed again: the same numbers, already there."""
+        dt, tau = self._prediction_input(dt, tau)
+        ahead, self._ahead = self._ahead, None
+        if dt == 0.0:
+            return
         ekf = self._ekf
-        ekf.predict(u=(dt, tau))
-        P = ekf.P
-        ekf.P = 0.5 * (P + P.T)
+        if ahead is not None and ahead.applies(dt, tau, ekf):
+            ahead.install(ekf)
+        else:
+            ekf.predict(u=(dt, tau))
+            P = ekf.P
+            ekf.P = 0.5 * (P + P.T)
         self.t += dt
+
+    def predict_ahead(self, dt: float, tau: np.ndarray | None = None) -> None:
+        """Compute now the prediction a later :meth:`predict` (``dt``, ``tau``)
+        will make, and keep it: x, P and their priors stay as they are (F and
+        Q, the filter's buffers, already hold the coming prediction's).
+
+        A program in lockstep knows the next step's prediction once it has
+        sent its reply (the thrust over the next dt is the one it sent), and
+        computes it while the simulator integrates that step, so the next
+        step's critical path holds only the updates.  Any change to x or P in
+        between (an update, a reset) makes the kept prediction stale, and
+        :meth:`predict` then computes it afresh."""
+        dt, tau = self._prediction_input(dt, tau)
+        self._ahead = None
+        if dt == 0.0:
+            return
+        ekf = self._ekf
+        x, P, x_prior, P_prior = ekf.x, ekf.P, ekf.x_prior, ekf.P_prior
+        ekf.predict(u=(dt, tau))
+        P_next = ekf.P
+        self._ahead = _Prediction(dt, tau, x, P, x.copy(), P.copy(), ekf.x, 0.5 * (P_next + P_next.T),
+                                  ekf.x_prior, ekf.P_prior)
+        ekf.x, ekf.P, ekf.x_prior, ekf.P_prior = x, P, x_prior, P_prior
 
     # -- updates -----------------------------------------------------------------
     def _measurement_model(self, sensors: list[_SensorModel]) -> _MeasurementModel:

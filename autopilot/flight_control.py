@@ -43,6 +43,12 @@ class FlightControl:
         self.ekf.handle_all(measurements)
         self.state.estimator_us = (time.perf_counter() - start) * 1e6
 
+    def predict_ahead(self, dt: float) -> None:
+        """The next step's EKF prediction over ``dt`` with the thrust just
+        applied, computed now (:meth:`FalconEKF.predict_ahead`): in lockstep,
+        after the reply, while the simulator integrates that very thrust."""
+        self.ekf.predict_ahead(dt, self.model.thrusters.forces(self.state.T_applied))
+
     def accepted(self) -> dict[str, int]:
         """Accepted updates so far per sensor the estimator needs to converge."""
         counters = self.ekf.counters

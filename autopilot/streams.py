@@ -18,6 +18,12 @@ from .sim_link import SimLink
 from .vehicle_state import Outbox, VehicleState
 
 
+#: streams that relay the simulator's messages, sent when those arrive: the
+#: simulator sends its truth after the step's HIL_SENSOR (docs/hil_protocol.md),
+#: while the autopilot computes its reply
+RELAYED = frozenset({"HIL_STATE_QUATERNION"})
+
+
 class StreamScheduler:
     """Per-message intervals in simulation seconds; SET_MESSAGE_INTERVAL edits them."""
 
@@ -34,16 +40,21 @@ class StreamScheduler:
         self._next.pop(name, None)
 
     def due(self, t: float) -> list[str]:
-        names = []
-        for name, interval in self.interval.items():
-            if interval is None:
-                continue
-            nxt = self._next.get(name)
-            if nxt is None or t + 1e-9 >= nxt or t < nxt - 2 * interval:
-                names.append(name)
-                base = t if nxt is None or t < nxt - 2 * interval or t >= nxt + interval else nxt
-                self._next[name] = base + interval
-        return names
+        """The streams a control step at ``t`` sends (the relayed ones are not
+        the step's: :meth:`is_due` is asked when their message arrives)."""
+        return [name for name in self.interval if name not in RELAYED and self.is_due(name, t)]
+
+    def is_due(self, name: str, t: float) -> bool:
+        """Whether ``name`` is due at ``t``; if so, its next time is set."""
+        interval = self.interval.get(name)
+        if interval is None:
+            return False
+        nxt = self._next.get(name)
+        if nxt is None or t + 1e-9 >= nxt or t < nxt - 2 * interval:
+            base = t if nxt is None or t < nxt - 2 * interval or t >= nxt + interval else nxt
+            self._next[name] = base + interval
+            return True
+        return False
 
     def reset(self) -> None:
         self._next.clear()
@@ -95,14 +106,20 @@ class Telemetry:
         for name in due:
             self.send(name, snap)
 
+    def relay_truth(self) -> None:
+        """The simulator's truth has arrived: relay it (with the true current,
+        which comes just before it) when its stream is due at its time."""
+        if self.streams.is_due("HIL_STATE_QUATERNION", self.sim.truth.time_usec * 1e-6):
+            self.send("HIL_STATE_QUATERNION")
+
     def send(self, name: str, snap: telemetry.Snapshot | None = None) -> None:
-        snap = self.snapshot() if snap is None else snap
         if name == "HIL_STATE_QUATERNION":
             if self.sim.truth is not None:
                 self.outbox.to_gcs(self.sim.truth.message)
             if self.sim.current is not None:
                 self.outbox.to_gcs(self.sim.current.message)
             return
+        snap = self.snapshot() if snap is None else snap
         if name == "MISSION_CURRENT":
             self.navigator.send_current()
             return

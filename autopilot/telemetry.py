@@ -183,20 +183,24 @@ def odometry(s: Snapshot) -> object:
 
 
 def ctrl_array(s: Snapshot) -> object:
-    data = [float("nan")] * CTRL_LENGTH
-    std = np.sqrt(np.maximum(np.diag(s.P)[:3], 0.0))
-    error = (s.p_ref - s.p) if s.p_ref is not None else np.full(4, np.nan)
+    """CTRL: the control step's internals in :data:`CTRL_LAYOUT` order, the
+    unused slots NaN (built every control step: plain floats, in one pass)."""
+    P, nan = s.P, float("nan")
+    std = [math.sqrt(max(float(P[i, i]), 0.0)) for i in range(3)]
     if s.p_ref is not None:
-        error[3] = ssa(float(error[3]))
-    values = {
-        "T_demand": s.T_demand, "T_applied": s.T_applied, "v_c": s.v_c, "error": error,
-        "p_ref": s.p_ref if s.p_ref is not None else np.full(4, np.nan),
-        "mission_time": [s.mission_time], "controller_us": [s.controller_us], "position_std": std,
-        "estimator_us": [s.estimator_us], "autopilot_us": [s.autopilot_us],
-    }
-    for name, sl in CTRL_LAYOUT.items():
-        data[sl] = [float(x) for x in values[name]]
+        p_ref, p = _floats(s.p_ref), _floats(s.p)
+        error = [p_ref[i] - p[i] for i in range(4)]
+        error[3] = ssa(error[3])
+    else:
+        p_ref = error = [nan] * 4
+    data = (_floats(s.T_demand) + _floats(s.T_applied) + _floats(s.v_c) + error + p_ref
+            + [float(s.mission_time), float(s.controller_us)] + std + [float(s.estimator_us), float(s.autopilot_us)])
+    data += [nan] * (CTRL_LENGTH - len(data))
     return mavlink.MAVLink_debug_float_array_message(int(s.time_usec), CTRL_NAME.encode(), CTRL_ARRAY_ID, data)
+
+
+def _floats(values) -> list[float]:
+    return [float(x) for x in (values.tolist() if isinstance(values, np.ndarray) else values)]
 
 
 def statustext(severity: int, text: str) -> object:

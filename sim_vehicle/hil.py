@@ -1,11 +1,15 @@
 """The simulator's end of the HIL link (docs/hil_protocol.md is the contract).
 
 One step k (period ``dt``, simulation time t_k = k dt, ``time_usec`` =
-round(t_k 1e6)) is a batch of messages, all stamped with that time and sent in
-this order: VISION_POSITION_ESTIMATE (when the acoustic fix fires), ODOMETRY
-(when the DVL fires), HIL_STATE_QUATERNION (truth, every step), WIND_COV
-(the true ocean current, every step when there is one) and HIL_SENSOR
-(every step, last: the tick).  The batch describes the state *at* t_k; the
+round(t_k 1e6)) is one datagram: first the truth of step k-1, stamped
+t_{k-1}: WIND_COV (the true ocean current, when there is one) and
+HIL_STATE_QUATERNION; then the sensors, stamped t_k:
+VISION_POSITION_ESTIMATE (when the acoustic fix fires), ODOMETRY (when the
+DVL fires) and HIL_SENSOR (every step, last: the tick).  The truth is a step
+late because the autopilot needs none to answer: the simulator builds step
+k's truth while the autopilot computes its reply, and sends it with step
+k+1 (the last step's alone, when ``--duration`` ends the run).  The
+sensors describe the state *at* t_k; the
 autopilot's reply for it (HIL_ACTUATOR_CONTROLS echoing ``time_usec``, or a
 SERVO_OUTPUT_RAW whose uint32 ``time_usec`` is t_k's low 32 bits) is the
 thrust held over [t_k, t_k + dt).
@@ -75,8 +79,8 @@ Choices the contract leaves open, made here:
   ``ind_airspeed`` = ``true_airspeed`` = speed through the water |[u_r, v_r,
   w_r]| (cm/s; = |[u, v, w]| in still water).  Integer fields are clipped to
   their ranges.
-- The ocean current is truth too: when the simulator has one, each batch
-  carries a WIND_COV right after HIL_STATE_QUATERNION with the water's
+- The ocean current is truth too: when the simulator has one, each truth
+  is a WIND_COV right before the HIL_STATE_QUATERNION, with the water's
   velocity in NED (``wind_x``, ``wind_y``, ``wind_z``, m/s, the direction it
   flows to), ``wind_alt`` = the vehicle's altitude (m), ``var_horiz`` =
   ``var_vert`` = NaN (no estimate of variability) and ``horiz_accuracy`` =
@@ -343,6 +347,8 @@ class HilSimulator:
         self.finished = False
         self._stop = False
         self._batch: list = []
+        #: the truth of the last step sent, which goes with the next step's sensors
+        self._truth: list = []
         self._said_waiting = False
         self._said_rc_ignored = False
         self._logged_errors: set = set()
@@ -652,25 +658,48 @@ class HilSimulator:
         if freewheel:
             self.counters.freewheel_steps += 1
         now = self.clock()
-        self._send_new_batch(now, freewheel)
-        self.timing.step(start, time.perf_counter())
+        self._send_new_batch(now, freewheel, start)
         if self.mode is Mode.FREEWHEEL:
             self._recent.append((self.time_usec, now))
         if self.duration is not None and self.t >= self.duration - 1e-9:
             self.finished = True
+            self._send_last_truth()
 
-    def _send_new_batch(self, now: float, freewheel: bool = False) -> None:
-        self._batch = self.encode_step(freewheel)
+    def _send_new_batch(self, now: float, freewheel: bool = False, start: float | None = None) -> None:
+        """Send step k in one datagram: the truth of step k-1, then the
+        sensors at t_k (HIL_SENSOR last); then build step k's truth, for the
+        next datagram, while the autopilot computes its reply: the autopilot
+        needs no truth to answer.  A resend repeats the datagram, truth
+        included, so a lost datagram loses no truth either.  ``start``: when
+        the step's work began (the timing is of what the autopilot waits
+        for: physics to the datagram sent)."""
+        self._batch = self._truth + self.encode_sensors(freewheel)
         self._send_batch()
+        if start is not None:
+            self.timing.step(start, time.perf_counter())
+        self._truth = self.encode_truth()
         self._sent_first = self._sent_last = now
 
     def _send_batch(self) -> None:
         self.link.send_many(self._batch)
 
+    def _send_last_truth(self) -> None:
+        """The run ends (``--duration``): its last step's truth, alone, as no step follows."""
+        self.link.send_many(self._truth)
+        self._truth = []
+
     # -- encoding ------------------------------------------------------------
-    def encode_step(self, freewheel: bool = False) -> list:
-        """Sample the sensors at t_k and return the step's messages, in order;
-        ``freewheel``: the step was reached without the autopilot (FREEWHEEL)."""
+    def encode_truth(self) -> list:
+        """The truth at t_k: WIND_COV (when there is a current), then HIL_STATE_QUATERNION."""
+        usec = self.time_usec
+        p, v, v_dot = self.vehicle.p, self.vehicle.v, self.vehicle.v_dot
+        out = [] if self.vehicle.current is None else [self._current_message(usec, p)]
+        out.append(self._truth_message(usec, p, v, v_dot))
+        return out
+
+    def encode_sensors(self, freewheel: bool = False) -> list:
+        """Sample the sensors at t_k and return their messages, HIL_SENSOR
+        last; ``freewheel``: the step was reached without the autopilot (FREEWHEEL)."""
         usec = self.time_usec
         p, v, v_dot = self.vehicle.p, self.vehicle.v, self.vehicle.v_dot
         fresh = {m.kind: m for m in self.sensors.sample(self.t, p, v, v_dot)}
@@ -690,9 +719,6 @@ class HilSimulator:
                 NAN, NAN, NAN, [NAN] * 4,
                 float(m.value[0]), float(m.value[1]), float(m.value[2]),
                 NAN, NAN, NAN, [NAN] * 21, cov, 0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 0))
-        out.append(self._truth_message(usec, p, v, v_dot))
-        if self.vehicle.current is not None:
-            out.append(self._current_message(usec, p))
         out.append(self._sensor_message(usec, fresh, freewheel))
         return out
 

@@ -139,8 +139,9 @@ class Autopilot:
         return self.queue.pop(0)
 
     def batch(self, timeout: float = 3.0, after: int = -1) -> list:
-        """The messages of one step, up to and including its HIL_SENSOR, for a
-        time_usec > ``after`` (earlier steps' batches, e.g. resends, are skipped)."""
+        """The messages of one step's datagram, up to and including its
+        HIL_SENSOR, for a time_usec > ``after`` (earlier steps' batches, e.g.
+        resends, are skipped); the truth in it is the step before's."""
         end = time.monotonic() + timeout
         out: list = []
         while True:
@@ -187,7 +188,7 @@ def truth_of(batch: list):
 
 
 def sensor_of(batch: list):
-    return batch[-1]
+    return next(m for m in batch if m.get_type() == "HIL_SENSOR")
 
 
 def truth_psi(hsq) -> float:
@@ -228,17 +229,21 @@ def test_lockstep_order_timing_and_thrust(start_sim):
     batch = client.batch()
     assert sensor_of(batch).time_usec == 0  # it did not step while waiting
 
-    # the contract's order: VPE (10 Hz), ODOMETRY (10 Hz), truth, HIL_SENSOR last
-    full = ["VISION_POSITION_ESTIMATE", "ODOMETRY", "HIL_STATE_QUATERNION", "HIL_SENSOR"]
+    # the contract's order: the step before's truth, VPE (10 Hz), ODOMETRY
+    # (10 Hz), HIL_SENSOR last; step 0 has no step before
+    full = ["HIL_STATE_QUATERNION", "VISION_POSITION_ESTIMATE", "ODOMETRY", "HIL_SENSOR"]
     for k in range(12):
         usec = sensor_of(batch).time_usec
         assert usec == k * DT_US
-        assert [m.get_type() for m in batch] == (full if k % 5 == 0 else full[2:])
-        assert all(stamp(m) == usec for m in batch)
+        kinds = [m.get_type() for m in batch]
+        assert kinds == (full if k % 5 == 0 else [full[0], full[3]])[(k == 0):]
+        if k:
+            assert truth_of(batch).time_usec == usec - DT_US
+        assert all(stamp(m) == usec for m in batch if m.get_type() != "HIL_STATE_QUATERNION")
         assert all(m.get_srcSystem() == 1 and m.get_srcComponent() == 25 for m in batch)
         if k == 3:  # no reply: time does not advance (only resends of this step)
             held = client.drain(0.2)
-            assert held and all(stamp(m) == usec for m in held)
+            assert held and all(stamp(m) == usec - (m.get_type() == "HIL_STATE_QUATERNION") * DT_US for m in held)
         client.reply(usec, FORWARD, armed=False)
         batch = client.batch(after=usec)
 
@@ -266,7 +271,10 @@ def test_decoding_matches_truth(start_sim, noise):
     errors = {"depth": [], "heading": [], "x": [], "y": []}
     turn_and_dive = [0.5, -0.5, -0.5, 0.5, 0.8]
     for _ in range(60):
-        hsq, hs = truth_of(batch), sensor_of(batch)
+        # step k's truth comes with step k+1's sensors
+        after = fly(client, batch, 1, turn_and_dive)
+        hsq, hs = truth_of(after), sensor_of(batch)
+        assert hsq.time_usec == hs.time_usec
         assert hs.fields_updated == 0x3FF  # accel, gyro, mag, pressure: all at 50 Hz
         errors["depth"].append(pressure_hpa_to_depth(hs.abs_pressure) - truth_depth(hsq))
         errors["heading"].append(angle_diff(mag_to_heading(hs.xmag, hs.ymag), truth_psi(hsq)))
@@ -297,7 +305,7 @@ def test_decoding_matches_truth(start_sim, noise):
                 tolerance = 0.06 if noise else 0.011  # cm/s quantisation; 5 sigma of the DVL
                 assert msg.vx == pytest.approx(u, abs=tolerance)
                 assert msg.vz == pytest.approx(w, abs=tolerance)
-        batch = fly(client, batch, 1, turn_and_dive)
+        batch = after
     hsq = truth_of(batch)
     assert hsq.yawspeed > 0.05 and hsq.vz > 5  # it turned and dived
     # tolerances: alt in mm, lat/lon in 1e-7 deg (~1 cm), float32 fields
@@ -549,6 +557,10 @@ def test_duration_stops_the_simulator(start_sim):
     client.heartbeat()
     batch = fly(client, client.batch(), 10)
     assert sensor_of(batch).time_usec == 200_000
+    assert truth_of(batch).time_usec == 180_000
+    # the last step's truth has no next step to travel with: it comes alone
+    last = [m for m in client.drain(0.5) if m.get_type() == "HIL_STATE_QUATERNION"]
+    assert [m.time_usec for m in last] == [200_000]
     assert sim.proc.wait(5.0) == 0
     assert "stopped at t = 0.20 s" in sim.output()
 

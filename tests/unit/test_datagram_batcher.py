@@ -65,3 +65,56 @@ def test_a_batched_datagram_reads_as_its_messages_through_the_datagram_reader():
     finally:
         rx.close()
         tx.close()
+
+
+def _stream_parse(data: bytes) -> tuple[list, bool]:
+    """pymavlink's own robust stream parser on one datagram: (good messages,
+    whether anything was bad: a BAD_DATA, or bytes left in an unfinished frame)."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    start = min([i for i in (data.find(b"\xfd"), data.find(b"\xfe")) if i >= 0] or [len(data)])
+    messages = parser.parse_buffer(bytearray(data[start:])) or []
+    good = [m for m in messages if m.get_type() != "BAD_DATA"]
+    return good, start > 0 or len(good) < len(messages) or parser.buf_len() > 0
+
+
+def test_the_reader_cuts_frames_as_pymavlinks_stream_parser_does():
+    """DatagramReader decodes each frame with pymavlink's MAVLink.decode after
+    cutting the datagram at the headers' lengths; on 3000 datagrams of valid
+    frames (MAVLink 1 and 2) with bytes flipped, cut, inserted or dropped,
+    it yields the messages pymavlink's byte-by-byte robust parser yields,
+    and reports a datagram bad exactly when that parser finds anything bad."""
+    import random
+
+    rng = random.Random(3)
+    v2 = mavlink.MAVLink(None, 1, 25)
+    frames = [bytes(m.pack(v2)) for m in _messages(2)]
+    frames += [bytes(mavlink.MAVLink_hil_sensor_message(20_000, 0.1, 0.2, 9.8, 0, 0, 0.01, 0.2, 0.1, 0.4, 1013.0,
+                                                       0, -5, 0, 0x200, 0).pack(v2)),
+               bytes(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 4, 3).pack(v2, force_mavlink1=True)),
+               bytes(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 4, 3).pack(v2))]
+    reader = DatagramReader(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+    kinds = {"bad": 0, "good": 0}
+    for trial in range(3000):
+        data = bytearray(b"".join(rng.choice(frames) for _ in range(rng.randint(1, 4))))
+        for _ in range(rng.choice([0, 0, 1, 2])):
+            if not data:
+                break
+            action, at = rng.choice(["flip", "cut", "insert", "drop"]), rng.randrange(len(data))
+            if action == "flip":
+                data[at] ^= 1 << rng.randrange(8)
+            elif action == "cut":
+                del data[at:]
+            elif action == "insert":
+                data[at:at] = bytes([rng.choice([0xFD, 0xFE, 0x00, rng.randrange(256)])])
+            elif len(data) > 1:
+                del data[at]
+        data = bytes(data)
+        expected, expected_bad = _stream_parse(data)
+        got = reader._parse(data, ("127.0.0.1", 1))
+        bad = bool(got) and got[-1].get_type() == "BAD_DATA"
+        good = got[:-1] if bad else got
+        assert [bytes(m.get_msgbuf()) for m in good] == [bytes(m.get_msgbuf()) for m in expected], trial
+        assert bad == expected_bad, (trial, data.hex())
+        kinds["bad" if bad else "good"] += 1
+    assert kinds["bad"] > 1000 and kinds["good"] > 1000, kinds  # both kinds were tried

@@ -268,6 +268,20 @@ def test_reset(settings):
 
 
 # -- convergence ------------------------------------------------------------------
+def test_converged_is_refused_by_a_nan_negative_or_large_variance(settings):
+    ekf = converged_filter(settings)
+    assert ekf.converged
+    good = ekf.filter.P.copy()
+    for i, bad in [(0, float("nan")), (1, -1e-12), (2, settings.converged_position_std ** 2 * 1.01),
+                   (3, float("nan")), (3, settings.converged_heading_std ** 2 * 1.01)]:
+        P = good.copy()
+        P[i, i] = bad
+        ekf.filter.P = P
+        assert not ekf.converged, (i, bad)
+    ekf.filter.P = good
+    assert ekf.converged
+
+
 def test_converged_only_after_measurements(settings):
     ekf = FalconEKF(settings)
     assert not ekf.converged
@@ -639,3 +653,48 @@ def test_selection_update_with_the_gating_blocks_is_the_same_update(settings, ki
     for a, b in zip(*results):
         assert np.array_equal(a, b)
     assert np.all(np.abs(results[0][4]) < 0.5)  # wrapped residuals, not 2 pi off
+
+
+# -- prediction computed ahead -------------------------------------------------------
+@pytest.mark.parametrize("prediction", ["kinematic", "dynamic"])
+def test_a_prediction_computed_ahead_is_the_prediction_bit_for_bit(settings, model, prediction):
+    """predict_ahead (what the program does after its reply) then predict
+    gives exactly predict alone, step by step over 300 steps of a helix with
+    the paper's sensors: x, P and the priors equal, not close.  A kept
+    prediction is not used when x or P changed since (an update in between,
+    a reset) or the input differs (another dt or tau): those steps are
+    computed afresh, and still equal."""
+    cfg = replace(settings, prediction=prediction)
+    plain, ahead = FalconEKF(cfg, model), FalconEKF(cfg, model)
+    s_plain, s_ahead = sensors(seed=11), sensors(seed=11)
+    h = Helix()
+    rng = np.random.default_rng(2)
+    used = 0
+    tau = None
+    for k in range(300):
+        t = k * DT
+        ref = h.sample(t)
+        dt = DT if k % 37 else DT * 0.5  # now and then a step the kept prediction did not expect
+        if k:
+            before = ahead._ahead
+            plain.predict(dt, tau)
+            ahead.predict(dt, tau)
+            used += before is not None and ahead.filter.x is before.x  # the kept one installed
+        for a, b in zip(s_plain.sample(t, ref.p, ref.v), s_ahead.sample(t, ref.p, ref.v)):
+            plain.handle(a)
+            ahead.handle(b)
+        if k == 150:
+            plain.reset(ref.p, ref.v)
+            ahead.reset(ref.p, ref.v)
+        for name in ("x", "P", "x_prior", "P_prior"):
+            assert np.array_equal(getattr(plain.filter, name), getattr(ahead.filter, name)), (k, name)
+        # the thrust over the next step, as the reply sent it ...
+        tau = model.inverse_dynamics(ref.v, np.zeros(4)) * (1.0 + 0.1 * rng.standard_normal(4))
+        ahead.predict_ahead(DT, tau)
+        if k % 53 == 0:
+            tau = tau * 1.5  # ... but now and then not what the step is predicted with
+        if k % 29 == 0:
+            ahead.handle_all(s_ahead.sample(t, ref.p, ref.v)[:1])  # x, P change after the kept prediction
+            plain.handle_all(s_plain.sample(t, ref.p, ref.v)[:1])
+        assert np.array_equal(plain.filter.x, ahead.filter.x) and np.array_equal(plain.filter.P, ahead.filter.P)
+    assert 200 < used < 299  # most steps installed the kept prediction, not all

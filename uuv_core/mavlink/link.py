@@ -87,8 +87,9 @@ class DatagramReader:
 
     ``signing`` (a :class:`uuv_core.signing.LinkSigning`, optional) checks
     every frame's signature; its state (the key, the streams' last
-    timestamps) outlives the parser, which is replaced after a bad datagram,
-    so garbage on the wire cannot reset the replay protection.
+    timestamps) is the link's, not the parser's, so no input can reset the
+    replay protection.  The parser keeps no other state between datagrams:
+    each frame is decoded on its own (:meth:`_frames`).
     """
 
     def __init__(self, sock: socket.socket, signing=None):
@@ -127,11 +128,7 @@ class DatagramReader:
             bad = True
             data = data[start:]
         if data:
-            try:
-                messages = self._parser.parse_buffer(bytearray(data)) or []
-            except Exception:  # noqa: BLE001 -- pymavlink raises assorted errors on garbage
-                messages, bad = [], True
-                self._parser = self._new_parser()
+            messages, complete = self._frames(data)
             for msg in messages:
                 if msg.get_type() == "BAD_DATA":
                     bad = True
@@ -140,12 +137,60 @@ class DatagramReader:
                 else:
                     msg._hil_from = address
                     good.append(msg)
-            if self._parser.buf_len() > 0:  # an incomplete frame: the datagram ends here
-                bad = True
-                self._parser = self._new_parser()
+            bad = bad or not complete
         if bad:
             good.append(mavlink.MAVLink_bad_data(bytearray(data[:16]), "bad datagram"))
         return good
+
+    def _frames(self, data: bytes) -> tuple[list, bool]:
+        """The datagram's frames, each decoded by pymavlink's ``MAVLink.decode``
+        (header, CRC with the message's extra, signature, payload) or a
+        BAD_DATA for one that fails it, as pymavlink's robust stream parser
+        yields them; and whether the datagram ended on a frame boundary.
+
+        The frames are cut here, from the MAVLink 1/2 headers' lengths: the
+        stream parser's byte-by-byte state machine, which a datagram (whole
+        frames, never one split across two) does not need, is half the time
+        of a small message's parse.  Garbage between frames is skipped to the
+        next frame marker and reported as a BAD_DATA.
+        """
+        out, i, n = [], 0, len(data)
+        decode = self._parser.decode
+        while i < n:
+            marker = data[i]
+            if marker == _MARKER_V2 and n - i >= 3:
+                length = _V2_OVERHEAD + data[i + 1]
+                flags = data[i + 2]
+                if flags & mavlink.MAVLINK_IFLAG_SIGNED:
+                    length += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+            elif marker == _MARKER_V1 and n - i >= 2:
+                length, flags = _V1_OVERHEAD + data[i + 1], 0
+            elif marker in (_MARKER_V1, _MARKER_V2):
+                return out, False  # a header cut short
+            else:  # not a frame: skip to the next marker
+                nxt = [j for j in (data.find(b"\xfd", i), data.find(b"\xfe", i)) if j >= 0]
+                j = min(nxt) if nxt else n
+                out.append(mavlink.MAVLink_bad_data(bytearray(data[i:j]), "Bad prefix"))
+                i = j
+                continue
+            if i + length > n:
+                return out, False  # a frame cut short: the datagram ends inside it
+            frame = bytearray(data[i:i + length])
+            i += length
+            try:
+                if marker == _MARKER_V2 and flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
+                    raise mavlink.MAVError(f"invalid incompat_flags 0x{flags:x}")
+                out.append(decode(frame))
+            except mavlink.MAVError as reason:
+                out.append(mavlink.MAVLink_bad_data(frame, reason.message))
+            except Exception as exc:  # noqa: BLE001 -- pymavlink raises assorted errors on garbage
+                out.append(mavlink.MAVLink_bad_data(frame, repr(exc)))
+        return out, True
+
+
+_MARKER_V1, _MARKER_V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
+#: bytes of a frame besides its payload: header and CRC (and the signature, when signed)
+_V1_OVERHEAD, _V2_OVERHEAD = mavlink.HEADER_LEN_V1 + 2, mavlink.HEADER_LEN_V2 + 2
 
 
 def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
