@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink.link import DatagramBatcher, DatagramReader, mavlink, receive, udp_client, udp_server
+from uuv_core.mavlink.link import DatagramBatcher, DatagramReader, mavlink, udp_client, udp_server
 from uuv_core.signing import GCS_LINK, SIM_LINK, describe, describe_short
 
 from . import telemetry
@@ -152,39 +152,54 @@ class Autopilot:
                 self.poll(sockets[fd])
             self.wall_tasks(self.clock())
 
-    def poll(self, link: Link) -> None:
-        messages, bad = receive(link.reader)
-        link.bad += bad
-        self.counters["bad_datagrams"] += bad
+    def poll(self, link: Link, limit: int = 100) -> None:
+        """Handle the datagrams waiting on ``link`` (at most ``limit``), each
+        message as it is decoded: a HIL_SENSOR is answered before the frames
+        after it (the truth) are decoded, and each simulator datagram's
+        telemetry is built once its messages are handled."""
+        for _ in range(limit):
+            messages = link.reader.next_datagram()
+            if messages is None:
+                return
+            handled = False
+            for msg in messages:
+                if msg.get_type() == "BAD_DATA":
+                    link.bad += 1
+                    self.counters["bad_datagrams"] += 1
+                    continue
+                handled = self.handle(link, msg) or handled
+            if link.is_sim and handled:
+                # the datagram's step answered: its telemetry is built while the simulator steps
+                try:
+                    self.send(self.core.step_telemetry(), step=True)
+                except Exception as exc:  # noqa: BLE001 -- telemetry must not stop the vehicle
+                    self.send(self.core.outbox.drain())
+                    self.log(f"telemetry failed: {exc!r}")
+
+    def handle(self, link: Link, msg) -> bool:
+        """One message from ``link`` to the core, and what it produced sent;
+        False for a simulator message not from the simulator's address."""
+        link.received += 1
         clients = None if link.is_sim else getattr(link.conn, "clients", None)
-        for msg in messages:
-            link.received += 1
-            if clients is not None and getattr(msg, "_hil_from", None) is not None:
-                # a --listen socket answers whoever talks to it: pymavlink's
-                # udpin sends to its clients, which our per-datagram reader
-                # must tell it about
-                clients.add(msg._hil_from)
-                link.conn.clients_last_alive[msg._hil_from] = time.time()
-            if link.is_sim and getattr(msg, "_hil_from", self.sim_address) != self.sim_address:
-                self.counters["not_from_sim"] += 1
-                continue
-            try:
-                if link.is_sim:
-                    self.send(self.core.handle_sim(msg), step=True)  # the reply, when msg is a HIL_SENSOR
-                else:
-                    self.send(self.core.handle_gcs(msg))
-            except Exception as exc:  # noqa: BLE001 -- one bad message must not stop the vehicle
-                self.counters["bad_datagrams"] += 1
-                self.send(self.core.outbox.drain())  # what it said before failing
-                self.log(f"ignored {msg.get_type()}: {exc!r}")
-        if link.is_sim and messages:
-            # the datagram's step answered: its telemetry is built while the simulator steps
-            try:
-                self.send(self.core.step_telemetry(), step=True)
-            except Exception as exc:  # noqa: BLE001
-                self.counters["bad_datagrams"] += 1
-                self.send(self.core.outbox.drain())
-                self.log(f"telemetry failed: {exc!r}")
+        if clients is not None and getattr(msg, "_hil_from", None) is not None:
+            # a --listen socket answers whoever talks to it: pymavlink's
+            # udpin sends to its clients, which our per-datagram reader
+            # must tell it about
+            clients.add(msg._hil_from)
+            link.conn.clients_last_alive[msg._hil_from] = time.time()
+        if link.is_sim and getattr(msg, "_hil_from", self.sim_address) != self.sim_address:
+            self.counters["not_from_sim"] += 1
+            return False
+        try:
+            if link.is_sim:
+                self.send(self.core.handle_sim(msg), step=True)  # the reply, when msg is a HIL_SENSOR
+            else:
+                self.send(self.core.handle_gcs(msg))
+        except Exception as exc:  # noqa: BLE001 -- one bad message must not stop the vehicle
+            self.counters["bad_datagrams"] += 1
+            self.send(self.core.outbox.drain())  # what it said before failing
+            self.log(f"ignored {msg.get_type()}: {exc!r}")
+        return True
 
     def wall_tasks(self, now: float) -> None:
         self.send(self.core.tick(now))

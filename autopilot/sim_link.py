@@ -4,8 +4,8 @@ Turns the simulator's messages into the estimator's measurements and the
 applied thrust into HIL_ACTUATOR_CONTROLS.  Pure decoding and bookkeeping;
 the socket belongs to the program (autopilot/app.py).
 
-A step's messages arrive in order, HIL_SENSOR last, after the truth of the
-step before (kept for the relay, never for control); :meth:`SimLink.accept`
+A step's messages arrive in order, HIL_SENSOR the last of its sensors, then
+the truth of the step before (kept for the relay, never for control); :meth:`SimLink.accept`
 buffers the navigation messages of the step and returns a :class:`SensorTick`
 when the HIL_SENSOR closes it.  Each ``time_usec`` is processed once: a
 repeated HIL_SENSOR (the simulator resends after losing our reply) is flagged

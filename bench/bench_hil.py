@@ -200,16 +200,18 @@ def _run(args) -> int:
           f"{100 / timed['wall']:.1f}x real time, step period {tperiod:.0f} us with the timers):\n")
     print("| phase of the autopilot | per step (us) | on the critical path |")
     print("|---|---|---|")
-    critical = {"parse": "yes", "other simulator messages": "yes (before the HIL_SENSOR)",
+    critical = {"parse": "yes (up to the HIL_SENSOR)",
+                "parse after the HIL_SENSOR (the truth)": "no: after the reply",
+                "other simulator messages": "the ones before the HIL_SENSOR",
                 "control step (HIL_SENSOR, until the reply)": "yes",
                 "sends (reply and telemetry)": "the reply only",
-                "telemetry built after the reply": "no: overlaps the simulator's step",
+                "telemetry and the next EKF prediction, after the reply": "no: overlaps the simulator's step",
                 "waiting (blocking select)": "the simulator's step and the wire"}
     for name in critical:
         value = phases["phases"].get(name, {}).get("per_step_us", float("nan"))
         print(f"| {name} | {value:.0f} | {critical[name]} |")
     whole = phases["phases"].get("whole poll of a simulator datagram", {}).get("per_step_us", float("nan"))
-    print(f"| whole poll of the simulator's datagrams | {whole:.0f} | |")
+    print(f"| whole polls of the simulator's socket | {whole:.0f} | |")
     print(f"\nSimulator step period in lockstep: p50 {r['period'][0]:.0f} us, p99 {r['period'][1]:.0f} us")
     print("\n## Lockstep, simulator + autopilot only (telemetry sent, no ground-station process on the cores)\n")
     print(f"- step period p50 {alone[0]:.0f} us, p99 {alone[1]:.0f} us: **{20000 / alone[0]:.0f}x real time** (at p50)")

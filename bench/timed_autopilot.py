@@ -2,7 +2,8 @@
 bench/bench_hil.py: ``python -m bench.timed_autopilot OUT.json [autopilot args]``.
 
 The autopilot is the real one (``autopilot.__main__.main``); the timers wrap,
-for each datagram from the simulator, the parse (``receive``), the handling
+for each datagram from the simulator, the parse (the read, and each message's
+decoding as the autopilot takes it), the handling
 of each message (the HIL_SENSOR one is the control step and builds the
 reply), the step's telemetry (built after the reply, with ``reply_first``)
 and every send, and the blocking waits in ``select`` (``select.select`` is
@@ -46,11 +47,37 @@ def _install(out_path: str) -> None:
         setattr(owner, name, timed)
 
     in_sim = lambda args: state["in_sim_poll"]  # noqa: E731
-    wrap(app, "receive", lambda a: "parse" if in_sim(a) else None)
+    from uuv_core.mavlink.link import DatagramReader
+
+    # a datagram is read by next_datagram and its messages decoded one at a
+    # time as the autopilot takes them: both are the parse
+    original_next = DatagramReader.next_datagram
+
+    def next_datagram(self):
+        start = time.perf_counter()
+        messages = original_next(self)
+        if not state["in_sim_poll"]:
+            return messages
+        spans["parse"].append(time.perf_counter() - start)
+        return None if messages is None else _timed(messages)
+
+    def _timed(messages):
+        label = "parse"
+        while True:
+            start = time.perf_counter()
+            msg = next(messages, None)
+            spans[label].append(time.perf_counter() - start)
+            if msg is None:
+                return
+            if msg.get_type() == "HIL_SENSOR":
+                label = "parse after the HIL_SENSOR (the truth)"
+            yield msg
+
+    DatagramReader.next_datagram = next_datagram
     wrap(core.AutopilotCore, "handle_sim",
          lambda a: "control step (HIL_SENSOR, until the reply)" if a[1].get_type() == "HIL_SENSOR"
          else "other simulator messages")
-    wrap(core.AutopilotCore, "step_telemetry", lambda a: "telemetry built after the reply")
+    wrap(core.AutopilotCore, "step_telemetry", lambda a: "telemetry and the next EKF prediction, after the reply")
     wrap(app.Autopilot, "send", lambda a: "sends (reply and telemetry)" if in_sim(a) else None)
 
     original_poll = app.Autopilot.poll

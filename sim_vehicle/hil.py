@@ -1,14 +1,14 @@
 """The simulator's end of the HIL link (docs/hil_protocol.md is the contract).
 
 One step k (period ``dt``, simulation time t_k = k dt, ``time_usec`` =
-round(t_k 1e6)) is one datagram: first the truth of step k-1, stamped
-t_{k-1}: WIND_COV (the true ocean current, when there is one) and
-HIL_STATE_QUATERNION; then the sensors, stamped t_k:
+round(t_k 1e6)) is one datagram: first the sensors, stamped t_k:
 VISION_POSITION_ESTIMATE (when the acoustic fix fires), ODOMETRY (when the
-DVL fires) and HIL_SENSOR (every step, last: the tick).  The truth is a step
-late because the autopilot needs none to answer: the simulator builds step
-k's truth while the autopilot computes its reply, and sends it with step
-k+1 (the last step's alone, when ``--duration`` ends the run).  The
+DVL fires) and HIL_SENSOR (every step, the last of them: the tick); then the
+truth of step k-1, stamped t_{k-1}: WIND_COV (the true ocean current, when
+there is one) and HIL_STATE_QUATERNION.  The truth is a step late, and after
+the tick, because the autopilot needs none to answer: the simulator builds
+step k's truth while the autopilot computes its reply, and sends it with
+step k+1 (the last step's alone, when ``--duration`` ends the run).  The
 sensors describe the state *at* t_k; the
 autopilot's reply for it (HIL_ACTUATOR_CONTROLS echoing ``time_usec``, or a
 SERVO_OUTPUT_RAW whose uint32 ``time_usec`` is t_k's low 32 bits) is the
@@ -666,14 +666,15 @@ class HilSimulator:
             self._send_last_truth()
 
     def _send_new_batch(self, now: float, freewheel: bool = False, start: float | None = None) -> None:
-        """Send step k in one datagram: the truth of step k-1, then the
-        sensors at t_k (HIL_SENSOR last); then build step k's truth, for the
-        next datagram, while the autopilot computes its reply: the autopilot
-        needs no truth to answer.  A resend repeats the datagram, truth
+        """Send step k in one datagram: the sensors at t_k (HIL_SENSOR last
+        of them), then the truth of step k-1; then build step k's truth, for
+        the next datagram, while the autopilot computes its reply: the
+        autopilot needs no truth to answer, and answers before it decodes the
+        frames after the HIL_SENSOR.  A resend repeats the datagram, truth
         included, so a lost datagram loses no truth either.  ``start``: when
         the step's work began (the timing is of what the autopilot waits
         for: physics to the datagram sent)."""
-        self._batch = self._truth + self.encode_sensors(freewheel)
+        self._batch = self.encode_sensors(freewheel) + self._truth
         self._send_batch()
         if start is not None:
             self.timing.step(start, time.perf_counter())

@@ -139,9 +139,9 @@ class Autopilot:
         return self.queue.pop(0)
 
     def batch(self, timeout: float = 3.0, after: int = -1) -> list:
-        """The messages of one step's datagram, up to and including its
-        HIL_SENSOR, for a time_usec > ``after`` (earlier steps' batches, e.g.
-        resends, are skipped); the truth in it is the step before's."""
+        """The messages of one step's datagram (its sensors, HIL_SENSOR the
+        last of them, then the step before's truth) for a time_usec >
+        ``after`` (earlier steps' datagrams, e.g. resends, are skipped)."""
         end = time.monotonic() + timeout
         out: list = []
         while True:
@@ -149,6 +149,8 @@ class Autopilot:
             assert msg is not None, f"no step batch within {timeout} s (after {after})"
             out.append(msg)
             if msg.get_type() == "HIL_SENSOR":
+                out += self.queue  # the rest of its datagram (recv queues one datagram at a time)
+                self.queue.clear()
                 if msg.time_usec > after:
                     return out
                 out = []
@@ -229,14 +231,14 @@ def test_lockstep_order_timing_and_thrust(start_sim):
     batch = client.batch()
     assert sensor_of(batch).time_usec == 0  # it did not step while waiting
 
-    # the contract's order: the step before's truth, VPE (10 Hz), ODOMETRY
-    # (10 Hz), HIL_SENSOR last; step 0 has no step before
-    full = ["HIL_STATE_QUATERNION", "VISION_POSITION_ESTIMATE", "ODOMETRY", "HIL_SENSOR"]
+    # the contract's order: VPE (10 Hz), ODOMETRY (10 Hz), HIL_SENSOR, then
+    # the step before's truth (step 0 has no step before)
+    full = ["VISION_POSITION_ESTIMATE", "ODOMETRY", "HIL_SENSOR", "HIL_STATE_QUATERNION"]
     for k in range(12):
         usec = sensor_of(batch).time_usec
         assert usec == k * DT_US
         kinds = [m.get_type() for m in batch]
-        assert kinds == (full if k % 5 == 0 else [full[0], full[3]])[(k == 0):]
+        assert kinds == (full if k % 5 == 0 else full[2:])[:len(full) - (k == 0)]
         if k:
             assert truth_of(batch).time_usec == usec - DT_US
         assert all(stamp(m) == usec for m in batch if m.get_type() != "HIL_STATE_QUATERNION")

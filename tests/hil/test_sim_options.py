@@ -48,6 +48,8 @@ class _Client:
             msg = self.queue.pop(0)
             out.append(msg)
             if msg.get_type() == "HIL_SENSOR":
+                out += self.queue  # the rest of its datagram: the step before's truth
+                self.queue.clear()
                 if msg.time_usec > after:
                     return out
                 out = []
@@ -55,9 +57,9 @@ class _Client:
 
 
 def test_uuv_sim_with_a_current_reports_it_in_its_truth():
-    """``uuv-sim --current 0.2 90``: every batch after the first carries the
-    step before's truth, WIND_COV = (0, 0.2, 0) m/s then HIL_STATE_QUATERNION,
-    ahead of its sensors, and the unpowered vehicle drifts east."""
+    """``uuv-sim --current 0.2 90``: every batch after the first carries,
+    after its sensors, the step before's truth: WIND_COV = (0, 0.2, 0) m/s
+    then HIL_STATE_QUATERNION; and the unpowered vehicle drifts east."""
     port = free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--port", str(port), "--no-noise", "--quiet",
                              "--current", "0.2", "90", "--set", "true_vehicle.net_buoyancy_scale=0",
@@ -77,16 +79,17 @@ def test_uuv_sim_with_a_current_reports_it_in_its_truth():
         assert batch is not None and batch[-1].time_usec == 0
         assert not {"WIND_COV", "HIL_STATE_QUATERNION"} & {m.get_type() for m in batch}  # step 0: none before
         for k in range(250):  # 5 s of zero thrust, armed
-            usec = batch[-1].time_usec
+            usec = next(m for m in batch if m.get_type() == "HIL_SENSOR").time_usec
             client.mav.hil_actuator_controls_send(usec, [0.0] * 16, mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 1)
             batch = client.batch(after=usec)
             kinds = [m.get_type() for m in batch]
-            assert kinds[:2] == ["WIND_COV", "HIL_STATE_QUATERNION"] and kinds[-1] == "HIL_SENSOR"
-            wind = batch[0]
-            assert wind.time_usec == batch[1].time_usec == usec  # step k's truth, with step k+1
+            assert kinds[-3:] == ["HIL_SENSOR", "WIND_COV", "HIL_STATE_QUATERNION"]
+            wind = batch[-2]
+            assert wind.time_usec == batch[-1].time_usec == usec  # step k's truth, with step k+1
             assert (wind.wind_x, wind.wind_y, wind.wind_z) == pytest.approx((0.0, 0.2, 0.0), abs=1e-6)
         truth = next(m for m in batch if m.get_type() == "HIL_STATE_QUATERNION")
-        assert batch[-1].time_usec == 250 * 20_000 and truth.time_usec == 249 * 20_000
+        sensor = next(m for m in batch if m.get_type() == "HIL_SENSOR")
+        assert sensor.time_usec == 250 * 20_000 and truth.time_usec == 249 * 20_000
         assert 5 < truth.vy < 20 and abs(truth.vx) <= 1  # cm/s: drifting east, catching up with 20 cm/s
         # speed through the water = |v_r| = |v - v_c|: what is left of the 20 cm/s
         assert truth.true_airspeed == pytest.approx(20 - truth.vy, abs=1.5)

@@ -11,7 +11,6 @@
 """
 from __future__ import annotations
 
-import collections
 import os
 import socket
 import struct
@@ -95,7 +94,8 @@ class DatagramReader:
     def __init__(self, sock: socket.socket, signing=None):
         self.sock = sock
         self.signing = signing
-        self._queue: collections.deque = collections.deque()
+        #: the messages of the datagram being read, decoded as they are taken
+        self._current = None
         self._parser = self._new_parser()
 
     def _new_parser(self):
@@ -106,20 +106,43 @@ class DatagramReader:
         return parser
 
     def recv_msg(self):
-        while not self._queue:
-            try:
-                data, address = self.sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
+        """The next message, decoded when asked for: the messages of one
+        datagram are decoded one at a time, so a caller that acts on each as
+        it comes (the autopilot answering a HIL_SENSOR) does not wait for the
+        decoding of the frames after it."""
+        while True:
+            if self._current is not None:
+                msg = next(self._current, None)
+                if msg is not None:
+                    return msg
+                self._current = None
+            self._current = self.next_datagram()
+            if self._current is None:
                 return None
-            except OSError as exc:  # e.g. ECONNREFUSED reported by the kernel
-                return mavlink.MAVLink_bad_data(bytearray(), f"socket error: {exc}")
-            self._queue.extend(self._parse(data, address))
-        return self._queue.popleft()
+
+    def next_datagram(self):
+        """The messages of the next datagram waiting on the socket, an
+        iterator that decodes them as they are taken (:meth:`_messages`), or
+        None when none is waiting."""
+        try:
+            data, address = self.sock.recvfrom(65536)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as exc:  # e.g. ECONNREFUSED reported by the kernel
+            return iter([mavlink.MAVLink_bad_data(bytearray(), f"socket error: {exc}")])
+        return self._messages(data, address)
 
     def _parse(self, data: bytes, address) -> list:
+        """The datagram's messages, all decoded (:meth:`_messages`)."""
+        return list(self._messages(data, address))
+
+    def _messages(self, data: bytes, address):
+        """The datagram's valid messages, each with ``_hil_from``, as they are
+        decoded; then one BAD_DATA if anything in it was bad."""
         if len(data) > MAX_DATAGRAM:
-            return [mavlink.MAVLink_bad_data(bytearray(data[:16]), "datagram too large")]
-        good, bad = [], False
+            yield mavlink.MAVLink_bad_data(bytearray(data[:16]), "datagram too large")
+            return
+        bad = False
         # skip to the first frame marker (garbage before it is bad, and parsing
         # it would yield one BAD_DATA per byte)
         starts = [i for i in (data.find(b"\xfd"), data.find(b"\xfe")) if i >= 0]
@@ -127,26 +150,26 @@ class DatagramReader:
         if start:
             bad = True
             data = data[start:]
-        if data:
-            messages, complete = self._frames(data)
-            for msg in messages:
-                if msg.get_type() == "BAD_DATA":
-                    bad = True
-                elif self.signing is not None and not self.signing.accepts(msg):
-                    bad = True  # unsigned, or an unknown id pymavlink never checked
-                else:
-                    msg._hil_from = address
-                    good.append(msg)
-            bad = bad or not complete
+        frames = self._frames(data)
+        for msg in frames:
+            if msg is None:  # the datagram ended inside a frame
+                bad = True
+            elif msg.get_type() == "BAD_DATA":
+                bad = True
+            elif self.signing is not None and not self.signing.accepts(msg):
+                bad = True  # unsigned, or an unknown id pymavlink never checked
+            else:
+                msg._hil_from = address
+                yield msg
         if bad:
-            good.append(mavlink.MAVLink_bad_data(bytearray(data[:16]), "bad datagram"))
-        return good
+            yield mavlink.MAVLink_bad_data(bytearray(data[:16]), "bad datagram")
 
-    def _frames(self, data: bytes) -> tuple[list, bool]:
+    def _frames(self, data: bytes):
         """The datagram's frames, each decoded by pymavlink's ``MAVLink.decode``
         (header, CRC with the message's extra, signature, payload) or a
         BAD_DATA for one that fails it, as pymavlink's robust stream parser
-        yields them; and whether the datagram ended on a frame boundary.
+        yields them, one at a time; then None if the datagram ends inside a
+        frame.
 
         The frames are cut here, from the MAVLink 1/2 headers' lengths: the
         stream parser's byte-by-byte state machine, which a datagram (whole
@@ -154,7 +177,7 @@ class DatagramReader:
         of a small message's parse.  Garbage between frames is skipped to the
         next frame marker and reported as a BAD_DATA.
         """
-        out, i, n = [], 0, len(data)
+        i, n = 0, len(data)
         decode = self._parser.decode
         while i < n:
             marker = data[i]
@@ -166,26 +189,28 @@ class DatagramReader:
             elif marker == _MARKER_V1 and n - i >= 2:
                 length, flags = _V1_OVERHEAD + data[i + 1], 0
             elif marker in (_MARKER_V1, _MARKER_V2):
-                return out, False  # a header cut short
+                yield None  # a header cut short
+                return
             else:  # not a frame: skip to the next marker
                 nxt = [j for j in (data.find(b"\xfd", i), data.find(b"\xfe", i)) if j >= 0]
                 j = min(nxt) if nxt else n
-                out.append(mavlink.MAVLink_bad_data(bytearray(data[i:j]), "Bad prefix"))
+                yield mavlink.MAVLink_bad_data(bytearray(data[i:j]), "Bad prefix")
                 i = j
                 continue
             if i + length > n:
-                return out, False  # a frame cut short: the datagram ends inside it
+                yield None  # a frame cut short: the datagram ends inside it
+                return
             frame = bytearray(data[i:i + length])
             i += length
             try:
                 if marker == _MARKER_V2 and flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
                     raise mavlink.MAVError(f"invalid incompat_flags 0x{flags:x}")
-                out.append(decode(frame))
+                msg = decode(frame)
             except mavlink.MAVError as reason:
-                out.append(mavlink.MAVLink_bad_data(frame, reason.message))
+                msg = mavlink.MAVLink_bad_data(frame, reason.message)
             except Exception as exc:  # noqa: BLE001 -- pymavlink raises assorted errors on garbage
-                out.append(mavlink.MAVLink_bad_data(frame, repr(exc)))
-        return out, True
+                msg = mavlink.MAVLink_bad_data(frame, repr(exc))
+            yield msg
 
 
 _MARKER_V1, _MARKER_V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
