@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -28,9 +29,9 @@ from uuv_core.mavlink.link import mavlink
 from uuv_core.thrusters import saturate
 from uuv_core.underwater import mag_to_heading, pressure_hpa_to_depth
 
-@dataclass(frozen=True)
-class Measurement:
-    """What the estimator's ``handle`` takes (duck-typed: kind, t, value)."""
+class Measurement(NamedTuple):
+    """What the estimator's ``handle`` takes (duck-typed: kind, t, value);
+    a tuple, as three or four are made every step."""
 
     kind: str
     t: float

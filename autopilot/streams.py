@@ -42,7 +42,16 @@ class StreamScheduler:
     def due(self, t: float) -> list[str]:
         """The streams a control step at ``t`` sends (the relayed ones are not
         the step's: :meth:`is_due` is asked when their message arrives)."""
-        return [name for name in self.interval if name not in RELAYED and self.is_due(name, t)]
+        names = []
+        for name, interval in self.interval.items():  # is_due, inline: this runs every control step
+            if interval is None or name in RELAYED:
+                continue
+            nxt = self._next.get(name)
+            if nxt is None or t + 1e-9 >= nxt or t < nxt - 2 * interval:
+                names.append(name)
+                base = t if nxt is None or t < nxt - 2 * interval or t >= nxt + interval else nxt
+                self._next[name] = base + interval
+        return names
 
     def is_due(self, name: str, t: float) -> bool:
         """Whether ``name`` is due at ``t``; if so, its next time is set."""
