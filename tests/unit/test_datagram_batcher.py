@@ -118,3 +118,33 @@ def test_the_reader_cuts_frames_as_pymavlinks_stream_parser_does():
         assert bad == expected_bad, (trial, data.hex())
         kinds["bad" if bad else "good"] += 1
     assert kinds["bad"] > 1000 and kinds["good"] > 1000, kinds  # both kinds were tried
+
+
+def test_a_datagrams_frames_are_decoded_as_they_are_taken():
+    """next_datagram decodes a frame only when the caller takes it: the
+    autopilot answers the HIL_SENSOR before the truth after it is decoded."""
+    mav = mavlink.MAVLink(None, 1, 25)
+    sensor = mavlink.MAVLink_hil_sensor_message(20_000, 0.1, 0.2, 9.8, 0, 0, 0.01, 0.2, 0.1, 0.4, 1013.0,
+                                                0, -5, 0, 0x200, 0)
+    truth = mavlink.MAVLink_hil_state_quaternion_message(0, [1, 0, 0, 0], 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11)
+    rx, tx = _pair()
+    try:
+        rx.setblocking(False)
+        reader = DatagramReader(rx)
+        decoded = []
+        decode = reader._parser.decode
+        reader._parser.decode = lambda frame: decoded.append(frame) or decode(frame)
+        tx.write(bytes(sensor.pack(mav)) + bytes(truth.pack(mav)))
+        import time
+        deadline = time.monotonic() + 2.0
+        messages = None
+        while messages is None and time.monotonic() < deadline:
+            messages = reader.next_datagram()
+        assert messages is not None and decoded == []
+        first = next(messages)
+        assert first.get_type() == "HIL_SENSOR" and len(decoded) == 1
+        assert [m.get_type() for m in messages] == ["HIL_STATE_QUATERNION"] and len(decoded) == 2
+        assert reader.next_datagram() is None  # nothing else waiting
+    finally:
+        rx.close()
+        tx.close()
