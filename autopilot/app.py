@@ -162,7 +162,14 @@ class Autopilot:
             if messages is None:
                 return
             handled = False
-            for msg in messages:
+            while True:
+                try:
+                    msg = next(messages, None)
+                except Exception:  # noqa: BLE001 -- nothing bad on the wire may stop the vehicle
+                    msg = mavlink.MAVLink_bad_data(bytearray(), "undecodable")
+                    messages = iter(())
+                if msg is None:
+                    break
                 if msg.get_type() == "BAD_DATA":
                     link.bad += 1
                     self.counters["bad_datagrams"] += 1

@@ -107,6 +107,9 @@ class AutopilotCore:
                 if self.sim.last_actuator is not None:
                     self.outbox.to_sim(self.sim.last_actuator)
             else:
+                # a simulator that puts several steps in one datagram: the
+                # step before's telemetry first, so none is lost
+                self._step_telemetry()
                 self._sensor_tick(tick)
         return self.output()
 
@@ -115,7 +118,7 @@ class AutopilotCore:
         if tick.restarted:
             self.outbox.status(mavlink.MAV_SEVERITY_WARNING, "simulator restarted: estimator reset")
             self.flight.ekf.reset()
-            self.telemetry.streams.reset()
+            self.telemetry.reset()
             # a new vehicle: out of the loop until the fresh estimator has
             # converged, then hold where it is
             self.recovery.interrupt("simulator restarted", restart=True)
@@ -166,6 +169,10 @@ class AutopilotCore:
     def step_telemetry(self) -> Output:
         """With ``reply_first``: the truth that came with the last datagram,
         then the telemetry of its control step (nothing if neither is out)."""
+        self._step_telemetry()
+        return self.output()
+
+    def _step_telemetry(self) -> None:
         if self._truth_due:
             self._truth_due = False
             self.telemetry.relay_truth()
@@ -175,7 +182,6 @@ class AutopilotCore:
             # the next step is dt later; its dt as _sensor_tick will compute it
             s = self.state
             self.flight.predict_ahead((s.time_usec + self._step_us) * 1e-6 - s.sim_time)
-        return self.output()
 
     def _demand(self) -> np.ndarray:
         s, nav, flight = self.state, self.navigator, self.flight

@@ -18,12 +18,6 @@ from .sim_link import SimLink
 from .vehicle_state import Outbox, VehicleState
 
 
-#: streams that relay the simulator's messages, sent when those arrive: the
-#: simulator sends its truth after the step's HIL_SENSOR (docs/hil_protocol.md),
-#: while the autopilot computes its reply
-RELAYED = frozenset({"HIL_STATE_QUATERNION"})
-
-
 class StreamScheduler:
     """Per-message intervals in simulation seconds; SET_MESSAGE_INTERVAL edits them."""
 
@@ -40,11 +34,9 @@ class StreamScheduler:
         self._next.pop(name, None)
 
     def due(self, t: float) -> list[str]:
-        """The streams a control step at ``t`` sends (the relayed ones are not
-        the step's: :meth:`is_due` is asked when their message arrives)."""
         names = []
-        for name, interval in self.interval.items():  # is_due, inline: this runs every control step
-            if interval is None or name in RELAYED:
+        for name, interval in self.interval.items():
+            if interval is None:
                 continue
             nxt = self._next.get(name)
             if nxt is None or t + 1e-9 >= nxt or t < nxt - 2 * interval:
@@ -52,18 +44,6 @@ class StreamScheduler:
                 base = t if nxt is None or t < nxt - 2 * interval or t >= nxt + interval else nxt
                 self._next[name] = base + interval
         return names
-
-    def is_due(self, name: str, t: float) -> bool:
-        """Whether ``name`` is due at ``t``; if so, its next time is set."""
-        interval = self.interval.get(name)
-        if interval is None:
-            return False
-        nxt = self._next.get(name)
-        if nxt is None or t + 1e-9 >= nxt or t < nxt - 2 * interval:
-            base = t if nxt is None or t < nxt - 2 * interval or t >= nxt + interval else nxt
-            self._next[name] = base + interval
-            return True
-        return False
 
     def reset(self) -> None:
         self._next.clear()
@@ -75,6 +55,8 @@ class Telemetry:
     def __init__(self, rates_hz: dict[str, float], origin: Origin, state: VehicleState, outbox: Outbox,
                  flight: FlightControl, navigator: Navigator, sim: SimLink, system_status, armable, uid: int):
         self.streams = StreamScheduler(rates_hz)
+        #: the step times whose truth is due and has not arrived yet
+        self._wanted: set[int] = set()
         self.origin = origin
         self.state = state
         self.outbox = outbox
@@ -107,19 +89,43 @@ class Telemetry:
         self.outbox.to_gcs(telemetry.servo_output_raw(snap))
 
     def stream(self) -> None:
-        """The streams due at the current simulation time."""
+        """The streams due at the current simulation time.  The truth is due
+        by the step's time, as every stream is, so it stays in step with
+        CTRL at any rates; the truth of this step comes after the step (with
+        the next one, docs/hil_protocol.md), so it is relayed when it arrives
+        (:meth:`relay_truth`), unless it is already here."""
         due = self.streams.due(self.state.sim_time)
         if not due:
             return
         snap = self.snapshot()
         for name in due:
-            self.send(name, snap)
+            if name == "HIL_STATE_QUATERNION":
+                self._truth_of_step(self.state.time_usec)
+            else:
+                self.send(name, snap)
+
+    def _truth_of_step(self, time_usec: int) -> None:
+        truth = self.sim.truth
+        if truth is not None and truth.time_usec == time_usec:
+            self.send("HIL_STATE_QUATERNION")  # a simulator that sends the truth before the tick
+        elif truth is None and self.sim.current is not None:
+            self.outbox.to_gcs(self.sim.current.message)  # a current without a truth: relayed at its rate
+        else:
+            self._wanted.add(time_usec)
 
     def relay_truth(self) -> None:
         """The simulator's truth has arrived: relay it (with the true current,
-        which comes just before it) when its stream is due at its time."""
-        if self.streams.is_due("HIL_STATE_QUATERNION", self.sim.truth.time_usec * 1e-6):
+        which comes just before it) if its step wanted it."""
+        time_usec = self.sim.truth.time_usec
+        if time_usec in self._wanted:
             self.send("HIL_STATE_QUATERNION")
+        # a step's truth comes once, right after it (a resend repeats it): older wishes are void
+        self._wanted = {t for t in self._wanted if t > time_usec}
+
+    def reset(self) -> None:
+        """Start the streams again (a new simulator)."""
+        self.streams.reset()
+        self._wanted.clear()
 
     def send(self, name: str, snap: telemetry.Snapshot | None = None) -> None:
         if name == "HIL_STATE_QUATERNION":

@@ -202,7 +202,8 @@ def _run(args) -> int:
     print("|---|---|---|")
     critical = {"parse": "yes (up to the HIL_SENSOR)",
                 "parse after the HIL_SENSOR (the truth)": "no: after the reply",
-                "other simulator messages": "the ones before the HIL_SENSOR",
+                "other simulator messages": ("those before the HIL_SENSOR (a fix, a DVL reading); "
+                                             "the truth after it is not"),
                 "control step (HIL_SENSOR, until the reply)": "yes",
                 "sends (reply and telemetry)": "the reply only",
                 "telemetry and the next EKF prediction, after the reply": "no: overlaps the simulator's step",

@@ -1,9 +1,10 @@
 """A flight's MAVLink telemetry turned back into a :class:`RunRecord`.
 
-The autopilot streams, every control step, the simulator's truth
-(HIL_STATE_QUATERNION, relayed) and its own internals (DEBUG_FLOAT_ARRAY
-"CTRL", laid out as :data:`autopilot.telemetry.CTRL_LAYOUT`), both stamped
-with the step's simulation time.  Joining the two on ``time_usec`` over the
+The autopilot streams, every control step, its own internals
+(DEBUG_FLOAT_ARRAY "CTRL", laid out as
+:data:`autopilot.telemetry.CTRL_LAYOUT`) and the simulator's truth of the
+step (HIL_STATE_QUATERNION, relayed when it arrives, with the next step),
+both stamped with the step's simulation time.  Joining the two on ``time_usec`` over the
 mission gives the same time series the in-process study records, so the
 same figures of merit and plots apply to a HIL flight or its log.
 """

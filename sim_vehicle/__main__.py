@@ -17,12 +17,13 @@ underwater sensors, served over MAVLink 2 / UDP to an autopilot
 
 Protocol (docs/hil_protocol.md).  The simulator binds HOST:PORT and answers
 whoever talks to it; it does not step before the first packet from an
-autopilot.  Each step (dt of simulation time, 20 ms by default) it sends, all stamped
-with the same time_usec: VISION_POSITION_ESTIMATE (acoustic x, y fix, when
-due), ODOMETRY (DVL body velocity, when due), HIL_STATE_QUATERNION (ground
-truth, for logging only), WIND_COV (the true ocean current, when there is
-one) and, last, HIL_SENSOR (accelerometer, gyro, compass
-as magnetometer, depth as abs_pressure).  The autopilot answers with
+autopilot.  Each step (dt of simulation time, 20 ms by default) it sends one
+datagram: the step's sensors, stamped with its time_usec --
+VISION_POSITION_ESTIMATE (acoustic x, y fix, when due), ODOMETRY (DVL body
+velocity, when due) and, last of them, HIL_SENSOR (accelerometer, gyro,
+compass as magnetometer, depth as abs_pressure) -- then the step before's
+ground truth, for logging only: WIND_COV (the true ocean current, when there
+is one) and HIL_STATE_QUATERNION.  The autopilot answers with
 HIL_ACTUATOR_CONTROLS echoing time_usec (controls[0..4] = T_bar_1..5 in
 [-1, 1], armed flag in mode; disarmed = zero thrust); ArduSub-style PWM
 (SERVO_OUTPUT_RAW, RC_CHANNELS_OVERRIDE: 1100-1900 us, 1500 neutral) is

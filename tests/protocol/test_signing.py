@@ -168,15 +168,15 @@ def test_a_forged_late_timestamp_does_not_lock_out_the_genuine_stream(tmp_path):
 
 
 def test_garbage_between_does_not_reset_replay_protection(tmp_path):
-    """The reader replaces its parser after a bad datagram; the streams'
-    timestamps must survive that, or garbage then a replay would pass."""
+    """A bad datagram between a frame and its replay: the streams'
+    timestamps are the link's and survive it, or garbage then a replay would pass."""
     key = generate_key()
     rx = _Receiver(key, tmp_path)
     good, _ = _signer(key, tmp_path, "good")
     try:
         frame = _param_set(1.0).pack(good)
         assert rx.send(frame) == ["PARAM_SET"]
-        assert rx.send(frame[:20]) == ["BAD_DATA"]  # a truncated frame: parser replaced
+        assert rx.send(frame[:20]) == ["BAD_DATA"]  # a truncated frame
         assert rx.send(frame) == ["BAD_DATA"]
         assert rx.link.counts()[REPLAYED] == 1
     finally:

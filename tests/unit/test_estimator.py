@@ -656,15 +656,17 @@ def test_selection_update_with_the_gating_blocks_is_the_same_update(settings, ki
 
 
 # -- prediction computed ahead -------------------------------------------------------
-@pytest.mark.parametrize("prediction", ["kinematic", "dynamic"])
-def test_a_prediction_computed_ahead_is_the_prediction_bit_for_bit(settings, model, prediction):
+@pytest.mark.parametrize("prediction, current_states", [("kinematic", False), ("dynamic", False),
+                                                         ("dynamic", True)])
+def test_a_prediction_computed_ahead_is_the_prediction_bit_for_bit(settings, model, prediction, current_states):
     """predict_ahead (what the program does after its reply) then predict
     gives exactly predict alone, step by step over 300 steps of a helix with
-    the paper's sensors: x, P and the priors equal, not close.  A kept
+    the paper's sensors, with and without the current states: x, P and the
+    priors equal, not close.  A kept
     prediction is not used when x or P changed since (an update in between,
     a reset) or the input differs (another dt or tau): those steps are
     computed afresh, and still equal."""
-    cfg = replace(settings, prediction=prediction)
+    cfg = replace(settings, prediction=prediction, current_states=current_states)
     plain, ahead = FalconEKF(cfg, model), FalconEKF(cfg, model)
     s_plain, s_ahead = sensors(seed=11), sensors(seed=11)
     h = Helix()

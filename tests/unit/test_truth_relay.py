@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from autopilot.configuration import AutopilotConfig
 from autopilot.core import AutopilotCore
+from uuv_core.config import Section
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
 
@@ -22,8 +23,9 @@ def _kinds(output) -> list[str]:
     return [m.get_type() for m in output.gcs]
 
 
-def _core(reply_first: bool) -> AutopilotCore:
-    core = AutopilotCore(AutopilotConfig.load(), Origin.load(), clock=lambda: 0.0)
+def _core(reply_first: bool, *overrides: str) -> AutopilotCore:
+    config = AutopilotConfig.from_section(Section.load("autopilot.toml").with_overrides(overrides))
+    core = AutopilotCore(config, Origin.load(), clock=lambda: 0.0)
     core.reply_first = reply_first
     return core
 
@@ -66,3 +68,41 @@ def test_in_real_time_the_truth_is_relayed_when_it_arrives():
     core.handle_sim(_sensor(20_000))
     truth = _truth(0)
     assert [m for m in core.handle_sim(truth).gcs if m.get_type() == "HIL_STATE_QUATERNION"] == [truth]
+
+
+def _times(outputs, kind: str) -> list[int]:
+    return [int(m.time_usec) for out in outputs for m in out.gcs
+            if m.get_type() == kind and (kind != "DEBUG_FLOAT_ARRAY" or m.name == b"CTRL" or m.name == "CTRL")]
+
+
+def test_at_lower_rates_the_truth_stays_in_step_with_ctrl():
+    """At 10 Hz each, started (as after a restart) on a datagram that
+    carries the step before's truth, and across a gap of several steps: every
+    relayed truth is of a step whose CTRL was sent, so a flight record joins
+    them (gcs_tools/flight_record.py pairs them by time_usec)."""
+    core = _core(True, "telemetry.HIL_STATE_QUATERNION=10.0", "telemetry.DEBUG_FLOAT_ARRAY=10.0")
+    outputs = []
+    steps = list(range(100, 160)) + list(range(175, 230))  # a gap: steps 160-174 never came
+    for k in steps:
+        outputs.append(core.handle_sim(_sensor(k * 20_000)))
+        outputs.append(core.handle_sim(_truth((k - 1) * 20_000)))
+        outputs.append(core.step_telemetry())
+    ctrl, truth = _times(outputs, "DEBUG_FLOAT_ARRAY"), _times(outputs, "HIL_STATE_QUATERNION")
+    assert len(ctrl) == 23 and ctrl[:3] == [2_000_000, 2_100_000, 2_200_000]  # 10 Hz of the steps' time
+    assert truth == [t for t in ctrl if (t // 20_000) + 1 in steps]  # each CTRL's step, once its truth came
+
+
+def test_several_steps_in_one_datagram_lose_no_telemetry():
+    """A simulator that puts two steps in one datagram (HIL_SENSOR k, the
+    truth of k-1, HIL_SENSOR k+1, the truth of k): CTRL for both steps and
+    both truths are sent, in order."""
+    core = _core(True)
+    outputs = [core.handle_sim(_sensor(0)), core.step_telemetry()]
+    for k in range(1, 9, 2):
+        for msg in (_sensor(k * 20_000), _truth((k - 1) * 20_000), _sensor((k + 1) * 20_000), _truth(k * 20_000)):
+            outputs.append(core.handle_sim(msg))
+        outputs.append(core.step_telemetry())
+    assert _times(outputs, "DEBUG_FLOAT_ARRAY") == [k * 20_000 for k in range(9)]
+    assert _times(outputs, "HIL_STATE_QUATERNION") == [k * 20_000 for k in range(8)]
+    replies = [m.time_usec for out in outputs for m in out.sim]
+    assert replies == [k * 20_000 for k in range(9)]
