@@ -837,3 +837,26 @@ def test_probes_are_refused_without_a_spoken_warning(bench):
                                                         float(M.MAVLINK_MSG_ID_PROTOCOL_VERSION), *[0.0] * 6))
     (version,) = [m for m in replies if m.get_type() == "PROTOCOL_VERSION"]
     assert version.version == version.max_version == 200
+
+
+def test_an_exception_while_a_datagram_is_decoded_counts_it_bad(bench):
+    """Whatever goes wrong decoding a datagram (here a fault injected after
+    its first message) counts the datagram as bad and loses what was decoded
+    before it; the poll goes on, and the next datagram is read as usual."""
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3)
+    reader = bench.link.reader
+    decode = reader._messages
+
+    def faulty(data, address):
+        messages = decode(data, address)
+        yield next(messages)
+        raise RuntimeError("a fault in decoding")
+
+    reader._messages = faulty
+    bad, received = bench.ap.counters["bad_datagrams"], bench.link.received
+    bench.send_bytes(bench.pack(hb) + bench.pack(hb))
+    assert bench.ap.counters["bad_datagrams"] == bad + 1 and bench.link.bad >= 1
+    assert bench.link.received == received + 1  # the message before the fault was handled
+    reader._messages = decode
+    bench.send(hb)
+    assert bench.link.received == received + 2 and bench.ap.counters["bad_datagrams"] == bad + 1

@@ -106,3 +106,16 @@ def test_several_steps_in_one_datagram_lose_no_telemetry():
     assert _times(outputs, "HIL_STATE_QUATERNION") == [k * 20_000 for k in range(8)]
     replies = [m.time_usec for out in outputs for m in out.sim]
     assert replies == [k * 20_000 for k in range(9)]
+
+
+def test_a_current_without_a_truth_is_relayed_at_the_truths_rate():
+    """A simulator that sends WIND_COV but no HIL_STATE_QUATERNION: its
+    current is relayed when the truth's stream is due."""
+    core = _core(True)
+    relayed = []
+    for k in range(5):
+        core.handle_sim(mavlink.MAVLink_wind_cov_message(k * 20_000, 0.0, 0.2, 0.0, float("nan"), float("nan"),
+                                                         -5.0, 0.0, 0.0))
+        core.handle_sim(_sensor(k * 20_000))
+        relayed += [m for m in core.step_telemetry().gcs if m.get_type() == "WIND_COV"]
+    assert [m.time_usec for m in relayed] == [k * 20_000 for k in range(5)]
