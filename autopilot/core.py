@@ -60,7 +60,6 @@ class AutopilotCore:
         #: that the program sends the actuator reply before the telemetry is built
         self.reply_first = False
         self._telemetry_due = False
-        self._truth_due = False
         #: the lockstep step, us (the next HIL_SENSOR's time_usec is this much later)
         self._step_us = round(config.dt * 1e6)
         settings = config.runtime
@@ -98,10 +97,8 @@ class AutopilotCore:
         tick = self.sim.accept(msg)
         if tick is None:
             if self.sim.truth is not None and self.sim.truth.message is msg:
-                if self.reply_first:
-                    self._truth_due = True  # relayed after the reply of the step it comes with
-                else:
-                    self.telemetry.relay_truth()
+                # after the HIL_SENSOR in its datagram, so after the reply
+                self.telemetry.relay_truth()
         else:
             if tick.duplicate:
                 if self.sim.last_actuator is not None:
@@ -167,15 +164,11 @@ class AutopilotCore:
             self.telemetry.stream()
 
     def step_telemetry(self) -> Output:
-        """With ``reply_first``: the truth that came with the last datagram,
-        then the telemetry of its control step (nothing if neither is out)."""
+        """With ``reply_first``: the telemetry of the last control step (nothing if it is out)."""
         self._step_telemetry()
         return self.output()
 
     def _step_telemetry(self) -> None:
-        if self._truth_due:
-            self._truth_due = False
-            self.telemetry.relay_truth()
         if self._telemetry_due:
             self._telemetry_due = False
             self.telemetry.stream()

@@ -550,22 +550,21 @@ class _FilterpyEKF(ExtendedKalmanFilter):
 @dataclass
 class _Prediction:
     """A prediction computed ahead (:meth:`FalconEKF.predict_ahead`): its
-    input, the x and P it started from, and x, P and the priors after it."""
+    input, the x and P objects it started from, and x, P and the priors
+    after it.  The filter's updates and resets replace x and P, never write
+    them in place, so the same objects are the same state."""
 
     dt: float
     tau: list[float] | None
-    x_from: np.ndarray  #: the filter's x and P objects it started from ...
+    x_from: np.ndarray
     P_from: np.ndarray
-    x_values: np.ndarray  #: ... and their values then
-    P_values: np.ndarray
     x: np.ndarray
     P: np.ndarray
     x_prior: np.ndarray
     P_prior: np.ndarray
 
     def applies(self, dt: float, tau: list[float] | None, ekf) -> bool:
-        return (dt == self.dt and tau == self.tau and ekf.x is self.x_from and ekf.P is self.P_from
-                and np.array_equal(ekf.x, self.x_values) and np.array_equal(ekf.P, self.P_values))
+        return dt == self.dt and tau == self.tau and ekf.x is self.x_from and ekf.P is self.P_from
 
     def install(self, ekf) -> None:
         ekf.x, ekf.P, ekf.x_prior, ekf.P_prior = self.x, self.P, self.x_prior, self.P_prior
@@ -962,8 +961,7 @@ class FalconEKF:
         x, P, x_prior, P_prior = ekf.x, ekf.P, ekf.x_prior, ekf.P_prior
         ekf.predict(u=(dt, tau))
         P_next = ekf.P
-        self._ahead = _Prediction(dt, tau, x, P, x.copy(), P.copy(), ekf.x, 0.5 * (P_next + P_next.T),
-                                  ekf.x_prior, ekf.P_prior)
+        self._ahead = _Prediction(dt, tau, x, P, ekf.x, 0.5 * (P_next + P_next.T), ekf.x_prior, ekf.P_prior)
         ekf.x, ekf.P, ekf.x_prior, ekf.P_prior = x, P, x_prior, P_prior
 
     # -- updates -----------------------------------------------------------------

@@ -58,8 +58,11 @@ def _rate(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(value) and (value == 0.0 or value >= 1e-3)):
-        raise argparse.ArgumentTypeError(f"must be 0 (every message) or a finite number >= 0.001, got {text}")
+    from .live_view import MIN_RATE  # foxglove's import, only for the command that uses it
+
+    if not (math.isfinite(value) and (value == 0.0 or value >= MIN_RATE)):
+        raise argparse.ArgumentTypeError(f"must be 0 (every message) or a finite number >= {MIN_RATE:g}, "
+                                         f"got {text}")
     return value
 
 

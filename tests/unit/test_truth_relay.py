@@ -42,11 +42,11 @@ def test_in_lockstep_the_truth_goes_after_the_reply_with_the_steps_telemetry():
         assert [m.get_type() for m in out.sim] == ["HIL_ACTUATOR_CONTROLS"]  # the reply, nothing else
         assert "HIL_STATE_QUATERNION" not in _kinds(out)
         truth = _truth((k - 1) * 20_000)
-        assert core.handle_sim(truth).gcs == []  # kept for after the reply
+        relay = core.handle_sim(truth)  # after the reply, which the HIL_SENSOR's output held
         telemetry = core.step_telemetry()
-        relayed = [m for m in telemetry.gcs if m.get_type() == "HIL_STATE_QUATERNION"]
+        relayed = [m for m in relay.gcs + telemetry.gcs if m.get_type() == "HIL_STATE_QUATERNION"]
         assert relayed == [truth]  # step k-1's truth, once
-        kinds = _kinds(telemetry)
+        kinds = _kinds(relay) + _kinds(telemetry)
         assert kinds.index("HIL_STATE_QUATERNION") < kinds.index("DEBUG_FLOAT_ARRAY")  # then step k's CTRL
         # after the telemetry, the next step's prediction is computed ahead ...
         ahead = core.flight.ekf._ahead
@@ -54,12 +54,12 @@ def test_in_lockstep_the_truth_goes_after_the_reply_with_the_steps_telemetry():
     # ... and the next step installs it (its prior is the kept one's)
     core.handle_sim(_sensor(6 * 20_000))
     assert core.flight.ekf.filter.x_prior is ahead.x_prior and core.flight.ekf._ahead is None
-    core.handle_sim(_truth(5 * 20_000))
-    assert "HIL_STATE_QUATERNION" in _kinds(core.step_telemetry())
+    relay = core.handle_sim(_truth(5 * 20_000))
+    assert "HIL_STATE_QUATERNION" in _kinds(relay) + _kinds(core.step_telemetry())
     # a resent datagram's truth (the same time) is not relayed again
     core.handle_sim(_sensor(6 * 20_000))
-    core.handle_sim(_truth(5 * 20_000))
-    assert "HIL_STATE_QUATERNION" not in _kinds(core.step_telemetry())
+    relay = core.handle_sim(_truth(5 * 20_000))
+    assert "HIL_STATE_QUATERNION" not in _kinds(relay) + _kinds(core.step_telemetry())
 
 
 def test_in_real_time_the_truth_is_relayed_when_it_arrives():

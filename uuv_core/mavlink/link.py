@@ -96,14 +96,11 @@ class DatagramReader:
         self.signing = signing
         #: the messages of the datagram being read, decoded as they are taken
         self._current = None
-        self._parser = self._new_parser()
-
-    def _new_parser(self):
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        if self.signing is not None:
-            self.signing.install(parser)
-        return parser
+        #: decodes one frame at a time (:meth:`_frames`), checking signatures when signing is on
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        if signing is not None:
+            signing.install(self._parser)
 
     def recv_msg(self):
         """The next message, decoded when asked for: the messages of one
@@ -143,18 +140,8 @@ class DatagramReader:
             yield mavlink.MAVLink_bad_data(bytearray(data[:16]), "datagram too large")
             return
         bad = False
-        # skip to the first frame marker (garbage before it is bad, and parsing
-        # it would yield one BAD_DATA per byte)
-        starts = [i for i in (data.find(b"\xfd"), data.find(b"\xfe")) if i >= 0]
-        start = min(starts) if starts else len(data)
-        if start:
-            bad = True
-            data = data[start:]
-        frames = self._frames(data)
-        for msg in frames:
-            if msg is None:  # the datagram ended inside a frame
-                bad = True
-            elif msg.get_type() == "BAD_DATA":
+        for msg in self._frames(data):
+            if msg is None or msg.get_type() == "BAD_DATA":  # None: the datagram ended inside a frame
                 bad = True
             elif self.signing is not None and not self.signing.accepts(msg):
                 bad = True  # unsigned, or an unknown id pymavlink never checked
@@ -175,7 +162,8 @@ class DatagramReader:
         stream parser's byte-by-byte state machine, which a datagram (whole
         frames, never one split across two) does not need, is half the time
         of a small message's parse.  Garbage between frames is skipped to the
-        next frame marker and reported as a BAD_DATA.
+        next frame marker and reported as a BAD_DATA (garbage before the
+        first frame too).
         """
         i, n = 0, len(data)
         decode = self._parser.decode
@@ -206,10 +194,8 @@ class DatagramReader:
                 if marker == _MARKER_V2 and flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
                     raise mavlink.MAVError(f"invalid incompat_flags 0x{flags:x}")
                 msg = decode(frame)
-            except mavlink.MAVError as reason:
-                msg = mavlink.MAVLink_bad_data(frame, reason.message)
             except Exception as exc:  # noqa: BLE001 -- pymavlink raises assorted errors on garbage
-                msg = mavlink.MAVLink_bad_data(frame, repr(exc))
+                msg = mavlink.MAVLink_bad_data(frame, getattr(exc, "message", repr(exc)))
             yield msg
 
 
