@@ -296,33 +296,44 @@ class VehicleLink:
         raise LinkError(f"no PARAM_VALUE for {name}")
 
     def param_set(self, name: str, value: float, param_type: int | None = None, timeout: float = 1.0,
-                  retries: int = 10) -> ParamValue:
+                  retries: int = 10, settle: float = 0.25) -> ParamValue:
         """PARAM_SET; the vehicle's PARAM_VALUE answer (the old value if it refused).
 
         A PARAM_VALUE is the same message whether it answers this write or an
-        earlier read, and a late or duplicated answer to a read can arrive
-        after the write is sent.  So an answer with another value than the
-        one written is only taken for a refusal when the write, sent again,
-        is answered with another value once more."""
+        earlier read or write, and a late, duplicated or not yet read answer
+        to one of those can arrive after the write is sent.  So an answer
+        with another value than the one written is not taken at once: the
+        answer to this write may still follow it, and is waited for during
+        ``settle`` seconds.  Only when the write, sent again after that (the
+        stale answers meanwhile arrived and were dropped), is answered with
+        another value once more is that answer taken for a refusal."""
         if param_type is None:
             param_type = self.param_get(name).type
         if param_type == mavlink.MAV_PARAM_TYPE_INT32 and float(value) != int(value):
             raise LinkError(f"{name} is an integer parameter: {value!r} is not a whole number")
-        self._drain_param(name)
         wanted = decode(encode(value, param_type), param_type)  # as PARAM_VALUE carries it
+
+        def written(m) -> bool:
+            answer = self._param(m)
+            return answer.name == name and (answer.value == wanted
+                                            or (math.isnan(wanted) and math.isnan(answer.value)))
+
         refused = None
         for _ in range(retries + 1):
+            self._drain_param(name)
             self.send(mavlink.MAVLink_param_set_message(self.target_system, self.target_component, name.encode(),
                                                         encode(value, param_type), param_type))
             msg = self.wait_type("PARAM_VALUE", timeout, where=lambda m: self._param(m).name == name)
             if msg is None:
                 continue
-            answer = self._param(msg)
-            if answer.value == wanted or (math.isnan(wanted) and math.isnan(answer.value)):
-                return answer
+            if written(msg):
+                return self._param(msg)
+            late = self.wait_type("PARAM_VALUE", settle, where=written)
+            if late is not None:
+                return self._param(late)  # the first answer was a stale one
             if refused is not None:
-                return answer  # refused twice: the vehicle kept its value
-            refused = answer
+                return self._param(msg)  # refused twice: the vehicle kept its value
+            refused = self._param(msg)
         if refused is not None:
             return refused
         raise LinkError(f"no PARAM_VALUE answering PARAM_SET {name}")

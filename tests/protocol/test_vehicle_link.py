@@ -1,6 +1,7 @@
 """The ground-station client's parameter write against a scripted vehicle on
-loopback (integers byte-wise, as the vehicle sends them): a stale PARAM_VALUE (a late answer to an earlier read) must not be
-taken for the write's answer, and a refusal is still reported as one."""
+loopback (integers byte-wise, as the vehicle sends them): a stale PARAM_VALUE
+(a late or duplicated answer to an earlier read or write) must not be taken
+for the write's answer, and a refusal is still reported as one."""
 import socket
 import threading
 
@@ -12,7 +13,9 @@ from uuv_core.mavlink.param_encoding import INT32, encode
 
 
 class ScriptedVehicle:
-    """Answers each PARAM_SET with the next value of ``answers`` (then the last)."""
+    """Answers each PARAM_SET with the next entry of ``answers`` (then the
+    last): a value, or a list of values sent one after the other (stale
+    answers arriving just ahead of the write's own)."""
 
     def __init__(self, answers):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -38,10 +41,12 @@ class ScriptedVehicle:
                 continue
             for msg in self.parser.parse_buffer(bytearray(data)) or []:
                 if msg.get_type() == "PARAM_SET":
-                    value = self.answers[min(self.sets, len(self.answers) - 1)]
+                    values = self.answers[min(self.sets, len(self.answers) - 1)]
                     self.sets += 1
-                    reply = mavlink.MAVLink_param_value_message(b"MPC_HORIZON", encode(value, INT32), INT32, 32, 16)
-                    self.sock.sendto(reply.pack(self.mav), peer)
+                    for value in values if isinstance(values, list) else [values]:
+                        reply = mavlink.MAVLink_param_value_message(b"MPC_HORIZON", encode(value, INT32), INT32,
+                                                                    32, 16)
+                        self.sock.sendto(reply.pack(self.mav), peer)
 
     def close(self):
         self.stop.set()
@@ -53,6 +58,9 @@ class ScriptedVehicle:
     ([25, 30], 30, 2),   # a stale answer first, then the write's own
     ([30], 30, 1),       # answered at once
     ([25, 25], 25, 2),   # refused: the old value twice
+    ([[25, 30]], 30, 1),  # a stale answer just ahead of the write's own: no resend
+    ([[25, 25], 30], 30, 2),  # two stale answers (a duplicate): not a refusal
+    ([[25, 25], [25, 25]], 25, 2),  # refused, each answer duplicated
 ])
 def test_param_set_tells_a_stale_answer_from_a_refusal(answers, expected, sets):
     vehicle = ScriptedVehicle(answers)
