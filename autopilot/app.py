@@ -27,6 +27,11 @@ from .configuration import AutopilotConfig
 from .core import AutopilotCore
 from .vehicle_state import Output
 
+#: wall s since the simulator's last datagram within which it counts as
+#: stepping in lockstep (a lockstep step takes about a millisecond; an idle
+#: autopilot, or one whose simulator stopped, sleeps rather than polls)
+SIM_STEPPING = 0.02
+
 
 @dataclass
 class Link:
@@ -64,7 +69,12 @@ class Autopilot:
         self.core.reply_first = lockstep
         self.clock = clock
         self.out = out
-        self.spin_wait = spin_wait
+        #: wall s of polling before sleeping, while a lockstep simulator is
+        #: stepping (:meth:`run`); never in real time, where the next step is
+        #: a wall step away
+        self.spin_wait = spin_wait if lockstep else 0.0
+        #: the clock when the last simulator datagram was read (None: never)
+        self.sim_seen: float | None = None
         #: wall s a control step's telemetry may wait for the next steps' to
         #: share its datagrams (lockstep only: in real time a step's goes at once)
         self.gcs_batch_wait = gcs_batch_wait if lockstep else 0.0
@@ -138,10 +148,10 @@ class Autopilot:
             if duration is not None and now - start > duration:
                 break
             ready, _, _ = select.select(list(sockets), [], [], 0.0)
-            if not ready and self.spin_wait:
+            if not ready and self.spin_wait and self.sim_seen is not None and now - self.sim_seen < SIM_STEPPING:
                 # poll before sleeping: in lockstep the simulator's next step
                 # usually arrives within this, and a sleeping process pays a
-                # scheduler wake-up on every step
+                # scheduler wake-up on every step (on both ends of the wire)
                 spin_until = time.perf_counter() + self.spin_wait
                 while not ready and time.perf_counter() < spin_until:
                     os.sched_yield()  # whatever else is runnable on this core goes first
@@ -161,6 +171,8 @@ class Autopilot:
             messages = link.reader.next_datagram()
             if messages is None:
                 return
+            if link.is_sim:
+                self.sim_seen = self.clock()
             handled = False
             while True:
                 try:

@@ -14,8 +14,10 @@ uuv-gcs would), flies the paper's 100 s helix in lockstep and prints:
    measured by uuv-sim), autopilot (EKF, controller, the rest of its step,
    from its CTRL telemetry), and what is left of the step period: the wire
    (two loopback datagram hops, parsing) and the process switches;
-3. the same rounds with every telemetry stream off, beside them: how much of
-   the HIL's cost the ground-station traffic is;
+3. the same rounds with every telemetry stream off, and with both programs
+   sleeping at once when they wait (``spin_wait`` 0), beside them: how much
+   of the HIL's cost the ground-station traffic is, and what polling before
+   sleeping saves;
 4. the autopilot's side of a step timed inside it (bench.timed_autopilot):
    what is on the lockstep's critical path (parse, control step, reply) and
    what overlaps with the simulator's step (the telemetry built after the reply);
@@ -60,11 +62,16 @@ def _streams_off() -> list[str]:
     return [arg for name in names for arg in ("--set", f"telemetry.{name}=0.0")]
 
 
-def lockstep(workdir: Path, autopilot_args=(), phases: Path | None = None) -> dict:
+#: --set arguments of each program that make it sleep at once when it waits
+SLEEP_AT_ONCE = {"sim": ["--set", "hil.spin_wait=0"], "autopilot": ["--set", "mavlink.spin_wait=0"]}
+
+
+def lockstep(workdir: Path, autopilot_args=(), phases: Path | None = None, sim_args=()) -> dict:
     """The helix flown in lockstep with a ground station; with ``phases``,
     the autopilot runs under bench.timed_autopilot, which writes there."""
     timed = None if phases is None else [sys.executable, "-m", "bench.timed_autopilot", str(phases)]
-    session = HilSession(workdir, noise=True, autopilot_args=autopilot_args, autopilot_program=timed).start()
+    session = HilSession(workdir, noise=True, sim_args=list(sim_args), autopilot_args=autopilot_args,
+                         autopilot_program=timed).start()
     try:
         wall = session.fly_helix()
         ctrl = [m for m in session.recorded("DEBUG_FLOAT_ARRAY") if _name(m.name) == "CTRL"]
@@ -80,6 +87,14 @@ def lockstep(workdir: Path, autopilot_args=(), phases: Path | None = None) -> di
     part = {name: data[mission, CTRL_LAYOUT[name].start] for name in ("estimator_us", "controller_us", "autopilot_us")}
     return {"wall": wall, "steps": int(mission.sum()), "received": received,
             "sim": _timing(log, "compute per step"), "period": _timing(log, "step period"), **part}
+
+
+def _shipped_spin() -> str:
+    from uuv_core.config import Section
+
+    sim = Section.load("sim.toml").section("hil").number("spin_wait")
+    autopilot = Section.load("autopilot.toml").section("mavlink").number("spin_wait")
+    return f"{sim:g}" if sim == autopilot else f"{sim:g} / {autopilot:g}"
 
 
 def in_process() -> float:
@@ -148,7 +163,8 @@ def _run(args) -> int:
             print(f"round {i + 1}: the helix in lockstep with a ground station, then in process ...", file=sys.stderr)
             hil = lockstep(Path(tmp))
             silent = lockstep(Path(tmp), _streams_off())
-            turns.append((hil, in_process(), silent))
+            sleeping = lockstep(Path(tmp), SLEEP_AT_ONCE["autopilot"], sim_args=SLEEP_AT_ONCE["sim"])
+            turns.append((hil, in_process(), silent, sleeping))
         r = min((t[0] for t in turns), key=lambda x: x["wall"])  # the least disturbed run for the breakdown
         print("the helix once more, the autopilot's phases timed ...", file=sys.stderr)
         phases_path = Path(tmp) / "phases.json"
@@ -171,7 +187,7 @@ def _run(args) -> int:
           "Measured in turns, in the same run.\n")
     print("| round | HIL wall (s) | HIL x real time | in process wall (s) | in process x real time | HIL / in process |")
     print("|---|---|---|---|---|---|")
-    for i, (hil, inproc, _) in enumerate(turns, 1):
+    for i, (hil, inproc, *_) in enumerate(turns, 1):
         print(f"| {i} | {hil['wall']:.2f} | {100 / hil['wall']:.1f} | {inproc:.2f} | {100 / inproc:.1f} "
               f"| {inproc / hil['wall']:.2f} |")
     hil_rtf = float(np.median([100 / t[0]["wall"] for t in turns]))
@@ -183,6 +199,12 @@ def _run(args) -> int:
           f"{turns[0][2]['received']} messages, not {turns[0][0]['received']}): **{silent_rtf:.1f}x real time**, "
           f"{silent_rtf / hil_rtf:.2f} of the speed with them on; per round "
           + ", ".join(f"{100 / t[2]['wall']:.1f}x" for t in turns) + ".")
+    sleeping_rtf = float(np.median([100 / t[3]["wall"] for t in turns]))
+    print(f"\nThe same rounds with both programs sleeping at once when they wait (spin_wait 0 on both ends, "
+          f"not the shipped {_shipped_spin()} s): **{sleeping_rtf:.1f}x real time**, ratio to in process "
+          f"{float(np.median([t[1] / t[3]['wall'] for t in turns])):.2f}; polling first is "
+          f"{hil_rtf / sleeping_rtf:.2f} of its speed; per round "
+          + ", ".join(f"{100 / t[3]['wall']:.1f}x" for t in turns) + ".")
     print(f"\n- HIL with a ground station: **{hil_rtf:.1f}x real time**; in process: **{inproc_rtf:.1f}x**; "
           f"ratio **{ratio:.2f}** (median of the rounds' ratios)")
     print(f"- ground station received {r['received']} messages in the run below\n")
