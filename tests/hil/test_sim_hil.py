@@ -569,7 +569,7 @@ def test_duration_stops_the_simulator(start_sim):
 
 def test_hil_settings_are_validated():
     config = SimConfig.load()
-    assert config.hil == HilSettings("127.0.0.1", 4560, 0.02, 0.05, 0.5, 1, 25, "site.toml", 0.0)
+    assert config.hil == HilSettings("127.0.0.1", 4560, 0.02, 0.05, 0.5, 1, 25, "site.toml", 0.001)
     base = Section.load("sim.toml").to_dict()["hil"]
     for change, message in (({"dt": 0.015}, "multiple of physics.dt"),
                             ({"resend_timeout": 2.0}, "must be < autopilot_timeout"),
