@@ -170,9 +170,8 @@ def main(argv: list[str] | None = None) -> int:
             base = config.section.path.parent if config.section.path else None
             signing = Signing.from_settings(signing_settings.with_key(args.signing_key), "sim", base)
         try:
-            # polling pays only while a lockstep reply is awaited
-            link = UdpLink(host, port, settings.system_id, settings.component_id,
-                           0.0 if realtime else settings.spin_wait, signing=signing)
+            link = UdpLink(host, port, settings.system_id, settings.component_id, settings.spin_wait,
+                           signing=signing)
         except OSError as exc:
             print(f"uuv-sim: cannot bind {host}:{port}: {exc}", file=sys.stderr, flush=True)
             return 2

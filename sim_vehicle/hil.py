@@ -269,10 +269,11 @@ class UdpLink:
         for link, counts, kinds in self.signing.report(time.monotonic()):
             self._say(f"signing refused: {describe(counts)} ({', '.join(kinds)})")
 
-    def wait(self, timeout: float) -> None:
-        """Block until a datagram is readable or ``timeout`` (s) has passed."""
+    def wait(self, timeout: float, poll_first: bool = True) -> None:
+        """Block until a datagram is readable or ``timeout`` (s) has passed;
+        with ``poll_first``, poll for ``spin_wait`` s before sleeping."""
         try:
-            if self.spin_wait:
+            if poll_first and self.spin_wait:
                 end = time.perf_counter() + min(self.spin_wait, timeout)
                 while time.perf_counter() < end:
                     if select.select([self.sock], [], [], 0.0)[0]:
@@ -403,7 +404,9 @@ class HilSimulator:
         deadline = self._next_deadline()
         wait = max_wait if deadline is None else min(max_wait, deadline - now)
         if wait > 0.0:
-            self.link.wait(wait)
+            # polling pays only while a lockstep reply is awaited; in real
+            # time the next step is a wall step away
+            self.link.wait(wait, poll_first=not self.realtime)
         self.handle_input()
         if not self.stopped:
             self.do_due_work()

@@ -609,7 +609,7 @@ class FakeLink:
         inbox, self.inbox = self.inbox, []
         return inbox, 0
 
-    def wait(self, timeout):
+    def wait(self, timeout, poll_first=True):
         self.now += max(0.0, timeout)
 
     def inject(self, msg):
@@ -653,7 +653,7 @@ def test_loop_timing_on_a_fake_clock():
 class PromptLink(FakeLink):
     """A fake link whose wait returns at once when a message is waiting, as a socket's does."""
 
-    def wait(self, timeout):
+    def wait(self, timeout, poll_first=True):
         if not self.inbox:
             super().wait(timeout)
 
@@ -732,3 +732,37 @@ def test_paced_lockstep_flies_the_same_steps(start_sim):
             assert sim.find("lockstep, at most x5 real time"), sim.output()
     free, paced = runs.values()
     assert len(paced) == 100 and paced == free
+
+
+@pytest.mark.parametrize("realtime,spins", [(False, True), (True, False)])
+def test_the_simulator_polls_before_sleeping_only_in_lockstep(monkeypatch, realtime, spins):
+    """uuv-sim's socket (a real UdpLink on loopback, spin_wait 2 ms) polls
+    before it sleeps while it may await a lockstep reply, and never in real
+    time, where the next step is a wall step away; ``select.select`` is
+    wrapped to count the polls (timeout 0) against the sleeps."""
+    import sim_vehicle.hil as hil
+
+    counts = {"polls": 0, "sleeps": 0}
+    original = hil.select.select
+
+    def select(rlist, wlist, xlist, timeout=None):
+        counts["polls" if timeout == 0.0 else "sleeps"] += 1
+        return original(rlist, wlist, xlist, timeout)
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    link = hil.UdpLink("127.0.0.1", port, 1, 25, spin_wait=0.002)
+    try:
+        sim = HilSimulator(SimConfig.load(), link, realtime=realtime, say=lambda line: None)
+        monkeypatch.setattr(hil.select, "select", select)
+        for _ in range(5):
+            sim.poll_once(max_wait=0.01)  # no autopilot: each waits the whole 10 ms
+        assert counts["sleeps"] == 5, counts
+        if spins:
+            assert counts["polls"] > 2 * counts["sleeps"], counts
+        else:
+            assert counts["polls"] == 0, counts
+    finally:
+        link.close()
