@@ -88,7 +88,6 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     t_log = np.arange(n) * dt
     p_true = np.empty((n, 4))
     v_true = np.empty((n, 4))
-    p_desired = np.empty((n, 4))
     p_est = np.empty((n, 4))
     p_meas = np.full((n, 4), np.nan)
     v_c = np.empty((n, 4))
@@ -115,10 +114,9 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         applied = saturate(out.T_bar)
         p_true[k] = vehicle.p
         v_true[k] = vehicle.v
-        # the desired pose at the path time the controller tracked (behind t
-        # by a reference governor's lag, autopilot/reference_governor.py)
-        t_path[k] = t_ref = out.reference.t
-        p_desired[k] = desired.sample(t_ref).p
+        # the path time the controller tracked (behind t by a reference
+        # governor's lag, autopilot/reference_governor.py)
+        t_path[k] = out.reference.t
         p_est[k] = p_hat
         v_c[k] = out.v_c
         T_dem[k] = out.T_bar
@@ -129,6 +127,7 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         ekf.predict(dt, thrusters.forces(applied))
         if progress is not None and k % 50 == 0:
             progress(t)
+    p_desired = desired_positions(desired, t_path)
     lag = t_log - t_path
     extra = {"path_lag_final_s": float(lag[-1]), "path_lag_max_s": float(np.max(lag))}
     diagnostics = getattr(controller, "diagnostics", None)
@@ -139,6 +138,16 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         extra["estimator_counters"] = counters
     return RunRecord(controller_name, scenario, t_log, p_true, p_desired, p_est, p_meas, v_c, v_true,
                      T_dem, T_app, step_time, extra)
+
+
+def desired_positions(desired: Trajectory, t: np.ndarray) -> np.ndarray:
+    """The desired pose p_d at each path time of ``t``, as rows: at once where
+    the trajectory evaluates arrays (``positions``, the analytic helix), else
+    sample by sample."""
+    positions = getattr(desired, "positions", None)
+    if positions is not None:
+        return positions(t)
+    return np.array([desired.sample(float(ti)).p for ti in t]).reshape(len(t), 4)
 
 
 class AutopilotLoop:

@@ -37,6 +37,16 @@ class HelixPath:
         p_dot = np.array([cs * ldx - sn * ldy, sn * ldx + cs * ldy, c, w])
         return p, p_dot
 
+    def positions(self, t: np.ndarray) -> np.ndarray:
+        """p_d at each time of ``t`` (1-D), as rows (len(t), 4): :meth:`pose`'s
+        p_d evaluated on the whole array at once."""
+        t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
+        R, w, c = self.radius, self.omega, self.climb_rate
+        x0, y0, z0, psi0 = self.start
+        cs, sn = math.cos(psi0), math.sin(psi0)
+        lx, ly = R * np.sin(w * t), R - R * np.cos(w * t)
+        return np.column_stack([x0 + cs * lx - sn * ly, y0 + sn * lx + cs * ly, z0 + c * t, psi0 + w * t])
+
     @property
     def body_velocity(self) -> np.ndarray:
         """v_d = [R omega, 0, c, omega]: constant along the helix."""

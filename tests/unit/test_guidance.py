@@ -115,6 +115,30 @@ def test_clamping_start_and_end():
         traj.sample(float("nan"))
 
 
+def test_helix_positions_are_its_poses_at_once():
+    """HelixPath.positions (the study's recording of the desired pose) is
+    pose(t)'s p_d row by row, clamped alike before the start and after the end."""
+    helix = Helix(radius=7.0, omega=-0.15, climb_rate=0.3, duration=60.0, start=(1.0, -2.0, 3.0, 0.7))
+    t = np.concatenate([[-5.0], np.linspace(0.0, 60.0, 3001), [60.01, 75.0]])
+    rows = helix.positions(t)
+    assert rows.shape == (len(t), 4)
+    # numpy's and math's sin and cos may differ in the last bit
+    np.testing.assert_allclose(rows, np.array([helix.pose(float(ti))[0] for ti in t]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows[0], helix.pose(0.0)[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows[-2:], [helix.pose(60.0)[0]] * 2, rtol=0, atol=1e-12)
+
+
+def test_desired_positions_samples_a_trajectory_without_positions():
+    """A trajectory that only samples (a waypoint mission) is recorded sample by sample."""
+    from studies.closed_loop import desired_positions
+
+    traj = WaypointTrajectory([[0, 0, 0], [10, 0, 0], [20, 5, 1]], 1.0)
+    t = np.array([0.0, 3.5, 12.25, traj.duration + 1.0])
+    assert np.array_equal(desired_positions(traj, t), np.array([traj.sample(ti).p for ti in t]))
+    assert np.array_equal(desired_positions(Helix(), t), Helix().positions(t))  # the helix: at once
+    assert desired_positions(traj, np.array([])).shape == (0, 4)
+
+
 # -- 3. lawnmower with a purely vertical leg --------------------------------
 
 LAWNMOWER = np.array([[0, 0, 0], [50, 0, 0], [50, 0, 5], [50, 10, 5], [0, 10, 5],
