@@ -9,7 +9,10 @@ uuv-gcs would), flies the paper's 100 s helix in lockstep and prints:
    next to the in-process real-time factor of the same helix
    (studies.closed_loop.fly_in_process: the same sensors, EKF and FBSTT in
    one process, no sockets), measured in turns in the same run, and their
-   ratio: what the HIL loop costs over the computation it carries;
+   ratio: what the HIL loop costs over the computation it carries; and the
+   same per step in microseconds: S, the in-process step, and H, what the
+   HIL adds to it (its step period - S; the ratio is S / (S + H), so it
+   falls when the shared code gets faster and H stays);
 2. a per-step latency breakdown: simulator (physics + sensors + encoding,
    measured by uuv-sim), autopilot (EKF, controller, the rest of its step,
    from its CTRL telemetry), and what is left of the step period: the wire
@@ -95,6 +98,13 @@ def _shipped_spin() -> str:
     sim = Section.load("sim.toml").section("hil").number("spin_wait")
     autopilot = Section.load("autopilot.toml").section("mavlink").number("spin_wait")
     return f"{sim:g}" if sim == autopilot else f"{sim:g} / {autopilot:g}"
+
+
+def in_process_steps() -> int:
+    """Control steps of the 100 s helix flown in process (t = 0 to 100 s, both included)."""
+    from autopilot.configuration import AutopilotConfig
+
+    return int(round(100.0 / AutopilotConfig.load().dt)) + 1
 
 
 def in_process() -> float:
@@ -207,6 +217,14 @@ def _run(args) -> int:
           + ", ".join(f"{100 / t[3]['wall']:.1f}x" for t in turns) + ".")
     print(f"\n- HIL with a ground station: **{hil_rtf:.1f}x real time**; in process: **{inproc_rtf:.1f}x**; "
           f"ratio **{ratio:.2f}** (median of the rounds' ratios)")
+    # per step: S the in-process loop's computation, H what the HIL adds to it
+    # (ratio = S / (S + H)); H does not shrink when the shared code gets faster
+    n = in_process_steps()
+    shared = float(np.median([t[1] / n * 1e6 for t in turns]))
+    added = float(np.median([t[0]["wall"] / max(t[0]["steps"], 1) * 1e6 - t[1] / n * 1e6 for t in turns]))
+    print(f"- per step: the in-process loop's computation S = **{shared:.0f} us**, what the HIL adds to it "
+          f"H = **{added:.0f} us** (HIL step period - S, median of the rounds); the ratio is S / (S + H), "
+          f"so 0.5 needs H <= S")
     print(f"- ground station received {r['received']} messages in the run below\n")
     print(f"Per step, the fastest HIL round ({r['wall']:.2f} s for {r['steps']} steps):\n")
     print("| part of a step | median (us) | share |")
