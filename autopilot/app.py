@@ -11,7 +11,6 @@ here decides anything about the vehicle.
 """
 from __future__ import annotations
 
-import os
 import select
 import socket
 import sys
@@ -19,7 +18,8 @@ import time
 from dataclasses import dataclass
 
 from uuv_core.geodesy import Origin
-from uuv_core.mavlink.link import DatagramBatcher, DatagramReader, mavlink, udp_client, udp_server
+from uuv_core.mavlink.link import (DatagramBatcher, DatagramReader, mavlink, udp_client, udp_server,
+                                   wait_readable)
 from uuv_core.signing import GCS_LINK, SIM_LINK, describe, describe_short
 
 from . import telemetry
@@ -148,16 +148,10 @@ class Autopilot:
             if duration is not None and now - start > duration:
                 break
             ready, _, _ = select.select(list(sockets), [], [], 0.0)
-            if not ready and self.spin_wait and self.sim_seen is not None and now - self.sim_seen < SIM_STEPPING:
-                # poll before sleeping: in lockstep the simulator's next step
-                # usually arrives within this, and a sleeping process pays a
-                # scheduler wake-up on every step (on both ends of the wire)
-                spin_until = time.perf_counter() + self.spin_wait
-                while not ready and time.perf_counter() < spin_until:
-                    os.sched_yield()  # whatever else is runnable on this core goes first
-                    ready, _, _ = select.select(list(sockets), [], [], 0.0)
             if not ready:
-                ready, _, _ = select.select(list(sockets), [], [], 0.005)
+                # poll before sleeping only while a lockstep simulator is stepping
+                stepping = self.sim_seen is not None and now - self.sim_seen < SIM_STEPPING
+                ready = wait_readable(list(sockets), 0.005, self.spin_wait if stepping else 0.0)
             for fd in ready:
                 self.poll(sockets[fd])
             self.wall_tasks(self.clock())

@@ -91,8 +91,6 @@ from __future__ import annotations
 import collections
 import enum
 import math
-import os
-import select
 import socket
 import time
 from dataclasses import dataclass
@@ -103,7 +101,7 @@ import numpy as np
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.hil import (ABS_PRESSURE, ACCEL_BITS, FREEWHEEL, GYRO_BITS, MAG_BITS, NUM_THRUSTERS, PWM_HALF_RANGE,
                                   PWM_NEUTRAL, PWM_UNUSED)
-from uuv_core.mavlink.link import DatagramReader, mavlink, receive, udp_server
+from uuv_core.mavlink.link import DatagramReader, mavlink, receive, udp_server, wait_readable
 from uuv_core.signing import SIM_LINK, describe
 from uuv_core.thrusters import saturate
 from uuv_core.underwater import GRAVITY, depth_to_pressure_hpa, heading_to_mag
@@ -273,13 +271,7 @@ class UdpLink:
         """Block until a datagram is readable or ``timeout`` (s) has passed;
         with ``poll_first``, poll for ``spin_wait`` s before sleeping."""
         try:
-            if poll_first and self.spin_wait:
-                end = time.perf_counter() + min(self.spin_wait, timeout)
-                while time.perf_counter() < end:
-                    if select.select([self.sock], [], [], 0.0)[0]:
-                        return
-                    os.sched_yield()  # whatever else is runnable on this core goes first
-            select.select([self.sock], [], [], max(0.0, timeout))
+            wait_readable([self.sock], timeout, self.spin_wait if poll_first else 0.0)
         except (OSError, ValueError):
             time.sleep(max(0.0, min(timeout, MAX_WAIT)))
 

@@ -25,27 +25,31 @@ class HelixPath:
     duration: float = 100.0
     start: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
+    def _p_d(self, t, sin, cos) -> tuple:
+        """(x_d, y_d, z_d, psi_d) of the module docstring at ``t``: a float with
+        math's ``sin`` and ``cos``, or an array with numpy's."""
+        R, w, c = self.radius, self.omega, self.climb_rate
+        x0, y0, z0, psi0 = self.start
+        cs, sn = math.cos(psi0), math.sin(psi0)
+        lx, ly = R * sin(w * t), R - R * cos(w * t)
+        return x0 + cs * lx - sn * ly, y0 + sn * lx + cs * ly, z0 + c * t, psi0 + w * t
+
     def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(p_d, p_d_dot) at ``t``, clamped to [0, duration]."""
         t = min(max(t, 0.0), self.duration)
         R, w, c = self.radius, self.omega, self.climb_rate
-        x0, y0, z0, psi0 = self.start
+        psi0 = self.start[3]
         cs, sn = math.cos(psi0), math.sin(psi0)
-        lx, ly = R * math.sin(w * t), R - R * math.cos(w * t)
         ldx, ldy = R * w * math.cos(w * t), R * w * math.sin(w * t)
-        p = np.array([x0 + cs * lx - sn * ly, y0 + sn * lx + cs * ly, z0 + c * t, psi0 + w * t])
+        p = np.array(self._p_d(t, math.sin, math.cos))
         p_dot = np.array([cs * ldx - sn * ldy, sn * ldx + cs * ldy, c, w])
         return p, p_dot
 
     def positions(self, t: np.ndarray) -> np.ndarray:
-        """p_d at each time of ``t`` (1-D), as rows (len(t), 4): :meth:`pose`'s
-        p_d evaluated on the whole array at once."""
+        """p_d at each time of ``t`` (1-D), as rows (len(t), 4), clamped as
+        :meth:`pose` clamps: the whole array at once."""
         t = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
-        R, w, c = self.radius, self.omega, self.climb_rate
-        x0, y0, z0, psi0 = self.start
-        cs, sn = math.cos(psi0), math.sin(psi0)
-        lx, ly = R * np.sin(w * t), R - R * np.cos(w * t)
-        return np.column_stack([x0 + cs * lx - sn * ly, y0 + sn * lx + cs * ly, z0 + c * t, psi0 + w * t])
+        return np.column_stack(self._p_d(t, np.sin, np.cos))
 
     @property
     def body_velocity(self) -> np.ndarray:

@@ -740,10 +740,12 @@ def test_the_simulator_polls_before_sleeping_only_in_lockstep(monkeypatch, realt
     before it sleeps while it may await a lockstep reply, and never in real
     time, where the next step is a wall step away; ``select.select`` is
     wrapped to count the polls (timeout 0) against the sleeps."""
+    import select as select_module
+
     import sim_vehicle.hil as hil
 
     counts = {"polls": 0, "sleeps": 0}
-    original = hil.select.select
+    original = select_module.select
 
     def select(rlist, wlist, xlist, timeout=None):
         counts["polls" if timeout == 0.0 else "sleeps"] += 1
@@ -756,7 +758,7 @@ def test_the_simulator_polls_before_sleeping_only_in_lockstep(monkeypatch, realt
     link = hil.UdpLink("127.0.0.1", port, 1, 25, spin_wait=0.002)
     try:
         sim = HilSimulator(SimConfig.load(), link, realtime=realtime, say=lambda line: None)
-        monkeypatch.setattr(hil.select, "select", select)
+        monkeypatch.setattr(select_module, "select", select)
         for _ in range(5):
             sim.poll_once(max_wait=0.01)  # no autopilot: each waits the whole 10 ms
         assert counts["sleeps"] == 5, counts

@@ -135,7 +135,12 @@ def test_desired_positions_samples_a_trajectory_without_positions():
     traj = WaypointTrajectory([[0, 0, 0], [10, 0, 0], [20, 5, 1]], 1.0)
     t = np.array([0.0, 3.5, 12.25, traj.duration + 1.0])
     assert np.array_equal(desired_positions(traj, t), np.array([traj.sample(ti).p for ti in t]))
-    assert np.array_equal(desired_positions(Helix(), t), Helix().positions(t))  # the helix: at once
+
+    class AtOnceOnly(Helix):  # the helix must be evaluated at once, never sampled
+        def sample(self, t):
+            raise AssertionError("sampled step by step")
+
+    assert np.array_equal(desired_positions(AtOnceOnly(), t), Helix().positions(t))
     assert desired_positions(traj, np.array([])).shape == (0, 4)
 
 

@@ -12,8 +12,10 @@
 from __future__ import annotations
 
 import os
+import select
 import socket
 import struct
+import time
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink picks its wire version
 
@@ -202,6 +204,24 @@ class DatagramReader:
 _MARKER_V1, _MARKER_V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
 #: bytes of a frame besides its payload: header and CRC (and the signature, when signed)
 _V1_OVERHEAD, _V2_OVERHEAD = mavlink.HEADER_LEN_V1 + 2, mavlink.HEADER_LEN_V2 + 2
+
+
+def wait_readable(fds, timeout: float, spin: float = 0.0) -> list:
+    """The readable ones of ``fds`` (sockets or descriptors), waiting at most
+    ``timeout`` s: first polling for ``spin`` s (at most ``timeout``), with
+    the core yielded to whatever else is runnable between polls, then
+    sleeping in ``select``.  A process that sleeps at once pays a scheduler
+    wake-up when the datagram comes, on both ends of the wire; one that polls
+    for a lockstep peer's answer, which usually comes within a millisecond,
+    does not.  Raises what ``select`` raises (a closed socket)."""
+    if spin > 0.0:
+        end = time.perf_counter() + min(spin, timeout)
+        while time.perf_counter() < end:
+            os.sched_yield()
+            ready = select.select(fds, [], [], 0.0)[0]
+            if ready:
+                return ready
+    return select.select(fds, [], [], max(0.0, timeout))[0]
 
 
 def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
