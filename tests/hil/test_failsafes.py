@@ -67,14 +67,20 @@ def test_killed_autopilot_means_zero_thrust_within_a_second(tmp_path):
 def test_ground_station_loss_triggers_the_configured_action(tmp_path):
     with HilSession(tmp_path) as session:
         link = session.link
-        assert link.param_set("FS_GCS_TOUT", 1.0).value == pytest.approx(1.0)
+        # two heartbeat periods (1 Hz): one heartbeat late on a loaded machine
+        # must not trip the failsafe before the heartbeats stop (at 1 s, the
+        # period itself, it could, just before they stopped, and stay tripped)
+        timeout = 2.0
+        assert link.param_set("FS_GCS_TOUT", timeout).value == pytest.approx(timeout)
         assert link.param_set("FS_GCS_ACT", 2).value == 2  # surface
         _start_mission(session)
+        assert not [t for t in session.statustexts() if "ground station lost" in t], \
+            "the failsafe tripped while the heartbeats ran"
         link.send_heartbeats = False
         stopped = time.monotonic()
-        lost = session.wait_statustext("ground station lost: surface", 4.0, since=stopped)
+        lost = session.wait_statustext("ground station lost: surface", timeout + 3.0, since=stopped)
         # the timeout runs from the last heartbeat sent, up to 1 s before they stopped
-        assert lost is not None and 0.0 < lost - stopped < 2.5
+        assert lost is not None and timeout - 1.0 < lost - stopped < timeout + 1.5
         hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and Mode.from_custom(m.custom_mode) is Mode.SURFACE, 3)
         assert hb is not None
         link.send_heartbeats = True
