@@ -31,11 +31,27 @@ Tables (each optional):
 - ``[draws]``: Monte-Carlo draws, ``count = N`` (or ``{fbstt = 100, mpc = 20}``)
   per controller and case, plus ``[draws."KEY"]`` tables: ``distribution =
   "uniform"`` (``low``, ``high``), ``"normal"`` (``mean``, ``std``, optional
-  ``low``/``high`` clip) or ``"choice"`` (``values``); ``broadcast = N`` writes
-  the one drawn number into all N elements of a list-valued key
-  (``sim.true_vehicle.thruster_efficiency``);
+  ``low``/``high`` clip) or ``"choice"`` (``values``).  A list-valued key
+  (``sim.true_vehicle.thruster_efficiency``) takes one of ``broadcast = N``
+  (one draw written into all N elements) or ``elements = N`` (N independent
+  draws from the distribution, one per element; the table's entry is the
+  list);
 - ``[report]``: ``heatmap = [KEY_X, KEY_Y]`` (default the first two swept
   keys), ``bins = 4`` (for axes of more distinct values than that).
+
+Derived keys, set like any other key (overrides, cases, grid, draws) but
+written into a config key rather than being one: the vehicle's start
+relative to the helix's first point (x_0, y_0) (``[mission] start`` of the
+mission file), ``sim.initial.offset`` = d (m, >= 0) and
+``sim.initial.offset_bearing`` = theta (deg from north, clockwise, from the
+helix's first point to the vehicle), give
+
+    sim.initial.pose = [x_0 + d cos theta, y_0 + d sin theta, z, psi]
+
+with z, psi of the base ``[initial] pose``; the one not set keeps the base
+pose's value (configs/sim.toml against configs/study.toml: d = 10 m,
+theta = 270 deg, the paper's start 10 m west of the helix).  Neither can be
+set with ``sim.initial.pose`` itself.
 
 Reproducibility: run seeds and drawn values come from
 :class:`numpy.random.SeedSequence` keyed by the spec seed, the draw index,
@@ -43,7 +59,9 @@ the replicate index and the key's name -- never by worker or completion
 order -- so the same spec gives the same runs on any number of workers.  The
 seeds do not depend on the controller or the case (common random numbers:
 every controller and case meets the same noise), and draw ``i`` is the same
-for every controller (the MPC's 20 draws are the FBSTT's first 20).
+for every controller (the MPC's 20 draws are the FBSTT's first 20).  A key
+with ``elements = N`` takes N successive numbers from its stream, so its
+first element is the number ``broadcast = N`` would write.
 """
 from __future__ import annotations
 
@@ -66,6 +84,11 @@ from .closed_loop import SCENARIOS
 
 PROGRAMS = ("autopilot", "sim")
 DISTRIBUTIONS = ("uniform", "normal", "choice")
+#: the derived keys (module docstring): the start's distance, m, and bearing, deg, from the helix's first point
+OFFSET, OFFSET_BEARING = "sim.initial.offset", "sim.initial.offset_bearing"
+DERIVED = (OFFSET, OFFSET_BEARING)
+#: the config key the derived keys are written into
+POSE = "sim.initial.pose"
 _TOP_KEYS = {"name", "seed", "duration", "scenario", "controllers", "seeds", "autopilot", "sim", "mission",
              "keep_trajectories", "overrides", "case", "grid", "draws", "report"}
 #: SeedSequence spawn-key streams: drawn values, run seeds
@@ -83,9 +106,17 @@ class Draw:
     key: str
     distribution: str
     params: dict[str, Any]
-    broadcast: int = 0  #: 0: the value as drawn; N: a list of N copies
+    broadcast: int = 0  #: 0: the value as drawn; N: a list of N copies of one draw
+    elements: int = 0  #: 0: one draw; N: a list of N independent draws
 
     def sample(self, rng: np.random.Generator) -> Any:
+        """The key's value in the table: one draw, or with ``elements`` = N the
+        list of N successive draws from ``rng``."""
+        if self.elements:
+            return [self._sample_one(rng) for _ in range(self.elements)]
+        return self._sample_one(rng)
+
+    def _sample_one(self, rng: np.random.Generator) -> Any:
         p = self.params
         if self.distribution == "uniform":
             value: Any = float(rng.uniform(p["low"], p["high"]))
@@ -95,7 +126,12 @@ class Draw:
             value = p["values"][int(rng.integers(len(p["values"])))]
         return value
 
+    def at(self, value: Any) -> Any:
+        """The table's value with every element at ``value`` (an end of the range)."""
+        return [value] * self.elements if self.elements else value
+
     def as_override(self, value: Any) -> Any:
+        """The config value of the table's ``value``: N copies with ``broadcast``, else itself."""
         return [value] * self.broadcast if self.broadcast else value
 
 
@@ -161,6 +197,11 @@ class SweepSpec:
     heatmap: list[str]
     bins: int
     base_values: dict[str, Any] = field(default_factory=dict)
+    #: the helix's first point (x_0, y_0), the base [initial] pose and the derived keys'
+    #: base values (set when a derived key is used)
+    path_start: tuple[float, float] = (0.0, 0.0)
+    base_pose: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+    derived_base: dict[str, float] = field(default_factory=dict)
 
     @property
     def swept_keys(self) -> list[str]:
@@ -198,10 +239,29 @@ class SweepSpec:
                                     overrides[key] = value
                             for draw in self.draws:
                                 overrides[draw.key] = draw.as_override(drawn[draw.key])
+                            overrides = self.derive(overrides)
                             overrides.setdefault("sim.current.seed", seed)
                             runs.append(Run(len(runs), controller, seed, label, d, values, overrides,
                                             self.scenario, self.duration, self.keep_trajectories, base))
         return runs
+
+    def derive(self, overrides: dict[str, Any]) -> dict[str, Any]:
+        """``overrides`` with the derived keys replaced by the config key they set:
+        ``sim.initial.pose`` = [x_0 + d cos theta, y_0 + d sin theta, z, psi] (module docstring)."""
+        if not any(key in overrides for key in DERIVED):
+            return overrides
+        values = {key: overrides.get(key, self.derived_base[key]) for key in DERIVED}
+        for key, value in values.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise SpecError(f"{self.source}: {key}: must be a finite number, got {value!r}")
+        if values[OFFSET] < 0.0:
+            raise SpecError(f"{self.source}: {OFFSET}: must be >= 0 (a distance, m), got {values[OFFSET]!r}")
+        d, theta = float(values[OFFSET]), math.radians(values[OFFSET_BEARING])
+        x_0, y_0 = self.path_start
+        derived = {key: value for key, value in overrides.items() if key not in DERIVED}
+        derived[POSE] = [x_0 + d * math.cos(theta), y_0 + d * math.sin(theta),
+                         float(self.base_pose[2]), float(self.base_pose[3])]
+        return derived
 
     def base_identity(self) -> dict[str, Any]:
         """The base configs' names and contents (a run's result depends on them)."""
@@ -221,9 +281,12 @@ class SweepSpec:
                 draw.params[end] for end in ("low", "high") if end in draw.params]
             for value in ends:
                 run = runs[0]
-                probes.append(Run(**(run.to_dict() | {
-                    "values": run.values | {draw.key: value},
-                    "overrides": run.overrides | {draw.key: draw.as_override(value)}})))
+                values = run.values | {draw.key: draw.at(value)}
+                overrides = run.overrides | {draw.key: draw.as_override(draw.at(value))}
+                derived = {key: v for key, v in (values | self.fixed).items() if key in DERIVED}
+                if derived:
+                    overrides = self.derive({k: v for k, v in overrides.items() if k != POSE} | derived)
+                probes.append(Run(**(run.to_dict() | {"values": values, "overrides": overrides})))
         return probes
 
     def validate_runs(self, runs: list[Run]) -> None:
@@ -336,9 +399,26 @@ def _parse_spec(data: dict[str, Any], source: str) -> SweepSpec:
     keep = top.boolean("keep_trajectories", default=False)
 
     base_sections = {"autopilot": Section.load(autopilot), "sim": Section.load(sim)}
+    derived: dict[str, Any] = {}
+
+    def derived_base(where: str) -> dict[str, Any]:
+        """The helix's first point, the base pose and the derived keys' base values (module docstring)."""
+        if not derived:
+            try:
+                pose = base_sections["sim"].section("initial").vector("pose", 4)
+                start = Section.load(mission).section("mission").vector("start", 4)
+            except ConfigError as exc:
+                raise error(where, f"needs the base [initial] pose and the helix's [mission] start: {exc}") from exc
+            dx, dy = float(pose[0] - start[0]), float(pose[1] - start[1])
+            derived.update(path_start=(float(start[0]), float(start[1])), base_pose=tuple(float(p) for p in pose),
+                           values={OFFSET: math.hypot(dx, dy),
+                                   OFFSET_BEARING: math.degrees(math.atan2(dy, dx)) % 360.0})
+        return derived
 
     def check_key(where: str, key: str) -> Any:
         """The base value of a swept key (an error naming ``where`` if it is not a config key)."""
+        if key in DERIVED:
+            return derived_base(where)["values"][key]
         program, _, rest = key.partition(".")
         if program not in PROGRAMS or not rest:
             raise error(where, f"must start with one of {', '.join(p + '.' for p in PROGRAMS)}, got {key!r}")
@@ -419,6 +499,9 @@ def _parse_spec(data: dict[str, Any], source: str) -> SweepSpec:
             if key in seen:
                 raise error(f"{origin}.{key}", f"is also set in [{seen[key]}]; a key is set in one place")
             seen[key] = origin
+    for key in DERIVED:
+        if key in seen and POSE in seen:
+            raise error(f"{seen[key]}.{key}", f"derives {POSE}, which [{seen[POSE]}] also sets; set one of them")
 
     report = Section(table("report"), source, "report")
     unknown = sorted(set(report.keys()) - {"heatmap", "bins"})
@@ -438,6 +521,9 @@ def _parse_spec(data: dict[str, Any], source: str) -> SweepSpec:
     else:
         spec.heatmap = swept[:2]
     spec.base_values = {key: check_key(key, key) for key in swept}
+    if derived:
+        spec.path_start, spec.base_pose = derived["path_start"], derived["base_pose"]
+        spec.derived_base = derived["values"]
     spec.validate_runs(spec.plan())
     return spec
 
@@ -445,7 +531,7 @@ def _parse_spec(data: dict[str, Any], source: str) -> SweepSpec:
 def _parse_draw(section: Section, key: str, base: Any) -> Draw:
     distribution = section.string("distribution", choices=DISTRIBUTIONS)
     allowed = {"uniform": {"low", "high"}, "normal": {"mean", "std", "low", "high"},
-               "choice": {"values"}}[distribution] | {"distribution", "broadcast"}
+               "choice": {"values"}}[distribution] | {"distribution", "broadcast", "elements"}
     unknown = sorted(set(section.keys()) - allowed)
     if unknown:
         raise section.error(unknown[0], f"unknown key for a {distribution} draw; it takes {', '.join(sorted(allowed))}")
@@ -466,9 +552,17 @@ def _parse_draw(section: Section, key: str, base: Any) -> Draw:
         if not isinstance(values, list) or not values:
             raise section.error("values", f"must be a non-empty list, got {values!r}")
         params = {"values": values}
-    broadcast = section.integer("broadcast", ge=1, default=0) if section.has("broadcast") else 0
-    if broadcast and not (isinstance(base, list) and len(base) == broadcast):
-        raise section.error("broadcast", f"must be the length of the list {key} is, got {broadcast} for {base!r}")
-    if not broadcast and isinstance(base, list):
-        raise section.error("broadcast", f"{key} is a list of {len(base)}; give broadcast = {len(base)}")
-    return Draw(key, distribution, params, broadcast)
+    if section.has("broadcast") and section.has("elements"):
+        raise section.error("elements", "give one of broadcast (one draw in every element) and elements "
+                                        "(an independent draw per element), not both")
+    counts = {}
+    for name in ("broadcast", "elements"):
+        counts[name] = section.integer(name, ge=1) if section.has(name) else 0
+        if counts[name] and not isinstance(base, list):
+            raise section.error(name, f"{key} is not a list (it is {base!r}); {name} is for list-valued keys")
+        if counts[name] and len(base) != counts[name]:
+            raise section.error(name, f"must be the length of the list {key} is, got {counts[name]} for {base!r}")
+    if isinstance(base, list) and not any(counts.values()):
+        raise section.error("broadcast", f"{key} is a list of {len(base)}; give broadcast = {len(base)} "
+                                         f"(one draw in all) or elements = {len(base)} (a draw each)")
+    return Draw(key, distribution, params, counts["broadcast"], counts["elements"])

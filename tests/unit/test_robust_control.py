@@ -195,7 +195,8 @@ def test_bad_robust_values_are_refused_naming_the_key():
 
 def test_the_shipped_robust_specs_plan_the_same_draws_for_every_controller():
     """robustness.toml flies fbstt_robust on the cascades' 100 draws (the
-    MPC on their first 20); robust_measures.toml's cases on the first 20."""
+    MPC on their first 20); robust_measures.toml's cases on the first 20;
+    robustness_water.toml on the same draws plus its own keys."""
     from studies.sweep_spec import load_spec
 
     robustness = load_spec("robustness.toml")
@@ -218,6 +219,16 @@ def test_the_shipped_robust_specs_plan_the_same_draws_for_every_controller():
         assert [{k: r.values[k] for k in drawn} for r in catch_up
                 if r.values["autopilot.robust.catch_up_limit"] == limit] == [
             {k: values[k] for k in drawn} for values in by_controller["fbstt_robust"]]
+    # robustness_water.toml: the same draws of the keys it shares (its efficiency is drawn per
+    # thruster, the first of the five the broadcast one), the MPC on the first 20
+    water = load_spec("robustness_water.toml").plan()
+    wet = {c: [r.values for r in water if r.controller == c] for c in ("fbstt_robust", "mpc")}
+    assert len(wet["fbstt_robust"]) == 100 and wet["mpc"] == wet["fbstt_robust"][:20]
+    shared = [k for k in drawn if k != "sim.true_vehicle.thruster_efficiency"]
+    assert [{k: v[k] for k in shared} for v in wet["fbstt_robust"]] == [
+        {k: v[k] for k in shared} for v in by_controller["fbstt_robust"]]
+    assert [v["sim.true_vehicle.thruster_efficiency"][0] for v in wet["fbstt_robust"]] == [
+        v["sim.true_vehicle.thruster_efficiency"] for v in by_controller["fbstt_robust"]]
 
 
 def test_the_model_in_the_estimated_current_leaves_the_integrators_little_to_learn(falcon):
