@@ -26,6 +26,19 @@ Upload (GCS -> vehicle), mission_type MISSION
     since a request for the expected item is already outstanding -- answering
     each duplicate with a new request would double the traffic from then on.
 
+    An item outside any upload is always answered, so that a GCS never
+    resends an item nobody waits for (spec, "Canceling Operations": the
+    recipient, idle, "may respond with an appropriate error for that
+    state").  From the GCS whose upload ended, within ``timeout * (retries +
+    1)`` of its end: the item whose answer ended it (the last item of a
+    complete upload, or the refused one) gets that MISSION_ACK again (the
+    GCS's copy was lost); after the vehicle cancelled the upload on its own
+    timeout, any item gets MAV_MISSION_OPERATION_CANCELLED again.  Any other
+    item -- an earlier item of a finished upload, or no upload at all --
+    gets MAV_MISSION_ERROR ("not accepting mission commands at all right
+    now": no transfer is in progress, as PX4 answers), on which the GCS
+    starts over with MISSION_COUNT.
+
 Download (vehicle -> GCS)
     MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT is served with
     MISSION_ITEM_INT and the legacy MISSION_REQUEST with MISSION_ITEM (as PX4
@@ -40,15 +53,16 @@ Timeouts and retries (spec, "Timeouts and Retries"): a request for a mission
 item is re-sent after ``item_timeout`` = 250 ms without an answer, at most
 ``retries`` = 20 times; then the upload is cancelled (MISSION_ACK
 MAV_MISSION_OPERATION_CANCELLED to the GCS, ``on_error`` with the reason) and
-the server is idle again.  The spec's 5 re-requests are too few for a lossy
+the server is idle again (and answers that GCS's items with that
+cancellation for a while, see above).  The spec's 5 re-requests are too few for a lossy
 link: with 30 % of the datagrams lost each way one try succeeds 49 % of the
 time, an item is lost after 6 tries with 0.51^6 = 1.8 %, and a 102-item helix
 uploads 16 % of the time; 20 re-requests (5 s, as long as PX4 re-requests an
 item) lose an item with 7e-7.  ``timeout * (retries + 1)`` (1500 ms, the
-default timeout, times 21) bounds the idle download sessions and how long a
-repeated final item is answered with the final ACK again (for a GCS whose
-copy of that ACK was lost, re-sending the item after each of its own
-timeouts).
+default timeout, times 21) bounds the idle download sessions and how long
+the end of an upload is repeated to its GCS (the final ACK for a repeated
+final item, the cancellation for any item: for a GCS whose copy was lost,
+re-sending its item after each of its own timeouts).
 
 Concurrency: one upload at a time.  A new MISSION_COUNT (or
 MISSION_REQUEST_LIST, MISSION_CLEAR_ALL) from the GCS that is uploading
@@ -210,9 +224,10 @@ class MissionServer:
         self.current = 0
         self._upload: _Upload | None = None
         self._downloads: dict[tuple[int, int], _Download] = {}
-        # (partner, seq, result, until): a repeat of item `seq` from `partner`
-        # before `until` gets MISSION_ACK `result` again (its ACK was lost)
-        self._last_result: tuple[tuple[int, int], int, int, float] | None = None
+        # (partner, seq, result, until): how the last upload ended; a repeat of
+        # item `seq` (any item if seq is None: the upload was cancelled) from
+        # `partner` before `until` gets MISSION_ACK `result` again (its ACK was lost)
+        self._last_result: tuple[tuple[int, int], int | None, int, float] | None = None
 
     # -- state ----------------------------------------------------------------
     @property
@@ -293,7 +308,9 @@ class MissionServer:
         return (msg.target_system in (0, self.system_id)
                 and msg.target_component in (0, self.component_id))
 
-    def _end_upload(self, result: int | None, seq: int) -> None:
+    def _end_upload(self, result: int | None, seq: int | None) -> None:
+        """The upload is over; its end (MISSION_ACK ``result``) is repeated to a
+        repeat of item ``seq`` (of any item: None) for a while."""
         up = self._upload
         self._upload = None
         if up is not None and result is not None:
@@ -375,10 +392,13 @@ class MissionServer:
             if self._denied(partner):
                 return
             last = self._last_result
-            if last is not None and last[0] == partner and self._now() <= last[3]:
-                if seq == last[1]:
-                    self._ack(partner, last[2])  # our final ACK was lost: say it again
-                return  # a late duplicate of an item of the finished transfer
+            if (last is not None and last[0] == partner and self._now() <= last[3]
+                    and (last[1] is None or seq == last[1])):
+                self._ack(partner, last[2])  # how the upload ended, again: that ACK was lost
+                return
+            # no upload waits for this item (an earlier item of a finished
+            # upload, answering a late request, or none at all): say so, the
+            # GCS starts over (silence would leave it resending the item)
             self._ack(partner, _M.MAV_MISSION_ERROR)
             return
         if seq != up.expected:
@@ -507,8 +527,8 @@ class MissionServer:
                 up.retries += 1
                 self._request(up)
             else:
-                self._upload = None
                 self._ack(up.partner, _M.MAV_MISSION_OPERATION_CANCELLED)
+                self._end_upload(_M.MAV_MISSION_OPERATION_CANCELLED, None)
                 self._error(f"mission upload from {up.partner[0]}/{up.partner[1]} timed out waiting for "
                             f"item {up.expected} of {up.count} ({self.retries} re-requests)")
         for partner in [p for p, s in self._downloads.items() if t >= s.deadline]:

@@ -317,12 +317,95 @@ def test_lost_final_ack_is_repeated():
     v.give(item_msg(items[2]))  # the GCS did not get the ACK and re-sends the last item
     (ack,) = v.take()
     assert ack.type == M.MAV_MISSION_ACCEPTED and len(v.uploads) == 1
-    v.give(item_msg(items[1]))  # older duplicates: ignored
-    assert v.take() == []
+    v.give(item_msg(items[2]))  # as often as it re-sends it
+    assert [m.type for m in v.take()] == [M.MAV_MISSION_ACCEPTED] and len(v.uploads) == 1
     # after the GCS's retries (timeout * (retries + 1)) an item out of any upload is an error
     v.advance(DEFAULT_TIMEOUT * (MAX_RETRIES + 1) + 0.5)
     v.give(item_msg(items[2]))
     assert v.take()[0].type == M.MAV_MISSION_ERROR
+
+
+def _answer(v, msg):
+    v.give(msg)
+    return [(m.get_type(), m.type if m.get_type() == "MISSION_ACK" else m.seq) for m in v.take()]
+
+
+def test_an_earlier_item_after_the_upload_is_answered_with_an_error():
+    """A GCS that answered a late request for an earlier item after the final
+    one, and lost the final ACK, re-sends that earlier item: no upload waits
+    for it, and the vehicle says so (never silence, which left the GCS
+    re-sending it until it gave up)."""
+    v = Vehicle()
+    items = square(4)
+    upload(v, items)
+    assert _answer(v, item_msg(items[2])) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
+    assert _answer(v, item_msg(items[0])) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
+    assert _answer(v, item_msg(items[3])) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED)]  # the final one: its ACK
+    assert len(v.uploads) == 1 and same(v.server.items, items) and not v.server.busy
+
+
+def test_an_item_without_any_upload_is_an_error():
+    v = Vehicle()
+    assert _answer(v, item_msg(square(2)[1])) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
+    assert v.uploads == [] and not v.server.busy and v.server.items == ()
+    # another GCS's items are its own business: only the partner's upload end is repeated
+    upload(v, square(2))
+    assert _answer(v, item_msg(square(2)[1])) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED)]
+    v.give(item_msg(square(2)[1]), OTHER)
+    assert [m.type for m in v.take()] == [M.MAV_MISSION_ERROR]
+
+
+def test_refused_item_is_refused_again_when_repeated():
+    v = Vehicle()
+    items = square(3)
+    bad = MissionItem(**(items[1].__dict__ | dict(param1=2.0)))
+    v.give(count_msg(3))
+    v.give(item_msg(items[0]))
+    v.take()
+    assert _answer(v, item_msg(bad)) == [("MISSION_ACK", M.MAV_MISSION_INVALID_PARAM1)]
+    assert _answer(v, item_msg(bad)) == [("MISSION_ACK", M.MAV_MISSION_INVALID_PARAM1)]  # that ACK was lost
+    assert _answer(v, item_msg(items[2])) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
+    assert v.uploads == [] and v.server.items == ()
+
+
+def test_cancellation_on_timeout_is_repeated_then_error():
+    """The vehicle gives up (its re-requests unanswered) and its
+    MAV_MISSION_OPERATION_CANCELLED is lost: the GCS, re-sending the item it
+    sent last, gets the cancellation again, for any item; once the repeat
+    window is over, MAV_MISSION_ERROR (no transfer in progress)."""
+    v = Vehicle()
+    items = square(4)
+    v.give(count_msg(4))
+    v.give(item_msg(items[0]))
+    v.give(item_msg(items[1]))
+    assert [m.seq for m in v.take()] == [0, 1, 2]
+    for _ in range(MAX_RETRIES + 1):
+        v.advance(ITEM_TIMEOUT)
+    out = v.take()
+    assert [m.get_type() for m in out] == ["MISSION_REQUEST_INT"] * MAX_RETRIES + ["MISSION_ACK"]
+    assert out[-1].type == M.MAV_MISSION_OPERATION_CANCELLED and not v.server.busy  # (lost, say)
+    assert _answer(v, item_msg(items[1])) == [("MISSION_ACK", M.MAV_MISSION_OPERATION_CANCELLED)]
+    assert _answer(v, item_msg(items[2])) == [("MISSION_ACK", M.MAV_MISSION_OPERATION_CANCELLED)]
+    assert not v.server.busy and v.uploads == []
+    v.advance(DEFAULT_TIMEOUT * (MAX_RETRIES + 1) + 0.5)
+    assert _answer(v, item_msg(items[2])) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
+    # and a new MISSION_COUNT starts a fresh upload
+    assert upload(v, items).type == M.MAV_MISSION_ACCEPTED and same(v.server.items, items)
+
+
+def test_a_new_count_after_a_cancelled_upload_starts_over():
+    v = Vehicle()
+    items = square(3)
+    v.give(count_msg(3))
+    v.give(item_msg(items[0]))
+    for _ in range(MAX_RETRIES + 1):
+        v.advance(ITEM_TIMEOUT)
+    assert v.take()[-1].type == M.MAV_MISSION_OPERATION_CANCELLED
+    assert _answer(v, count_msg(3)) == [("MISSION_REQUEST_INT", 0)]
+    assert _answer(v, item_msg(items[1])) == [("MISSION_REQUEST_INT", 0)]  # of the old attempt: ahead, dropped
+    for i in range(3):
+        v.give(item_msg(items[i]))
+    assert v.take()[-1].type == M.MAV_MISSION_ACCEPTED and same(v.server.items, items) and len(v.uploads) == 1
 
 
 def test_wrong_target_ignored():
