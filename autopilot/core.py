@@ -302,6 +302,7 @@ class AutopilotCore:
         config = AutopilotConfig.from_section(Section(self.params.config(), section.source, "", section.path))
         self.config = self.flight.config = self.recovery.config = config
         self.commander.settings = self.navigator.settings = config.runtime
+        self.flight.ekf.configure_disturbance(config.estimator)
 
     def _param_rejected(self, name: str, reason: str) -> None:
         self.outbox.status(mavlink.MAV_SEVERITY_WARNING, f"{name} refused: {reason}"[:50])

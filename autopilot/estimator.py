@@ -115,6 +115,7 @@ calls, not fewer.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, NamedTuple
@@ -128,6 +129,8 @@ from scipy.stats import chi2
 from uuv_core.gnc import ssa
 from uuv_core.config import Section
 from uuv_core.falcon import Falcon
+
+from .disturbance_observer import PARAMS as DISTURBANCE_PARAMS, DisturbanceObserver
 
 STATE_NAMES: tuple[str, ...] = ("x", "y", "z", "psi", "u", "v", "w", "r")
 DIM_X = 8
@@ -174,6 +177,10 @@ class EstimatorSettings:
     current_psd: float = 1e-5
     #: standard deviation of the initial current estimate (zero), m/s
     current_initial_std: float = 0.3
+    #: the generalised-force disturbance observer (:mod:`autopilot.disturbance_observer`)
+    disturbance: bool = False
+    disturbance_time: float = 2.0  #: s, its time constant T_d
+    disturbance_limit: float = 0.5  #: share of each axis' tau_m
 
     @classmethod
     def from_config(cls, section: Section) -> "EstimatorSettings":
@@ -187,7 +194,10 @@ class EstimatorSettings:
             raise section.error("current_states", "needs prediction = \"dynamic\": the current acts on the "
                                 "vehicle only through the model's hydrodynamic forces, so a kinematic "
                                 "prediction cannot observe it")
+        dist = DISTURBANCE_PARAMS.read(section)
         return cls(
+            disturbance=bool(dist["disturbance"]), disturbance_time=dist["disturbance_time"],
+            disturbance_limit=dist["disturbance_limit"],
             prediction=prediction,
             acceleration_psd=section.vector("acceleration_psd", 4, gt=0.0),
             model_error_psd=section.vector("model_error_psd", 4, gt=0.0),
@@ -757,7 +767,24 @@ class FalconEKF:
         self.ignored: dict[str, int] = {}
         self.t = 0.0
         self._ahead: _Prediction | None = None
+        self.observer: DisturbanceObserver | None = None
+        self.configure_disturbance(settings)
         self.reset(p0, v0)
+
+    def configure_disturbance(self, settings: EstimatorSettings) -> None:
+        """The disturbance observer of ``settings`` (EKF_DIST*), built anew
+        when they differ from the running one's (its estimate restarts at 0)."""
+        s = self.settings
+        same = (s.disturbance, s.disturbance_time, s.disturbance_limit) == (
+            settings.disturbance, settings.disturbance_time, settings.disturbance_limit)
+        if same and (self.observer is not None or not settings.disturbance or self.model is None):
+            return
+        self.settings = dataclasses.replace(s, disturbance=settings.disturbance,
+                                            disturbance_time=settings.disturbance_time,
+                                            disturbance_limit=settings.disturbance_limit)
+        #: the generalised-force disturbance the model lacks (:attr:`disturbance`)
+        self.observer = (DisturbanceObserver(self.model, settings.disturbance_time, settings.disturbance_limit)
+                         if settings.disturbance and self.model is not None else None)
 
     @classmethod
     def from_config(cls, section: Section, model: Falcon | None = None, **kwargs) -> "FalconEKF":
@@ -799,6 +826,14 @@ class FalconEKF:
         if not self.current_states:
             return np.zeros(2)
         return np.sqrt(np.diag(self._ekf.P)[DIM_X:DIM_X + 2])
+
+    @property
+    def disturbance(self) -> np.ndarray:
+        """The generalised force [X, Y, Z, N] (N, N m, body frame) the model
+        lacks (:mod:`autopilot.disturbance_observer`); zeros without it."""
+        if self.observer is None:
+            return np.zeros(4)
+        return self.observer.d.copy()
 
     @property
     def P(self) -> np.ndarray:
@@ -867,6 +902,8 @@ class FalconEKF:
         for m in self._sensors.values():
             m.counters = SensorCounters()
         self.ignored = {}
+        if self.observer is not None:
+            self.observer.reset()
 
     def _step(self, x: np.ndarray, u: tuple[float, list[float] | None]):
         """(x_next, F, Q) at the prior x; F and Q are this filter's buffers."""
@@ -928,7 +965,16 @@ class FalconEKF:
 
         When :meth:`predict_ahead` computed this prediction (the same dt and
         tau, from the same x and P), its result is installed instead of
-        computed again: the same numbers, already there."""
+        computed again: the same numbers, already there.
+
+        The disturbance observer takes this step's velocity estimate and
+        ``tau`` first (once the filter has converged: before, its velocity
+        is the prior's guess)."""
+        if self.observer is not None:
+            if tau is not None and self.converged:
+                self.observer.update(self._ekf.x[4:8], float(dt), tau)
+            else:
+                self.observer.update(np.full(4, math.nan), 0.0, np.zeros(4))  # restart the difference
         dt, tau = self._prediction_input(dt, tau)
         ahead, self._ahead = self._ahead, None
         if dt == 0.0:

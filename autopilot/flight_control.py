@@ -61,11 +61,16 @@ class FlightControl:
         observe = getattr(self.controller, "observe_current", None)
         if observe is not None:
             observe(self.ekf.current)
+        observe = getattr(self.controller, "observe_disturbance", None)
+        if observe is not None:
+            observe(self.ekf.disturbance)
         out = self.controller.update(t_ref, self.ekf.p, self.ekf.v, trajectory)
         s.controller_us = (time.perf_counter() - start) * 1e6
         s.v_c = out.v_c
         s.p_ref = out.reference.p
         s.t_path = out.reference.t
+        s.path_lag = t_ref - out.reference.t
+        s.p_mission = out.reference.p if s.path_lag == 0.0 else trajectory.sample(t_ref).p
         s.v_ref_world = out.reference.p_dot
         return np.where(np.isfinite(out.T_bar), out.T_bar, 0.0)
 

@@ -101,8 +101,9 @@ NU = 5  #: input dimension T_bar
 # ---------------------------------------------------------------------------
 # Model: continuous dynamics and analytic Jacobians (batched over leading axes)
 # ---------------------------------------------------------------------------
-def dynamics(model: Falcon, x: np.ndarray, T_bar: np.ndarray) -> np.ndarray:
-    """x_dot = f(x, T_bar) of eq. (1)-(2); x (..., 8), T_bar (..., 5) -> (..., 8)."""
+def dynamics(model: Falcon, x: np.ndarray, T_bar: np.ndarray, d: np.ndarray | None = None) -> np.ndarray:
+    """x_dot = f(x, T_bar) of eq. (1)-(2); x (..., 8), T_bar (..., 5) -> (..., 8);
+    ``d`` a constant generalised force the model lacks (4,), added to tau."""
     x = np.asarray(x, dtype=float)
     T_bar = np.asarray(T_bar, dtype=float)
     psi = x[..., 3]
@@ -110,6 +111,8 @@ def dynamics(model: Falcon, x: np.ndarray, T_bar: np.ndarray) -> np.ndarray:
     c, s = np.cos(psi), np.sin(psi)
     vel = x[..., 4:]
     tau = model.tau_m * (T_bar @ model.B_bar.T)
+    if d is not None:
+        tau = tau + d
     coriolis = model.coriolis_force(vel)
     damping = (model.d_l + model.d_q * np.abs(vel)) * vel
     v_dot = model.M_inv_diag * (tau - coriolis - damping - model.g)
@@ -152,11 +155,15 @@ def jacobians(model: Falcon, x: np.ndarray, T_bar: np.ndarray | None = None) -> 
     return A, B
 
 
-def reference_input(model: Falcon, v_ref: np.ndarray, v_dot_ref: np.ndarray) -> np.ndarray:
-    """Inverse dynamics: T_r = B_bar^+ (tau_r / tau_m), tau_r = M v_dot + C v + D v + g (batched)."""
+def reference_input(model: Falcon, v_ref: np.ndarray, v_dot_ref: np.ndarray,
+                    d: np.ndarray | None = None) -> np.ndarray:
+    """Inverse dynamics: T_r = B_bar^+ (tau_r / tau_m), tau_r = M v_dot + C v + D v + g - d (batched):
+    the target input, with the disturbance ``d`` cancelled (offset-free MPC)."""
     v_ref = np.asarray(v_ref, dtype=float)
     v_dot_ref = np.asarray(v_dot_ref, dtype=float)
     tau = model.m * v_dot_ref + model.coriolis_force(v_ref) + (model.d_l + model.d_q * np.abs(v_ref)) * v_ref + model.g
+    if d is not None:
+        tau = tau - d
     return (tau / model.tau_m) @ model.B_bar_pinv.T
 
 
@@ -220,6 +227,8 @@ PARAMS = ParamGroup("mpc", (
           "MPC weight on the thrust deviation from the reference thrust (all thrusters)", min_open=True),
     Param("max_position_error", "MPC_MAX_POS_ERR", 2.0, 0.0, 100.0, "m",
           "Cap on the position deviation the MPC's QP sees (linearisation validity)", min_open=True),
+    Param("disturbance", "MPC_DIST", 1, 0, 1, "", "1: offset-free MPC, the estimator's disturbance force "
+          "in the prediction model and the target input (needs EKF_DIST)", integer=True),
     Param("max_iter", None, 400, 1, None, "", "OSQP iteration limit", integer=True),
     Param("eps_abs", None, 1e-4, 0.0, None, "", "OSQP absolute tolerance", min_open=True),
     Param("eps_rel", None, 1e-4, 0.0, None, "", "OSQP relative tolerance"),
@@ -245,6 +254,7 @@ class MPCSettings:
     eps_rel: float = 1e-4
     polishing: bool = False
     max_position_error: float = 2.0
+    disturbance: bool = True  #: offset-free: the estimated disturbance force in the model
 
     def __post_init__(self) -> None:
         r_thrust = self.r_thrust
@@ -286,6 +296,7 @@ class MPCSettings:
             eps_rel=g["eps_rel"],
             polishing=section.boolean("polishing", default=False),
             max_position_error=g["max_position_error"],
+            disturbance=bool(g["disturbance"]),
         )
 
 
@@ -422,6 +433,13 @@ class ModelPredictiveController:
         self.last_iterations = 0
         self.last_solve_time = 0.0
         self.max_bound_residual = 0.0
+        self.disturbance = np.zeros(4)
+
+    def observe_disturbance(self, d: np.ndarray) -> None:
+        """The estimator's disturbance force for the next step (used with ``disturbance``)."""
+        if self.settings.disturbance:
+            d = np.asarray(d, dtype=float)
+            self.disturbance = np.where(np.isfinite(d), d, 0.0)
 
     # ------------------------------------------------------------------
     def _reference(self, t: float, trajectory: Trajectory) -> tuple[Reference, np.ndarray, np.ndarray]:
@@ -484,7 +502,8 @@ class ModelPredictiveController:
         self.steps += 1
         N, dt, model = self.N, self.dt, self.model
         ref0, xr, vdot = self._reference(t, trajectory)
-        Tr = reference_input(model, xr[:, 4:], vdot)  # (N+1, 5)
+        d = self.disturbance
+        Tr = reference_input(model, xr[:, 4:], vdot, d)  # (N+1, 5), the target with d cancelled
         if not np.all(np.isfinite(Tr)):
             Tr = np.nan_to_num(Tr, nan=0.0, posinf=0.0, neginf=0.0)
 
@@ -506,7 +525,7 @@ class ModelPredictiveController:
 
         # LTV linearisation and exact ZOH discretisation of all N+1 steps at once
         A, B = jacobians(model, xr)  # (N+1, 8, 8), (N+1, 8, 5)
-        f = dynamics(model, xr, Tr)  # (N+1, 8)
+        f = dynamics(model, xr, Tr, d)  # (N+1, 8)
         aug = np.zeros((N + 1, NX + NU + 1, NX + NU + 1))
         aug[:, :NX, :NX] = A * dt
         aug[:, :NX, NX:NX + NU] = B * dt

@@ -57,12 +57,18 @@ PARAMS = ParamGroup("robust", (
           "clock when the predicted thrust demand nears the limit", integer=True),
     Param("governor_limit", "RB_GOV_LIM", 1.0, 0.1, 1.0, "", "Largest predicted |T_bar| the governor accepts "
           "at clock rates sigma <= 1"),
-    Param("governor_rate", "RB_GOV_RATE", 0.2, 0.0, 10.0, "1/s", "Largest change of the path's clock rate "
+    Param("governor_rate", "RB_GOV_RATE", 0.5, 0.0, 10.0, "1/s", "Largest change of the path's clock rate "
           "sigma per second", min_open=True),
-    Param("catch_up", "RB_GOV_CATCH", 1.2, 1.0, 3.0, "", "Largest clock rate sigma while the path is late"),
-    Param("catch_up_limit", "RB_GOV_CLIM", 0.85, 0.1, 1.0, "", "Largest predicted |T_bar| at which the late "
+    Param("catch_up", "RB_GOV_CATCH", 1.5, 1.0, 3.0, "", "Largest clock rate sigma while the path is late"),
+    Param("catch_up_limit", "RB_GOV_CLIM", 1.0, 0.1, 1.0, "", "Largest predicted |T_bar| at which the late "
           "path may run faster than sigma = 1"),
-    Param("governor_candidates", "RB_GOV_CAND", 5, 2, 21, "", "Candidate clock rates predicted per period",
+    Param("governor_candidates", "RB_GOV_CAND", 7, 2, 21, "", "Candidate clock rates predicted per period",
+          integer=True),
+    Param("governor_geometric", "RB_GOV_GEOM", 1, 0, 1, "", "1: candidate clock-rate rises halve towards the "
+          "present rate (small rises are tried); 0: evenly spaced between the fastest and slowest",
+          integer=True),
+    Param("governor_lead", "RB_GOV_LEAD", 1, 0, 1, "", "1: the path's clock starts ahead of the mission "
+          "clock by the time its start from rest loses, so that it is on time when it reaches full rate",
           integer=True),
 ))
 
@@ -79,12 +85,14 @@ class GovernorSettings:
     catch_up: float
     candidates: int
     catch_up_limit: float
+    lead: bool = False
+    geometric: bool = False
 
     @classmethod
     def from_config(cls, section: Section) -> "GovernorSettings":
         g = PARAMS.read(section)
         return cls(g["governor_limit"], g["governor_rate"], g["catch_up"], int(g["governor_candidates"]),
-                   g["catch_up_limit"])
+                   g["catch_up_limit"], bool(g["governor_lead"]), bool(g["governor_geometric"]))
 
 
 class ReferenceGovernor:
@@ -109,7 +117,7 @@ class ReferenceGovernor:
         """The governed reference at mission time ``t``; ``peak_demand(ref)``
         predicts max_i |T_bar_i| the controller would demand for ``ref``."""
         if self._t is None:
-            self._t, self.tau = t, t
+            self._t, self.tau = t, t + self._allowed_lead(self.sigma)
         h = t - self._t  # the mission clock's advance (0 while the mission's clock is paused)
         self._t = t
         if h <= 0.0:
@@ -119,6 +127,15 @@ class ReferenceGovernor:
         self.sigma = sigma
         return ref
 
+    def _allowed_lead(self, sigma: float) -> float:
+        """How far the path may run ahead of the mission clock at clock rate
+        ``sigma`` < 1: the time the clock still loses reaching sigma = 1 at
+        ``rate``, (1 - sigma)^2 / (2 rate), so that a path started ahead by
+        it is on time when it reaches full rate (0 without ``lead``)."""
+        if not self.settings.lead or sigma >= 1.0:
+            return 0.0
+        return (1.0 - sigma) ** 2 / (2.0 * self.settings.rate)
+
     def _candidates(self, h: float) -> np.ndarray:
         """Clock rates reachable this period, fastest first.  While late, the
         rate may rise to ``catch_up`` but no faster than it can come back to 1
@@ -126,12 +143,21 @@ class ReferenceGovernor:
         lag)); no candidate runs ahead of the mission clock (tau + sigma h <= t)."""
         s = self.settings
         step = s.rate * h
-        room = self.lag / h  # the clock rate that brings tau to t now (the mission clock has moved on)
+        # the clock rate that brings tau to t now (the mission clock has moved
+        # on), plus the lead the path may still hold
+        room = (self.lag + self._allowed_lead(self.sigma + step)) / h
         late = max(0.0, self.lag - h)
         top = min(s.catch_up, 1.0 + math.sqrt(2.0 * s.rate * late), self.sigma + step)
         low = min(max(0.0, self.sigma - step), room)
         top = min(max(top, low), room)
-        return np.linspace(top, low, s.candidates)
+        if not s.geometric:
+            return np.linspace(top, low, s.candidates)
+        # fastest first, the rises halving towards the present rate: a change
+        # of rate costs the acceleration sigma_dot v_d of eq. (2), so a small
+        # rise is often within the limit where a full one is not
+        rises = self.sigma + step * 0.5 ** np.arange(s.candidates - 2)
+        grid = np.concatenate([np.clip(rises, low, top), [min(max(self.sigma, low), top), low]])
+        return grid
 
     def _choose(self, h: float, trajectory: Trajectory, peak_demand) -> tuple[float, Reference]:
         best = None

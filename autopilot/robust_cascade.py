@@ -74,6 +74,12 @@ class RobustCascadeController(CascadeController):
         """The estimator's current estimate for the next step (zeros without current states)."""
         self.current = np.asarray(current_ne, dtype=float)
 
+    def observe_disturbance(self, d: np.ndarray) -> None:
+        """The estimator's disturbance force for the next step (zeros without the observer)."""
+        observe = getattr(self.dynamic, "observe_disturbance", None)
+        if observe is not None:
+            observe(d)
+
     def reset(self) -> None:
         super().reset()
         self.peak_unconstrained = 0.0

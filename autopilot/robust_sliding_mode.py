@@ -42,6 +42,13 @@ C_hat(v) v + D_hat(v) v + g_hat, so the current's force is cancelled by
 the model rather than learned by the integrators; what is left for them
 is the estimate's error.
 
+**The disturbance force.**  With ``disturbance`` the model forces are
+b_hat - d_hat, d_hat the force the estimator's disturbance observer finds
+the model lacking (:mod:`autopilot.disturbance_observer`): a constant
+force error is cancelled by feed-forward, so the governor's demand
+prediction holds it before the integrators have learned it, and tau_est
+and the integral are left the observer's error.
+
 **Start.**  The integral starts at 0, so s(0) = e_v_dot(0) + 2 lambda
 e_v(0) is not 0: a reaching phase, which the switching terms and the
 governor's demand prediction handle.  Starting on the surface instead (the
@@ -111,6 +118,8 @@ PARAMS = ParamGroup("robust", (
           min_open=True),
     Param("current_model", "RB_CURRENT", 0, 0, 1, "", "fbstt_robust: 1 the model forces in the EKF's current "
           "estimate (needs estimator.current_states), 0 in still water", integer=True),
+    Param("disturbance", "RB_DIST", 1, 0, 1, "", "fbstt_robust: 1 the estimator's disturbance force d "
+          "cancelled in the model forces (needs EKF_DIST); 0 left to tau_est and the integral", integer=True),
     Param("K1_share", "RB_K1", 0.25, 0.0, 1.4, "", "K1 = this x each axis' inertia m_j (sampled-loop pole "
           "1/2 - K1/m - K2/(phi m))"),
     Param("K2_share", "RB_K2", 0.05, 0.0, 1.0, "", "K2 = this share of each axis' tau_m (switching force at "
@@ -135,6 +144,7 @@ class RobustSlidingModeSettings:
     adaptation_time: float  #: s
     tau_est_limit: float
     current_model: bool = False
+    disturbance: bool = False
 
     def __post_init__(self):
         pole = 0.5 - self.K1_share - self.K2_share / self.boundary_layer
@@ -151,7 +161,7 @@ class RobustSlidingModeSettings:
             return cls(lam=np.asarray(g["lambda"], dtype=float), switching=bool(g["switching"]), adaptation=bool(g["adaptation"]),
                        K1_share=g["K1_share"], K2_share=g["K2_share"], boundary_layer=g["boundary_layer"],
                        adaptation_time=g["adaptation_time"], tau_est_limit=g["tau_est_limit"],
-                       current_model=bool(g["current_model"]))
+                       current_model=bool(g["current_model"]), disturbance=bool(g["disturbance"]))
         except ValueError as exc:
             raise section.error("boundary_layer", str(exc)) from exc
 
@@ -178,6 +188,7 @@ class RobustSlidingModeController:
         self.tau_est = np.zeros(4)
         self._tau_prev = np.zeros(4)
         self._water: tuple[float, np.ndarray] | None = None  # (psi, v_c^n) with current_model
+        self.d_hat = np.zeros(4)  #: the estimator's disturbance force, with ``disturbance``
         self.last_switching = np.zeros(4)  #: K1 s + K2 sat(s/phi) of the last step (for logs and tests)
 
     def in_water(self, psi: float, current_ne: np.ndarray) -> None:
@@ -185,13 +196,20 @@ class RobustSlidingModeController:
         if self.settings.current_model:
             self._water = (float(psi), np.array([current_ne[0], current_ne[1], 0.0]))
 
+    def observe_disturbance(self, d: np.ndarray) -> None:
+        """The estimator's disturbance force d (:mod:`autopilot.disturbance_observer`), used with ``disturbance``."""
+        if self.settings.disturbance:
+            d = np.asarray(d, dtype=float)
+            self.d_hat = np.where(np.isfinite(d), d, 0.0)
+
     def _model_forces(self, v: np.ndarray) -> np.ndarray:
-        """b_hat of M_hat v_dot = tau - b_hat: in still water, or in the estimated current."""
+        """b_hat of M_hat v_dot = tau - b_hat: in still water, or in the
+        estimated current; less the estimated disturbance d."""
         if self._water is None:
-            return self.model.nonlinear_forces(v)
+            return self.model.nonlinear_forces(v) - self.d_hat
         psi, v_c_ned = self._water
         _, free = self.model.derivatives_in_current(np.array([0.0, 0.0, 0.0, psi]), v, np.zeros(4), v_c_ned)
-        return -self.model.m * free
+        return -self.model.m * free - self.d_hat
 
     def applied(self, tau: np.ndarray) -> None:
         """The generalised force this step's thrusts produce (the next step's tau_{k-1})."""

@@ -76,7 +76,8 @@ class Telemetry:
             v_c=s.v_c, p_ref=s.p_ref, v_ref_world=s.v_ref_world, mission_time=self.navigator.mission_time(),
             controller_us=s.controller_us, sensors_healthy=not s.sensors_lost,
             estimator_us=s.estimator_us, autopilot_us=s.autopilot_us, reported_mode=s.reported_mode,
-            estimate_converged=bool(ekf.converged), armable=self.armable())
+            estimate_converged=bool(ekf.converged), armable=self.armable(),
+            p_mission=s.p_mission, path_lag=s.path_lag, disturbance=ekf.disturbance)
 
     def heartbeat(self) -> None:
         self.outbox.to_gcs(telemetry.heartbeat(self.snapshot()))

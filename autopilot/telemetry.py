@@ -71,6 +71,10 @@ class Snapshot:
     estimate_converged: bool = True
     #: arming would pass its checks now
     armable: bool = True
+    #: the mission's pose at mission time, the path's lag behind it (s), the disturbance estimate
+    p_mission: np.ndarray | None = None
+    path_lag: float = float("nan")
+    disturbance: np.ndarray | None = None
 
     @property
     def custom_mode(self) -> int:
@@ -194,7 +198,9 @@ def ctrl_array(s: Snapshot) -> object:
     else:
         p_ref = error = [nan] * 4
     data = (_floats(s.T_demand) + _floats(s.T_applied) + _floats(s.v_c) + error + p_ref
-            + [float(s.mission_time), float(s.controller_us)] + std + [float(s.estimator_us), float(s.autopilot_us)])
+            + [float(s.mission_time), float(s.controller_us)] + std + [float(s.estimator_us), float(s.autopilot_us)]
+            + [float(s.path_lag)] + (_floats(s.p_mission) if s.p_mission is not None else [nan] * 4)
+            + (_floats(s.disturbance) if s.disturbance is not None else [nan] * 4))
     data += [nan] * (CTRL_LENGTH - len(data))
     return mavlink.MAVLink_debug_float_array_message(int(s.time_usec), CTRL_NAME.encode(), CTRL_ARRAY_ID, data)
 

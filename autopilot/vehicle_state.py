@@ -46,6 +46,10 @@ class VehicleState:
     #: the path time of the reference the controller tracked at the last step
     #: (behind the reference clock by a reference governor's lag)
     t_path: float = NAN
+    #: the mission's pose at the reference clock's time (p_ref is on the path's)
+    p_mission: np.ndarray | None = None
+    #: the reference clock's time minus t_path, s
+    path_lag: float = NAN
     #: compute times of the last step, us
     controller_us: float = NAN
     estimator_us: float = NAN

@@ -63,18 +63,30 @@ def record_from_messages(messages: Iterable, origin: Origin, controller: str = "
         sl = CTRL_LAYOUT[name]
         return np.array([ctrl[t][sl] for t in times], dtype=float)
 
+    # a path flown late (a reference governor's lag) ends after the mission's
+    # clock: the mission's steps are those up to the path's last time
+    mission_time, lag = column("mission_time")[:, 0], column("path_lag")[:, 0]
+    path_time = mission_time - np.where(np.isfinite(lag), lag, 0.0)
+    times = [t for t, m in zip(times, mission_time) if m <= path_time[-1] + 1e-6]
+
     poses, vels = zip(*(truth_pose(truth[t], origin) for t in times))
     p_ref = column("p_ref")
     error = column("error")
     p_est = p_ref - error
     p_est[:, 3] = p_ref[:, 3] - error[:, 3]
+    # the mission's pose at mission time (a log without it: the tracked reference)
+    p_mission = column("p_mission")
+    p_mission = np.where(np.isfinite(p_mission), p_mission, p_ref)
     p_true = np.array(poses)
     # unwrap the true heading onto the reference's branch for the errors
-    p_true[:, 3] = p_ref[:, 3] - ssa(p_ref[:, 3] - p_true[:, 3])
+    p_true[:, 3] = p_mission[:, 3] - ssa(p_mission[:, 3] - p_true[:, 3])
+    lag = column("path_lag")[:, 0]
+    extra = {"steps_in_log": len(ctrl), "sim_time_start_s": times[0] * 1e-6}
+    if np.any(np.isfinite(lag)):
+        extra |= {"path_lag_final_s": float(lag[-1]), "path_lag_max_s": float(np.nanmax(lag))}
     return RunRecord(
         controller=controller, scenario=scenario, t=column("mission_time")[:, 0],
-        p_true=p_true, p_desired=p_ref, p_estimate=p_est, p_measured=None, v_c=column("v_c"),
+        p_true=p_true, p_desired=p_mission, p_estimate=p_est, p_measured=None, v_c=column("v_c"),
         v_true=np.array(vels), T_demand=column("T_demand"), T_applied=column("T_applied"),
-        step_time_s=column("controller_us")[:, 0] * 1e-6,
-        extra={"steps_in_log": len(ctrl), "sim_time_start_s": times[0] * 1e-6},
+        step_time_s=column("controller_us")[:, 0] * 1e-6, extra=extra, p_path=p_ref,
     )

@@ -23,7 +23,9 @@ class RunRecord:
     scenario: str  #: "constrained" or "noise"
     t: np.ndarray  #: (N,) mission time of each control step, s
     p_true: np.ndarray  #: (N, 4) true pose at t
-    p_desired: np.ndarray  #: (N, 4) desired pose at the same instant
+    #: (N, 4) the mission's desired pose at the same mission time: what the
+    #: user asked for (a trajectory is a function of time), the errors' reference
+    p_desired: np.ndarray
     p_estimate: np.ndarray  #: (N, 4) the estimator's pose the controller used
     p_measured: np.ndarray | None  #: (N, 4) raw pose measurements taken at t (NaN where none arrived)
     v_c: np.ndarray  #: (N, 4) commanded body velocity (Table I)
@@ -32,6 +34,9 @@ class RunRecord:
     T_applied: np.ndarray  #: (N, 5) applied (saturated) normalised thrust
     step_time_s: np.ndarray  #: (N,) controller compute time per step, s (NaN if unknown)
     extra: dict = field(default_factory=dict)
+    #: (N, 4) the reference the controller tracked, at its path time: behind
+    #: ``p_desired`` by a reference governor's lag (None: the same as p_desired)
+    p_path: np.ndarray | None = None
 
     def tracking_error(self) -> np.ndarray:
         """(N, 4) e = p_d - p_true with the heading wrapped (eq. 10)."""
@@ -47,10 +52,18 @@ def signed_extreme(values: np.ndarray) -> list[float]:
 
 
 def summarize(record: RunRecord, last_window_s: float = 50.0) -> dict:
-    """The figures of merit of one run (the fields of summary.json)."""
+    """The figures of merit of one run (the fields of summary.json).
+
+    The errors are the mission's, at mission time: over the last
+    ``last_window_s`` of the record against the mission's pose at each
+    step's mission time, and at the last step against the pose the mission
+    asks for then (the helix's end).  ``rms_on_path_last_50s`` is the same
+    RMS against the path the controller tracked (late by ``path_lag_s``)."""
     e = record.tracking_error()
     window = record.t >= record.t[-1] - last_window_s
     position_error = np.linalg.norm(e[:, :3], axis=1)
+    p_path = record.p_desired if record.p_path is None else record.p_path
+    path_error = np.linalg.norm(p_path[:, :3] - record.p_true[:, :3], axis=1)
     summary = {
         "controller": record.controller,
         "scenario": record.scenario,
@@ -64,6 +77,8 @@ def summarize(record: RunRecord, last_window_s: float = 50.0) -> dict:
         "final_error": dict(zip(AXES_POSE, (float(x) for x in e[-1]))),
         "rms_error_last_50s": float(np.sqrt(np.mean(position_error[window] ** 2))),
         "max_error_last_50s": float(np.max(position_error[window])),
+        "final_position_error": float(position_error[-1]),
+        "rms_on_path_last_50s": float(np.sqrt(np.mean(path_error[window] ** 2))),
     }
     times = record.step_time_s[np.isfinite(record.step_time_s)]
     if len(times):

@@ -83,6 +83,7 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     ekf = autopilot.build_estimator(model)
     thrusters = model.thrusters
     observe_current = getattr(controller, "observe_current", None)
+    observe_disturbance = getattr(controller, "observe_disturbance", None)
 
     n = steps + 1
     t_log = np.arange(n) * dt
@@ -109,6 +110,8 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         start = clock()
         if observe_current is not None:
             observe_current(ekf.current)
+        if observe_disturbance is not None:
+            observe_disturbance(ekf.disturbance)
         out = controller.update(t, p_hat, v_hat, trajectory)
         step_time[k] = clock() - start
         applied = saturate(out.T_bar)
@@ -127,7 +130,10 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         ekf.predict(dt, thrusters.forces(applied))
         if progress is not None and k % 50 == 0:
             progress(t)
-    p_desired = desired_positions(desired, t_path)
+    # what the mission asks for at each mission time, and the path the
+    # controller tracked (late by a governor's lag)
+    p_desired = desired_positions(desired, t_log)
+    p_path = p_desired if np.array_equal(t_path, t_log) else desired_positions(desired, t_path)
     lag = t_log - t_path
     extra = {"path_lag_final_s": float(lag[-1]), "path_lag_max_s": float(np.max(lag))}
     diagnostics = getattr(controller, "diagnostics", None)
@@ -137,7 +143,7 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     if counters is not None:
         extra["estimator_counters"] = counters
     return RunRecord(controller_name, scenario, t_log, p_true, p_desired, p_est, p_meas, v_c, v_true,
-                     T_dem, T_app, step_time, extra)
+                     T_dem, T_app, step_time, extra, p_path=p_path)
 
 
 def desired_positions(desired: Trajectory, t: np.ndarray) -> np.ndarray:

@@ -2,11 +2,12 @@
 
 Success, per run: it completed, no control step demanded more than full
 thrust (``saturated_fraction == 0``, i.e. peak demanded |T_bar| <= 1: the
-paper's claim for FBSTT) and the RMS 3-D error over the last 50 s is below
-:data:`RMS_LIMIT` (the paper's noise is +-0.1 m).  The error is measured
-against the path at the time the controller tracked it: a reference
-governor may run the path late, and the report gives how late
-(``path_lag_s``) beside it.
+paper's claim for FBSTT) and the RMS 3-D error over mission time 50-100 s
+is below :data:`RMS_LIMIT` (the paper's noise is +-0.1 m).  The error is
+measured against the mission's reference at mission time, what the user
+asked for; a reference governor that runs the path late is off it by its
+lag.  The error against the late path (``rms_on_path``) and the lag
+(``path_lag_s``) are reported beside it.
 
 A run is *feasible* when the helix's steady motion needs at most
 :data:`FEASIBLE_NEED` of the true thrusters' limit on every thruster
@@ -33,6 +34,7 @@ from .sweep_run import METRICS  # noqa: E402
 from .sweep_spec import Run, SweepSpec, toml_value  # noqa: E402
 
 RMS_LIMIT = 0.1  #: m
+LAG_LIMIT = 0.05  #: s: on time at the end (0.06 m along the helix at its 1.12 m/s)
 FEASIBLE_NEED = 0.95  #: the share of the true thrust the helix may need to count as feasible
 PERCENTILES = (5, 25, 50, 75, 95)
 
@@ -72,7 +74,13 @@ def _lag(group: pd.DataFrame) -> str:
     if not len(group):
         return "-"
     lag = group["path_lag_s"].dropna()
-    return f"{lag.median():.1f} / {lag.max():.1f}" if len(lag) else "-"
+    return f"{lag.median():.2f} / {lag.max():.2f}" if len(lag) else "-"
+
+
+def _on_time(group: pd.DataFrame) -> str:
+    """The share of runs whose path is at most LAG_LIMIT late at the end."""
+    lag = group["path_lag_s"].dropna()
+    return f"{100 * (lag <= LAG_LIMIT).mean():.0f} %" if len(lag) else "-"
 
 
 def _case_label(spec: SweepSpec, row: pd.Series) -> str:
@@ -102,16 +110,19 @@ def report_markdown(spec: SweepSpec, table: pd.DataFrame, results: dict[str, dic
                     "normal": lambda: f"normal ({p['mean']:g}, {p['std']:g})",
                     "choice": lambda: "one of " + ", ".join(f"{v:g}" if isinstance(v, float) else str(v)
                                                             for v in p["values"])}[d.distribution]()
-            parts.append(f"`{d.key}` {text}" + (f" (all {d.broadcast})" if d.broadcast else ""))
+            parts.append(f"`{d.key}` {text}" + (f" (all {d.broadcast})" if d.broadcast else "")
+                         + (f" (each of {d.elements})" if getattr(d, "elements", 0) else ""))
         counts = ", ".join(f"{LABELS.get(c, c)} {n}" for c, n in spec.draw_count.items())
         draws = f" Monte-Carlo draws per case: {counts}; " + "; ".join(parts) + "."
     lines = [
         f"Sweep `{spec.name}` ({spec.source}): {len(table)} runs of the {spec.duration:g} s helix, scenario "
         f"`{spec.scenario}`, spec seed {spec.seed}; swept: {swept}.{draws}",
         "",
-        f"Success: the run completed, no control step demanded |T_bar| > 1, and the RMS 3-D error over the last "
-        f"50 s is below {RMS_LIMIT:g} m, measured against the path at the time the controller tracked it "
-        f"(a reference governor runs it late: *lag* is how late at the end). Feasible: the helix's steady "
+        f"Success: the run completed, no control step demanded |T_bar| > 1, and the RMS 3-D error over mission "
+        f"time {spec.duration - 50:g}-{spec.duration:g} s is below {RMS_LIMIT:g} m, against the mission's "
+        f"reference at mission time (a path flown late is off it). *On path* is the same RMS against the path "
+        f"at the time the controller tracked it, *lag* how late that path is at the end, *on time* the share "
+        f"of runs at most {LAG_LIMIT:g} s late. Feasible: the helix's steady "
         f"motion needs at most {FEASIBLE_NEED:g} of the true thrusters' limit on every thruster "
         f"(`thrust_need`, computed from the simulator's true parameters).",
         "",
@@ -130,10 +141,12 @@ def report_markdown(spec: SweepSpec, table: pd.DataFrame, results: dict[str, dic
                      f"{100 * (group['saturated_fraction'] == 0).mean():.0f} %",
                      f"{group['peak_demand'].median():.3f}", f"{group['peak_demand'].max():.3f}",
                      f"{group['rms_last_50s'].median():.3f}", f"{group['rms_last_50s'].max():.3f}",
-                     _lag(easy), _lag(hard)])
+                     f"{group['rms_on_path'].median():.3f}" if group["rms_on_path"].notna().any() else "-",
+                     _lag(easy), _on_time(easy), _lag(hard)])
     lines.append(_md_table(["controller", "case", "runs", "success", "feasible: success", "never over the limit",
                             "peak demand median", "peak demand max", "RMS median (m)", "RMS max (m)",
-                            "lag median / max, feasible (s)", "lag median / max, infeasible (s)"], rows))
+                            "on path RMS median (m)", "lag median / max, feasible (s)", "feasible: on time",
+                            "lag median / max, infeasible (s)"], rows))
     governed = with_case[with_case["unconstrained_peak"].notna()]
     if len(governed):
         lines += ["", "With a prioritised allocation, the demand eq. (8) asked for before it, and how often "
@@ -149,8 +162,8 @@ def report_markdown(spec: SweepSpec, table: pd.DataFrame, results: dict[str, dic
     lines += ["", "Percentiles per controller (all cases):", ""]
     rows = []
     for controller, group in table.groupby("controller", sort=False):
-        for metric, unit in (("peak_demand", ""), ("rms_last_50s", " (m)"), ("saturated_fraction", ""),
-                             ("path_lag_s", " (s)"), ("thrust_need", "")):
+        for metric, unit in (("peak_demand", ""), ("rms_last_50s", " (m)"), ("rms_on_path", " (m)"),
+                             ("saturated_fraction", ""), ("path_lag_s", " (s)"), ("thrust_need", "")):
             values = group[metric].dropna()
             cells = [f"{np.percentile(values, q):.3f}" if len(values) else "-" for q in PERCENTILES]
             rows.append([LABELS.get(controller, controller), f"{metric}{unit}"] + cells +

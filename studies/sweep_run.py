@@ -20,8 +20,8 @@ from .feasibility import helix_thrust_need
 from .sweep_spec import Run, build_configs
 
 #: the figures of merit of a run, in table order (:func:`figures_of_merit`)
-METRICS = ("peak_demand", "saturated_fraction", "rms_last_50s", "final_error", "max_error", "thrust_need",
-           "path_lag_s", "unconstrained_peak", "qp_active_fraction", "completed")
+METRICS = ("peak_demand", "saturated_fraction", "rms_last_50s", "final_error", "max_error", "rms_on_path",
+           "thrust_need", "path_lag_s", "unconstrained_peak", "qp_active_fraction", "completed")
 #: trajectory kept every this many control steps (0.5 s at 50 Hz)
 TRAJECTORY_STRIDE = 25
 
@@ -34,12 +34,19 @@ def figures_of_merit(record) -> dict[str, Any]:
       that it stays <= 1);
     - ``saturated_fraction``: the share of steps with some |T_bar| > 1
       (summarize's);
-    - ``rms_last_50s``: RMS 3-D position error against the analytic helix
-      over the last 50 s (summarize's ``rms_error_last_50s``);
-    - ``final_error``: the 3-D position error at the last step, m;
-    - ``max_error``: the largest 3-D position error over the last 50 s, m
-      (summarize's ``max_error_last_50s``; the first seconds are the
-      paper's 10 m start-up offset, common to all runs);
+    - ``rms_last_50s``: RMS 3-D position error over mission time 50-100 s
+      (the last 50 s) against the mission's reference at that mission time
+      (summarize's ``rms_error_last_50s``): a trajectory is a function of
+      time, so a path flown late counts as off it;
+    - ``final_error``: the 3-D position error at the last step (mission time
+      100 s) against where the mission asks the vehicle to be then (the
+      helix's end), m;
+    - ``max_error``: the largest 3-D position error over the last 50 s, on
+      the mission's clock, m (summarize's ``max_error_last_50s``; the first
+      seconds are the paper's 10 m start-up offset, common to all runs);
+    - ``rms_on_path``: the RMS of ``rms_last_50s`` against the path at the
+      time the controller tracked it (a reference governor's late path),
+      beside ``path_lag_s``: how well the path's shape is held;
     - ``thrust_need``: the share of the true thrusters' limit that steady
       motion on the helix needs (:func:`studies.feasibility.helix_thrust_need`;
       filled in by :func:`fly_run`, NaN here);
@@ -53,14 +60,14 @@ def figures_of_merit(record) -> dict[str, Any]:
     from gcs_tools.run_record import summarize
 
     summary = summarize(record)
-    e = record.tracking_error()
     finite = bool(np.all(np.isfinite(record.p_true)) and np.all(np.isfinite(record.T_demand)))
     return {
         "peak_demand": summary["peak_abs_thrust_demand"],
         "saturated_fraction": summary["saturated_fraction"],
         "rms_last_50s": summary["rms_error_last_50s"],
-        "final_error": float(np.linalg.norm(e[-1, :3])),
+        "final_error": summary["final_position_error"],
         "max_error": summary["max_error_last_50s"],
+        "rms_on_path": summary["rms_on_path_last_50s"],
         "thrust_need": math.nan,
         "path_lag_s": record.extra.get("path_lag_final_s", 0.0),
         "unconstrained_peak": record.extra.get("unconstrained_peak", math.nan),

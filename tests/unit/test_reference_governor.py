@@ -119,32 +119,60 @@ WEAK = ("true_vehicle.thruster_efficiency=[0.85, 0.85, 0.85, 0.85, 0.85]", "curr
 WRONG_MODEL = ("model.inertia_scale=0.85", "model.damping_scale=0.9")
 
 
-def test_the_governor_keeps_the_path_on_a_weaker_vehicle_in_a_current():
+def test_the_governor_keeps_the_path_on_time_on_a_weaker_vehicle_in_a_current():
     """Thrust at 85 %, a 0.15 m/s current, the autopilot's inertia 15 % low:
     with the governor fbstt_robust never asks eq. (8) for more than the
-    governor's limit and tracks the (late) path within 0.1 m RMS; without it
-    the same controller asks for more than the thrusters have, and only the
-    QP allocation below it keeps the demand within 1."""
+    governor's limit, wins back the start's lag (0 at the end) and tracks
+    the helix on the mission's clock within 0.1 m RMS over 50-100 s; without
+    it the same controller asks for more than the thrusters have, and only
+    the QP allocation below it keeps the demand within 1."""
     record, summary = _flight("fbstt_robust", WRONG_MODEL, WEAK)
     assert summary["saturated_fraction"] == 0.0
     assert record.extra["unconstrained_peak"] <= 1.0  # governor_limit: the prediction is the demand
     assert record.extra["qp_active_fraction"] == 0.0
     assert summary["rms_error_last_50s"] < 0.1
-    assert 0.0 <= record.extra["path_lag_final_s"] < 30.0
+    assert 0.0 <= record.extra["path_lag_final_s"] <= 0.05
     off, off_summary = _flight("fbstt_robust", WRONG_MODEL + ("robust.governor=0",), WEAK)
     assert off.extra["unconstrained_peak"] > 1.0
     assert off.extra["qp_active_fraction"] > 0.0
     assert off_summary["saturated_fraction"] == 0.0  # the QP's doing
 
 
-def test_nominal_fbstt_robust_is_as_good_as_fbstt():
-    """The exact model, exact sensors (the paper's constrained case): peak
-    demand <= 0.9 and the final error within 2 cm, as fbstt's."""
+def test_the_old_catch_up_ran_late_and_was_scored_on_its_late_path():
+    """The catch-up of before (rate 0.2, up to 1.2 times the path's speed
+    within 0.85 of the thrust, five evenly spaced candidates) on 80 %
+    thrust: its late path is held within 3 cm, but on the mission's clock
+    the vehicle is metres off the helix: what on-time scoring exists for."""
+    old = ("robust.governor_rate=0.2", "robust.catch_up=1.2", "robust.catch_up_limit=0.85",
+           "robust.governor_candidates=5", "robust.governor_geometric=0", "robust.disturbance=0",
+           "true_vehicle.thruster_efficiency=[0.8, 0.8, 0.8, 0.8, 0.8]")
+    ap = tuple(o for o in old if o.startswith("robust."))
+    record, summary = _flight("fbstt_robust", ap, old[-1:])
+    assert summary["rms_on_path_last_50s"] < 0.03
+    assert record.extra["path_lag_final_s"] > 2.0
+    assert summary["rms_error_last_50s"] > 2.0
+    new, new_summary = _flight("fbstt_robust", (), old[-1:])
+    assert new.extra["path_lag_final_s"] <= 0.05 and new_summary["rms_error_last_50s"] < 0.05
+
+
+def test_nominal_fbstt_robust_is_on_time():
+    """The exact model, exact sensors (the paper's constrained case): no step
+    over |T_bar| 1, the final error against the helix's end within 2 cm,
+    and the path on time at the end (lag <= 0.01 s)."""
     record, summary = _flight("fbstt_robust", scenario="constrained")
-    assert summary["peak_abs_thrust_demand"] <= 0.9 + 1e-9
-    assert record.extra["unconstrained_peak"] <= 0.9 + 1e-9
-    assert float(np.linalg.norm(record.tracking_error()[-1, :3])) <= 0.02
+    assert summary["peak_abs_thrust_demand"] <= 1.0 + 1e-9
+    assert record.extra["unconstrained_peak"] <= 1.0 + 1e-9
+    assert summary["final_position_error"] <= 0.02
+    assert record.extra["path_lag_final_s"] <= 0.01
     assert summary["rms_error_last_50s"] < 0.03
+
+
+def test_nominal_fbstt_robust_with_noise_is_on_time():
+    """With the paper's noise: no step over 1, final error <= 5 cm, lag <= 0.01 s."""
+    record, summary = _flight("fbstt_robust")
+    assert summary["peak_abs_thrust_demand"] <= 1.0 + 1e-9
+    assert summary["final_position_error"] <= 0.05
+    assert record.extra["path_lag_final_s"] <= 0.01
 
 
 def test_the_governor_is_a_switch_and_a_parameter():
@@ -155,4 +183,5 @@ def test_the_governor_is_a_switch_and_a_parameter():
 
     names = {p.name for p in autopilot_parameters(AutopilotConfig.load().section.to_dict())}
     assert {"RB_GOVERNOR", "RB_GOV_LIM", "RB_GOV_RATE", "RB_GOV_CATCH", "RB_GOV_CLIM", "RB_FUZZY",
-            "RB_LAM_R", "RB_CURRENT"} <= names
+            "RB_LAM_R", "RB_CURRENT", "RB_GOV_GEOM", "RB_GOV_LEAD", "RB_DIST", "EKF_DIST", "EKF_DIST_T",
+            "EKF_DIST_LIM", "MPC_DIST"} <= names

@@ -19,6 +19,9 @@ CTRL_LAYOUT = {
     "position_std": slice(24, 27),  # EKF 1-sigma of x, y, z
     "estimator_us": slice(27, 28),  # EKF predict + update time of the step, us
     "autopilot_us": slice(28, 29),  # sensor batch processed -> HIL_ACTUATOR_CONTROLS built, us
+    "path_lag": slice(29, 30),  # mission time - the path time the controller tracked (a governor's lag), s
+    "p_mission": slice(30, 34),  # the mission's pose at mission time: what the vehicle is scored against
+    "disturbance": slice(34, 38),  # the estimated generalised-force disturbance [X, Y, Z, N], N and N m
 }
 CTRL_NAME = "CTRL"
 CTRL_ARRAY_ID = 1
