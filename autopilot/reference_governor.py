@@ -67,6 +67,9 @@ PARAMS = ParamGroup("robust", (
     Param("governor_geometric", "RB_GOV_GEOM", 1, 0, 1, "", "1: candidate clock-rate rises halve towards the "
           "present rate (small rises are tried); 0: evenly spaced between the fastest and slowest",
           integer=True),
+    Param("governor_depth_clock", "RB_GOV_ZCLK", 1, 0, 1, "", "1: the depth reference stays on the mission "
+          "clock (the heave thruster is its own, so a slowed horizontal path does not hold back the dive); "
+          "0: the whole pose on the governed clock", integer=True),
     Param("governor_lead", "RB_GOV_LEAD", 1, 0, 1, "", "1: the path's clock starts ahead of the mission "
           "clock by the time its start from rest loses, so that it is on time when it reaches full rate",
           integer=True),
@@ -78,6 +81,16 @@ def time_scaled(ref: Reference, tau: float, sigma: float, sigma_dot: float) -> R
     return Reference(tau, ref.p, sigma * ref.p_dot, sigma * ref.v, sigma_dot * ref.v + sigma * sigma * ref.v_dot)
 
 
+def depth_on_clock(ref: Reference, clock: Reference) -> Reference:
+    """``ref`` with its depth, heave rate and heave acceleration from
+    ``clock``, the trajectory at mission time: in eq. (1) of the 4-DOF
+    vehicle w = z_dot, so the depth row is independent of the horizontal
+    path and its heading."""
+    p, p_dot, v, v_dot = ref.p.copy(), ref.p_dot.copy(), ref.v.copy(), ref.v_dot.copy()
+    p[2], p_dot[2], v[2], v_dot[2] = clock.p[2], clock.p_dot[2], clock.v[2], clock.v_dot[2]
+    return Reference(ref.t, p, p_dot, v, v_dot)
+
+
 @dataclass(frozen=True)
 class GovernorSettings:
     limit: float
@@ -87,12 +100,14 @@ class GovernorSettings:
     catch_up_limit: float
     lead: bool = False
     geometric: bool = False
+    depth_on_clock: bool = False
 
     @classmethod
     def from_config(cls, section: Section) -> "GovernorSettings":
         g = PARAMS.read(section)
         return cls(g["governor_limit"], g["governor_rate"], g["catch_up"], int(g["governor_candidates"]),
-                   g["catch_up_limit"], bool(g["governor_lead"]), bool(g["governor_geometric"]))
+                   g["catch_up_limit"], bool(g["governor_lead"]), bool(g["governor_geometric"]),
+                   bool(g["governor_depth_clock"]))
 
 
 class ReferenceGovernor:
@@ -115,14 +130,17 @@ class ReferenceGovernor:
 
     def reference(self, t: float, trajectory: Trajectory, peak_demand: Callable[[Reference], float]) -> Reference:
         """The governed reference at mission time ``t``; ``peak_demand(ref)``
-        predicts max_i |T_bar_i| the controller would demand for ``ref``."""
+        predicts max_i |T_bar_i| the controller would demand for ``ref``
+        (with ``depth_on_clock``, over the thrusters the clock acts on: those
+        that do not act on heave alone)."""
         if self._t is None:
             self._t, self.tau = t, t + self._allowed_lead(self.sigma)
         h = t - self._t  # the mission clock's advance (0 while the mission's clock is paused)
         self._t = t
+        clock = trajectory.sample(t) if self.settings.depth_on_clock else None
         if h <= 0.0:
-            return time_scaled(trajectory.sample(self.tau), self.tau, self.sigma, 0.0)
-        sigma, ref = self._choose(h, trajectory, peak_demand)
+            return self._with_depth(time_scaled(trajectory.sample(self.tau), self.tau, self.sigma, 0.0), clock)
+        sigma, ref = self._choose(h, trajectory, peak_demand, clock)
         self.tau = ref.t
         self.sigma = sigma
         return ref
@@ -159,12 +177,17 @@ class ReferenceGovernor:
         grid = np.concatenate([np.clip(rises, low, top), [min(max(self.sigma, low), top), low]])
         return grid
 
-    def _choose(self, h: float, trajectory: Trajectory, peak_demand) -> tuple[float, Reference]:
+    @staticmethod
+    def _with_depth(ref: Reference, clock: Reference | None) -> Reference:
+        return ref if clock is None else depth_on_clock(ref, clock)
+
+    def _choose(self, h: float, trajectory: Trajectory, peak_demand, clock: Reference | None
+                ) -> tuple[float, Reference]:
         best = None
         for sigma in self._candidates(h):
             sigma = float(sigma)
             tau = self.tau + sigma * h
-            ref = time_scaled(trajectory.sample(tau), tau, sigma, (sigma - self.sigma) / h)
+            ref = self._with_depth(time_scaled(trajectory.sample(tau), tau, sigma, (sigma - self.sigma) / h), clock)
             peak = peak_demand(ref)
             if peak <= (self.settings.limit if sigma <= 1.0 else self.settings.catch_up_limit):
                 return sigma, ref

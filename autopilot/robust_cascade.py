@@ -69,6 +69,12 @@ class RobustCascadeController(CascadeController):
         #: the estimated water current [V_n, V_e] (m/s), from the estimator before each step
         self.current = np.zeros(2)
         self._evaluated = None
+        # the thrusters the governor's clock acts on: with the depth on the
+        # mission clock, those that act on more than heave alone (eq. 7's B)
+        B = allocator.thrusters.B_bar
+        self._governed = slice(None)
+        if governor is not None and governor.settings.depth_on_clock:
+            self._governed = np.flatnonzero(np.any(np.delete(B, 2, axis=0) != 0.0, axis=0))
 
     def observe_current(self, current_ne: np.ndarray) -> None:
         """The estimator's current estimate for the next step (zeros without current states)."""
@@ -104,8 +110,9 @@ class RobustCascadeController(CascadeController):
         return self._evaluated[1:]
 
     def predicted_peak(self, p: np.ndarray, v: np.ndarray, ref: Reference) -> float:
-        """max_i |T_bar_i| of eq. (8) that this step would demand for ``ref``."""
-        return float(np.max(np.abs(self._evaluate(p, v, ref)[2])))
+        """max_i |T_bar_i| of eq. (8) that this step would demand for ``ref``,
+        over the thrusters the governor's clock acts on."""
+        return float(np.max(np.abs(self._evaluate(p, v, ref)[2][self._governed])))
 
     def update(self, t: float, p: np.ndarray, v: np.ndarray, trajectory: Trajectory) -> ControlOutput:
         water = getattr(self.dynamic, "in_water", None)

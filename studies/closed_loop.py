@@ -95,6 +95,7 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     T_dem = np.empty((n, 5))
     T_app = np.empty((n, 5))
     t_path = np.empty(n)
+    p_ref = np.empty((n, 4))
     step_time = np.empty(n)
     clock = time.perf_counter
 
@@ -120,6 +121,7 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
         # the path time the controller tracked (behind t by a reference
         # governor's lag, autopilot/reference_governor.py)
         t_path[k] = out.reference.t
+        p_ref[k] = out.reference.p
         p_est[k] = p_hat
         v_c[k] = out.v_c
         T_dem[k] = out.T_bar
@@ -133,7 +135,7 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     # what the mission asks for at each mission time, and the path the
     # controller tracked (late by a governor's lag)
     p_desired = desired_positions(desired, t_log)
-    p_path = p_desired if np.array_equal(t_path, t_log) else desired_positions(desired, t_path)
+    p_path = p_desired if np.array_equal(t_path, t_log) else p_ref
     lag = t_log - t_path
     extra = {"path_lag_final_s": float(lag[-1]), "path_lag_max_s": float(np.max(lag))}
     diagnostics = getattr(controller, "diagnostics", None)
