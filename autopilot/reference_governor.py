@@ -175,7 +175,7 @@ class ReferenceGovernor:
         # rise is often within the limit where a full one is not
         rises = self.sigma + step * 0.5 ** np.arange(s.candidates - 2)
         grid = np.concatenate([np.clip(rises, low, top), [min(max(self.sigma, low), top), low]])
-        return grid
+        return np.array(list(dict.fromkeys(grid.tolist())))  # each rate once, in order
 
     @staticmethod
     def _with_depth(ref: Reference, clock: Reference | None) -> Reference:
