@@ -218,7 +218,7 @@ PARAMS = ParamGroup("mpc", (
     Param("q_position[0]", "MPC_Q_X", 2500.0, 0.0, 1e6, "1/m^2", "MPC weight on the x error"),
     Param("q_position[1]", "MPC_Q_Y", 2500.0, 0.0, 1e6, "1/m^2", "MPC weight on the y error"),
     Param("q_position[2]", "MPC_Q_Z", 2500.0, 0.0, 1e6, "1/m^2", "MPC weight on the depth error"),
-    Param("q_position[3]", "MPC_Q_PSI", 10000.0, 0.0, 1e6, "1/rad^2", "MPC weight on the heading error"),
+    Param("q_position[3]", "MPC_Q_PSI", 1000.0, 0.0, 1e6, "1/rad^2", "MPC weight on the heading error"),
     Param("q_velocity[0]", "MPC_Q_U", 25.0, 0.0, 1e6, "s^2/m^2", "MPC weight on the surge velocity error"),
     Param("q_velocity[1]", "MPC_Q_V", 25.0, 0.0, 1e6, "s^2/m^2", "MPC weight on the sway velocity error"),
     Param("q_velocity[2]", "MPC_Q_W", 25.0, 0.0, 1e6, "s^2/m^2", "MPC weight on the heave velocity error"),
@@ -246,7 +246,7 @@ class MPCSettings:
     """
 
     horizon_steps: int = 25
-    q_position: tuple[float, float, float, float] = (2500.0, 2500.0, 2500.0, 10000.0)
+    q_position: tuple[float, float, float, float] = (2500.0, 2500.0, 2500.0, 1000.0)
     q_velocity: tuple[float, float, float, float] = (25.0, 25.0, 25.0, 25.0)
     r_thrust: tuple[float, float, float, float, float] = (4.0, 4.0, 4.0, 4.0, 4.0)
     max_iter: int = 400
