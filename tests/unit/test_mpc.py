@@ -209,3 +209,32 @@ def test_solver_failure_falls_back_and_counts(model):
     assert ctrl.failures == 5
     ctrl.reset()
     assert ctrl.failures == 0 and ctrl.solves == 0
+
+
+def _mpc_depth_error(disturbance: int, seconds: float = 30.0) -> np.ndarray:
+    """The MPC on the helix with a true vehicle three times as buoyant as
+    its model and thrusters at 90 % (exact sensors): the on-time depth
+    error over the last 10 s."""
+    from autopilot.configuration import AutopilotConfig
+    from sim_vehicle.configuration import SimConfig
+    from studies.closed_loop import HelixMission, fly_in_process
+    from uuv_core.config import Section
+
+    autopilot = AutopilotConfig.from_section(
+        Section.load("autopilot.toml").with_overrides([f"mpc.disturbance={disturbance}"]))
+    sim = SimConfig.load("sim.toml", ["true_vehicle.net_buoyancy_scale=3.0",
+                                      "true_vehicle.thruster_efficiency=[0.9, 0.9, 0.9, 0.9, 0.9]"])
+    mission = HelixMission.from_config(Section.load("study.toml").section("mission"), seconds)
+    record = fly_in_process("mpc", "constrained", autopilot, sim, mission.waypoint_trajectory(), mission.helix,
+                            seconds)
+    late = record.t >= seconds - 10.0
+    return record.tracking_error()[late, 2]
+
+
+def test_offset_free_mpc_removes_a_constant_force_error():
+    """A 9.8 N buoyancy error and a 10 % thrust loss: without the
+    disturbance model the MPC holds a constant depth offset (the force error
+    over the QP's stiffness); with it the offset is gone."""
+    off, on = _mpc_depth_error(0), _mpc_depth_error(1)
+    assert abs(float(np.mean(off))) > 0.004, np.mean(off)
+    assert abs(float(np.mean(on))) < 0.25 * abs(float(np.mean(off))), (np.mean(on), np.mean(off))
