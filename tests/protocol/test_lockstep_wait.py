@@ -41,25 +41,45 @@ def autopilot(lockstep: bool, spin_wait: float) -> tuple[Autopilot, socket.socke
     return ap, sim
 
 
+@pytest.fixture
+def spins_asked(monkeypatch):
+    """The spin each wait of the autopilot's loop asks wait_readable for."""
+    asked = []
+    original = app.wait_readable
+
+    def wait_readable(fds, timeout, spin=0.0):
+        asked.append(spin)
+        return original(fds, timeout, spin)
+
+    monkeypatch.setattr(app, "wait_readable", wait_readable)
+    return asked
+
+
 @pytest.mark.parametrize("lockstep,seen,spins", [
     (True, True, True),     # a lockstep simulator stepping: poll before sleeping
     (True, False, False),   # no simulator yet: sleep at once
     (False, True, False),   # real time: the next step is a wall step away
 ])
-def test_the_autopilot_polls_only_while_a_lockstep_simulator_steps(counted_select, lockstep, seen, spins):
+def test_the_autopilot_polls_only_while_a_lockstep_simulator_steps(counted_select, spins_asked, lockstep, seen,
+                                                                   spins):
+    """Which waits poll first: asserted on what the loop asks wait_readable
+    for (the decision), not on how many polls a loaded machine fits in 2 ms."""
     ap, sim = autopilot(lockstep, spin_wait=0.002)
     try:
         assert ap.spin_wait == (0.002 if lockstep else 0.0)
         if seen:
             ap.sim_seen = ap.clock()
         ap.run(duration=3 * SIM_STEPPING)
-        sleeps, polls = counted_select["sleeps"], counted_select["polls"]
-        assert sleeps >= 3  # each pass of the loop ends in a sleep of at most 5 ms when nothing came
+        assert len(spins_asked) >= 3  # each pass of the loop ends in a wait of at most 5 ms when nothing came
         if spins:
-            # within SIM_STEPPING of the last datagram each pass polls for 2 ms first
-            assert polls > 2 * sleeps, counted_select
+            # within SIM_STEPPING of the simulator's datagram the wait polls
+            # first; the simulator then falls quiet, and the later waits sleep at once
+            assert spins_asked[0] == 0.002 and spins_asked[-1] == 0.0, spins_asked
+            assert set(spins_asked) == {0.002, 0.0}
+            assert counted_select["polls"] > counted_select["sleeps"]  # the polling waits polled
         else:
-            assert polls == sleeps, counted_select  # one look, then sleep
+            assert set(spins_asked) == {0.0}, spins_asked
+            assert counted_select["polls"] == counted_select["sleeps"]  # one look, then sleep
     finally:
         ap.close()
         sim.close()
