@@ -5,7 +5,9 @@ protocols): by default it listens on 127.0.0.1:14550, where the autopilot
 sends, as QGroundControl does; --connect takes any pymavlink URL.
 
   uuv-gcs mission helix [--save FILE]   the paper's helix: upload it, or write FILE.plan and FILE.waypoints
-  uuv-gcs mission upload FILE           a QGroundControl .plan or a QGC WPL 110 file
+  uuv-gcs mission survey --polygon "N,E N,E N,E ..." --spacing M --depth M --save FILE
+                                        a lawnmower over a polygon as FILE.plan (a QGroundControl Survey)
+  uuv-gcs mission upload FILE           a QGroundControl .plan (Survey items expanded) or a QGC WPL 110 file
   uuv-gcs mission download [FILE]       print the vehicle's mission, or write it
   uuv-gcs mission clear
   uuv-gcs arm | disarm | start | mode NAME
@@ -103,12 +105,32 @@ def build_parser() -> argparse.ArgumentParser:
                         "frame lets anyone try guesses offline)")
     ssub.add_parser("fingerprint", help="print the fingerprint of --signing-key (to compare keys without showing them)")
 
-    mission = sub.add_parser("mission", help="missions: helix, upload, download, clear")
+    mission = sub.add_parser("mission", help="missions: helix, survey, upload, download, clear")
     msub = mission.add_subparsers(dest="mission_command", required=True)
     helix = msub.add_parser("helix", help="the paper's helix (x = R sin wt, y = R - R cos wt, z = c t)")
     _helix_options(helix)
     helix.add_argument("--save", metavar="FILE", help="write FILE.plan and FILE.waypoints instead of uploading")
-    up = msub.add_parser("upload", help="upload a QGroundControl .plan or QGC WPL 110 file")
+    survey = msub.add_parser(
+        "survey", help="write a lawnmower over a polygon as a QGroundControl Survey (.plan)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Write FILE.plan: one QGroundControl Survey complex item (polygon, heading, spacing) with the "
+        "waypoints QGroundControl generates for it by its own rules, so QGroundControl opens it as a Survey to "
+        "re-edit and uploads the same waypoints; 'mission upload FILE.plan' flies them.",
+        epilog="example: uuv-gcs mission survey --polygon \"0,0 0,40 30,40 30,0\" --spacing 5 --depth 3 "
+        "--heading 0 --save box\n(a vertex list that starts with a minus sign needs --polygon=\"-10,0 ...\")")
+    survey.add_argument("--polygon", required=True, metavar="\"N,E N,E N,E ...\"", type=_polygon,
+                        help="the survey area: 3 or more vertices, each north,east in metres from the configured "
+                        "origin (configs/site.toml), separated by spaces or semicolons")
+    survey.add_argument("--spacing", required=True, type=float, metavar="M", help="distance between transects (m)")
+    survey.add_argument("--depth", required=True, type=float, metavar="M",
+                        help="depth of the survey (m below the surface; the plan's altitude is minus it)")
+    survey.add_argument("--heading", type=float, default=0.0, metavar="DEG",
+                        help="direction of the transects, degrees clockwise from north (default 0: north-south)")
+    survey.add_argument("--speed", type=float, metavar="M/S",
+                        help="a DO_CHANGE_SPEED before the survey (default: the vehicle's cruise speed)")
+    survey.add_argument("--save", required=True, metavar="FILE", help="write FILE.plan")
+    survey.add_argument("--waypoints", action="store_true", help="also write FILE.waypoints (QGC WPL 110)")
+    up = msub.add_parser("upload", help="upload a QGroundControl .plan (Survey items expanded) or QGC WPL 110 file")
     up.add_argument("file", type=Path)
     down = msub.add_parser("download", help="download the vehicle's mission (print it, or write FILE)")
     down.add_argument("file", type=Path, nargs="?")
@@ -179,6 +201,54 @@ def _helix_options(p: argparse.ArgumentParser) -> None:
                    help="start point in local NED and heading (default the origin, 0)")
 
 
+def _polygon(text: str) -> list[tuple[float, float]]:
+    """--polygon "N,E N,E ...": (north, east) metres."""
+    vertices = []
+    for part in text.replace(";", " ").split():
+        try:
+            north, east = (float(v) for v in part.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"vertex {part!r} is not north,east in metres") from None
+        if not (math.isfinite(north) and math.isfinite(east)):
+            raise argparse.ArgumentTypeError(f"vertex {part!r} is not finite")
+        vertices.append((north, east))
+    if len(vertices) < 3:
+        raise argparse.ArgumentTypeError(f"a polygon needs 3 or more vertices, got {len(vertices)}")
+    return vertices
+
+
+def cmd_survey(args, origin: Origin) -> int:
+    """mission survey: FILE.plan (and FILE.waypoints) of a lawnmower."""
+    from .mission_files import write_survey_plan, write_wpl
+    from .survey import SurveySpec
+
+    for name in ("spacing", "depth", "heading"):
+        if not math.isfinite(getattr(args, name)):
+            raise SystemExit(f"uuv-gcs: --{name} must be finite")
+    if args.spacing <= 0:
+        raise SystemExit(f"uuv-gcs: --spacing must be > 0 m, got {args.spacing:g}")
+    if args.depth < 0:
+        raise SystemExit(f"uuv-gcs: --depth is metres below the surface, >= 0, got {args.depth:g}")
+    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
+        raise SystemExit(f"uuv-gcs: --speed must be > 0 m/s, got {args.speed:g}")
+    polygon = []
+    for north, east in args.polygon:
+        lat, lon, _ = origin.to_global(north, east, 0.0)
+        polygon.append((lat, lon))
+    spec = SurveySpec(polygon=tuple(polygon), angle=args.heading % 360.0, spacing=args.spacing,
+                      altitude=-args.depth if args.depth else 0.0, distance_mode=1)
+    base = Path(args.save)
+    base = base.with_suffix("") if base.suffix in (".plan", ".waypoints", ".txt") else base
+    items = write_survey_plan(base.with_suffix(".plan"), spec, origin, speed=args.speed)
+    written = [str(base.with_suffix(".plan"))]
+    if args.waypoints:
+        write_wpl(base.with_suffix(".waypoints"), items)
+        written.append(str(base.with_suffix(".waypoints")))
+    legs = sum(1 for it in items if it.command == mavlink.MAV_CMD_NAV_WAYPOINT) // 2
+    print(f"wrote {' and '.join(written)} ({len(items)} items, {legs} transects)")
+    return 0
+
+
 def _helix_items(args, origin: Origin):
     for name in ("radius", "omega", "duration", "spacing"):
         value = getattr(args, name)
@@ -242,6 +312,8 @@ def _result(code: int, names=RESULT_NAMES) -> str:
 def cmd_mission(args, origin: Origin) -> int:
     from .mission_files import read_mission_file, write_plan, write_wpl
 
+    if args.mission_command == "survey":
+        return cmd_survey(args, origin)
     if args.mission_command == "helix" and args.save:
         items = _helix_items(args, origin)
         base = Path(args.save)

@@ -64,6 +64,15 @@ def test_saved_files_round_trip_through_the_vehicle_unchanged(vehicle, tmp_path,
     assert back.read_bytes() == original.read_bytes()
 
 
+def test_survey_plan_uploads(vehicle, tmp_path):
+    """`mission survey` writes a QGroundControl Survey; `mission upload` expands it and the vehicle takes it."""
+    _, port = vehicle
+    gcs("mission", "survey", "--polygon", "0,0 0,30 20,30 20,0", "--spacing", "5", "--depth", "2",
+        "--speed", "0.5", "--save", str(tmp_path / "box"))
+    out = gcs("mission", "upload", str(tmp_path / "box.plan"), port=port).stdout
+    assert "mission upload (13 items): MAV_MISSION_ACCEPTED" in out  # speed + 6 transects
+
+
 def test_params_and_commands_from_the_command_line(vehicle):
     _, port = vehicle
     listing = gcs("param", "list", port=port).stdout
