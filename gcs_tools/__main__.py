@@ -489,7 +489,11 @@ def _print_summary(summary: dict) -> None:
     fe = summary["final_error"]
     print(f"mission {summary['duration_s']:.1f} s, {summary['steps']} control steps")
     print(f"  final error (truth): x {fe['x']:+.4f} m  y {fe['y']:+.4f} m  z {fe['z']:+.4f} m  psi {fe['psi']:+.4f} rad")
-    print(f"  RMS 3-D error over the last 50 s: {summary['rms_error_last_50s']:.4f} m")
+    print(f"  RMS 3-D error over the last 50 s, against the mission at mission time: "
+          f"{summary['rms_error_last_50s']:.4f} m")
+    if "path_lag_final_s" in summary:
+        print(f"  against the path the controller tracked: {summary['rms_on_path_last_50s']:.4f} m, "
+              f"that path {summary['path_lag_final_s']:.2f} s late at the end")
     print(f"  peak demanded |T_bar|: {summary['peak_abs_thrust_demand']:.4f}  "
           f"saturated steps: {100 * summary['saturated_fraction']:.1f} %")
 
