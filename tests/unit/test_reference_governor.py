@@ -121,20 +121,21 @@ WRONG_MODEL = ("model.inertia_scale=0.85", "model.damping_scale=0.9")
 
 def test_the_governor_keeps_the_path_on_time_on_a_weaker_vehicle_in_a_current():
     """Thrust at 85 %, a 0.15 m/s current, the autopilot's inertia 15 % low:
-    with the governor fbstt_robust never asks eq. (8) for more than the
-    governor's limit, wins back the start's lag (0 at the end) and tracks
-    the helix on the mission's clock within 0.1 m RMS over 50-100 s; without
-    it the same controller asks for more than the thrusters have, and only
-    the QP allocation below it keeps the demand within 1."""
+    with the governor fbstt_robust never demands more than the thrusters
+    have, wins back the start's lag (0 at the end) and tracks the helix on
+    the mission's clock within 0.1 m RMS over 50-100 s.  The depth follows
+    the mission's clock, so the dive from rest asks eq. (8) for more than
+    the vertical thruster has for the first steps only, which the QP
+    allocation keeps within 1; without the governor eq. (8) asks for more
+    still (the path's own start at full speed)."""
     record, summary = _flight("fbstt_robust", WRONG_MODEL, WEAK)
     assert summary["saturated_fraction"] == 0.0
-    assert record.extra["unconstrained_peak"] <= 1.0  # governor_limit: the prediction is the demand
-    assert record.extra["qp_active_fraction"] == 0.0
+    assert record.extra["qp_active_fraction"] < 0.02
     assert summary["rms_error_last_50s"] < 0.1
     assert 0.0 <= record.extra["path_lag_final_s"] <= 0.05
     off, off_summary = _flight("fbstt_robust", WRONG_MODEL + ("robust.governor=0",), WEAK)
     assert off.extra["unconstrained_peak"] > 1.0
-    assert off.extra["qp_active_fraction"] > 0.0
+    assert off.extra["unconstrained_peak"] > record.extra["unconstrained_peak"] + 0.1
     assert off_summary["saturated_fraction"] == 0.0  # the QP's doing
 
 
@@ -145,6 +146,7 @@ def test_the_old_catch_up_ran_late_and_was_scored_on_its_late_path():
     the vehicle is metres off the helix: what on-time scoring exists for."""
     old = ("robust.governor_rate=0.2", "robust.catch_up=1.2", "robust.catch_up_limit=0.85",
            "robust.governor_candidates=5", "robust.governor_geometric=0", "robust.disturbance=0",
+           "robust.governor_depth_clock=0",
            "true_vehicle.thruster_efficiency=[0.8, 0.8, 0.8, 0.8, 0.8]")
     ap = tuple(o for o in old if o.startswith("robust."))
     record, summary = _flight("fbstt_robust", ap, old[-1:])
@@ -161,7 +163,7 @@ def test_nominal_fbstt_robust_is_on_time():
     and the path on time at the end (lag <= 0.01 s)."""
     record, summary = _flight("fbstt_robust", scenario="constrained")
     assert summary["peak_abs_thrust_demand"] <= 1.0 + 1e-9
-    assert record.extra["unconstrained_peak"] <= 1.0 + 1e-9
+    assert record.extra["qp_active_fraction"] < 0.02  # the dive from rest, on the mission's clock
     assert summary["final_position_error"] <= 0.02
     assert record.extra["path_lag_final_s"] <= 0.01
     assert summary["rms_error_last_50s"] < 0.03

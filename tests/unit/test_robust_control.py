@@ -207,7 +207,7 @@ def test_the_shipped_robust_specs_plan_the_same_draws_for_every_controller():
     assert by_controller["mpc"] == by_controller["fbstt_robust"][:20]
     measures = load_spec("robust_measures.toml")
     cases = {r.case for r in measures.plan()}
-    assert len(cases) == 7 and len(measures.plan()) == 140
+    assert len(cases) == 12 and len(measures.plan()) == 240
     drawn = [d.key for d in robustness.draws]
     assert [{k: r.values[k] for k in drawn} for r in measures.plan() if r.case == "all on"] == [
         {k: values[k] for k in drawn} for values in by_controller["fbstt_robust"][:20]]
