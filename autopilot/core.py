@@ -179,6 +179,7 @@ class AutopilotCore:
     def _demand(self) -> np.ndarray:
         s, nav, flight = self.state, self.navigator, self.flight
         s.controller_us = float("nan")
+        s.p_mission, s.path_lag = None, float("nan")  # until a controller step tracks a reference
         if not s.armed or s.sensors_lost:
             s.p_ref = None
             return np.zeros(5)

@@ -42,7 +42,6 @@ import math
 
 import numpy as np
 
-from uuv_core.config import Section
 from uuv_core.falcon import Falcon
 from uuv_core.params import Param, ParamGroup
 
@@ -58,41 +57,42 @@ PARAMS = ParamGroup("estimator", (
 
 
 class DisturbanceObserver:
-    """Eq. (2)-(3) on the autopilot's model; :meth:`update` once per control period."""
+    """Eq. (2)-(3) on the autopilot's model; :meth:`update` once per control
+    period (plain floats: it runs in every control step's estimate)."""
 
     def __init__(self, model: Falcon, time_constant: float, limit: float):
         if not time_constant > 0.0:
             raise ValueError(f"disturbance_time must be > 0, got {time_constant}")
         self.model = model
         self.time_constant = float(time_constant)
-        self._limit = float(limit) * model.tau_m
+        self._m = model.m.tolist()
+        self._limit = (float(limit) * model.tau_m).tolist()
         self.reset()
-
-    @classmethod
-    def from_config(cls, section: Section, model: Falcon) -> "DisturbanceObserver | None":
-        """The observer of ``[estimator]``, or None with ``disturbance`` off."""
-        g = PARAMS.read(section)
-        if not g["disturbance"]:
-            return None
-        return cls(model, g["disturbance_time"], g["disturbance_limit"])
 
     def reset(self) -> None:
         self.d = np.zeros(4)  #: the estimate of eq. (1), body frame [X, Y, Z, N] (N, N m)
-        self._last: tuple[np.ndarray, np.ndarray, float] | None = None  # (v_{k-1}, tau_{k-1}, dt)
+        self.restart()
 
-    def update(self, v: np.ndarray, dt: float, tau: np.ndarray) -> None:
+    def restart(self) -> None:
+        """Start the difference of eq. (2) afresh at the next update (the estimate is kept)."""
+        self._last: tuple[list[float], list[float], float] | None = None  # (v_{k-1}, tau_{k-1}, dt)
+
+    def update(self, v, dt: float, tau) -> None:
         """Eq. (2)-(3): ``v`` the body velocity estimate now, ``tau`` the force
         applied from now over the next ``dt``.  A non-finite input skips the
-        period and starts the difference afresh (the estimate is kept)."""
-        v = np.asarray(v, dtype=float)
-        tau = np.asarray(tau, dtype=float)
-        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(tau)) and math.isfinite(dt) and dt > 0.0):
-            self._last = None
+        period and restarts the difference (the estimate is kept)."""
+        v, tau = [float(x) for x in v], [float(x) for x in tau]
+        if not (all(map(math.isfinite, v)) and all(map(math.isfinite, tau)) and math.isfinite(dt) and dt > 0.0):
+            self.restart()
             return
-        last, self._last = self._last, (v.copy(), tau.copy(), float(dt))
+        last, self._last = self._last, (v, tau, float(dt))
         if last is None:
             return
         v_prev, tau_prev, h = last
-        r = self.model.m * (v - v_prev) / h - tau_prev + self.model.nonlinear_forces(v_prev)  # eq. (2)
-        d = self.d + min(1.0, h / self.time_constant) * (r - self.d)  # eq. (3)
-        self.d = np.clip(d, -self._limit, self._limit)
+        n = self.model.nonlinear_forces_of(v_prev)
+        gain = min(1.0, h / self.time_constant)
+        d = self.d.tolist()
+        for j in range(4):
+            r = self._m[j] * (v[j] - v_prev[j]) / h - tau_prev[j] + n[j]  # eq. (2)
+            d[j] = min(max(d[j] + gain * (r - d[j]), -self._limit[j]), self._limit[j])  # eq. (3), held
+        self.d = np.array(d)

@@ -768,18 +768,18 @@ class FalconEKF:
         self.t = 0.0
         self._ahead: _Prediction | None = None
         self.observer: DisturbanceObserver | None = None
+        self._observer_key: tuple | None = None
         self.configure_disturbance(settings)
         self.reset(p0, v0)
 
     def configure_disturbance(self, settings: EstimatorSettings) -> None:
         """The disturbance observer of ``settings`` (EKF_DIST*), built anew
         when they differ from the running one's (its estimate restarts at 0)."""
-        s = self.settings
-        same = (s.disturbance, s.disturbance_time, s.disturbance_limit) == (
-            settings.disturbance, settings.disturbance_time, settings.disturbance_limit)
-        if same and (self.observer is not None or not settings.disturbance or self.model is None):
+        key = (settings.disturbance, settings.disturbance_time, settings.disturbance_limit)
+        if key == self._observer_key:
             return
-        self.settings = dataclasses.replace(s, disturbance=settings.disturbance,
+        self._observer_key = key
+        self.settings = dataclasses.replace(self.settings, disturbance=settings.disturbance,
                                             disturbance_time=settings.disturbance_time,
                                             disturbance_limit=settings.disturbance_limit)
         #: the generalised-force disturbance the model lacks (:attr:`disturbance`)
@@ -974,7 +974,7 @@ class FalconEKF:
             if tau is not None and self.converged:
                 self.observer.update(self._ekf.x[4:8], float(dt), tau)
             else:
-                self.observer.update(np.full(4, math.nan), 0.0, np.zeros(4))  # restart the difference
+                self.observer.restart()
         dt, tau = self._prediction_input(dt, tau)
         ahead, self._ahead = self._ahead, None
         if dt == 0.0:

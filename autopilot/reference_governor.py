@@ -70,7 +70,7 @@ PARAMS = ParamGroup("robust", (
     Param("governor_depth_clock", "RB_GOV_ZCLK", 1, 0, 1, "", "1: the depth reference stays on the mission "
           "clock (the heave thruster is its own, so a slowed horizontal path does not hold back the dive); "
           "0: the whole pose on the governed clock", integer=True),
-    Param("governor_lead", "RB_GOV_LEAD", 1, 0, 1, "", "1: the path's clock starts ahead of the mission "
+    Param("governor_lead", "RB_GOV_LEAD", 0, 0, 1, "", "1: the path's clock starts ahead of the mission "
           "clock by the time its start from rest loses, so that it is on time when it reaches full rate",
           integer=True),
 ))

@@ -260,6 +260,10 @@ class Falcon:
             return self.M_inv_diag * (tau - np.array(self._nonlinear_forces(v)))
         return np.array(self.acceleration_of(v, tau.tolist()))
 
+    def nonlinear_forces_of(self, v: list[float]) -> list[float]:
+        """:meth:`nonlinear_forces` of one state on Python floats."""
+        return self._nonlinear_forces(v)
+
     def acceleration_of(self, v: list[float], tau: list[float]) -> list[float]:
         """:meth:`acceleration` of one state on Python floats, element by element."""
         n = self._nonlinear_forces(v)

@@ -181,3 +181,17 @@ def test_arming_is_refused_while_out_of_the_loop(loop):
     assert result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and "freewheeling" in text
     lp.run(10)  # back in lockstep with a fresh estimate
     assert lp.core.commander.arm(True)[0] == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_the_mission_pose_in_ctrl_is_only_that_of_a_tracked_step():
+    """CTRL's p_mission and path_lag describe the step's tracked reference:
+    set while the helix is flown, cleared (None, NaN) once no controller
+    step runs (disarmed), so a log never carries a stale mission pose."""
+    loop = AutopilotLoop()
+    loop.start_helix()
+    loop.run(50)
+    state = loop.core.state
+    assert state.p_mission is not None and state.path_lag >= 0.0
+    assert loop.core.commander.arm(False, force=True)[0] == 0
+    loop.run(2)
+    assert state.p_mission is None and math.isnan(state.path_lag)
