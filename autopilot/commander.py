@@ -58,7 +58,7 @@ class Commander:
         mode = Mode.from_custom(custom_mode)
         if mode is None:
             return mavlink.MAV_RESULT_DENIED, f"mode: unknown custom mode {custom_mode:#x}"
-        if mode is Mode.MISSION and self.navigator.mission.trajectory is None:
+        if mode is Mode.MISSION and not self.navigator.mission.uploaded:
             return mavlink.MAV_RESULT_FAILED, "mission mode: no mission uploaded"
         if mode is not self.state.mode:
             self.enter_mode(mode)
@@ -103,7 +103,7 @@ class Commander:
             return "estimator not converged"
         if self.engagement.interrupted:
             return "simulator freewheeling without us"
-        if s.mode is Mode.MISSION and self.navigator.mission.trajectory is None:
+        if s.mode is Mode.MISSION and not self.navigator.mission.uploaded:
             return "mission mode without a mission"
         return ""
 

@@ -106,7 +106,7 @@ class Commands:
         if command == mavlink.MAV_CMD_MISSION_START:
             # param1: first item, param2: last item (NaN: the defaults, 0 and the last)
             mission = self.navigator.mission
-            if mission.trajectory is None:
+            if not mission.uploaded:
                 return F, "mission start: no mission uploaded"
             first = 0.0 if _unset(p[0]) else p[0]
             last = -1.0 if _unset(p[1]) else p[1]

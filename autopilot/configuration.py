@@ -26,6 +26,8 @@ from .sliding_mode import SlidingModeController, SlidingModeSettings
 from .thrust_allocation import ThrustAllocator
 from .trajectory_controller import TrajectoryController
 
+#: MIS_START values: a mission flown from the vehicle's position, or on the clock from its first waypoint
+MISSION_STARTS = ("vehicle", "clock")
 #: FS_GCS_ACT values, in order: what to do when the ground station's heartbeat is lost
 GCS_ACTIONS = ("continue", "hold", "surface")
 
@@ -47,6 +49,11 @@ MISSION_PARAMS = ParamGroup("mission", (
     Param("default_vertical_speed", "MIS_VSPEED", 0.5, 0.01, 1.0, "m/s",
           "Default speed on purely vertical mission legs and when surfacing"),
     Param("max_items", None, 10000, 2, 65535, "", "Mission items the vehicle stores", integer=True),
+    Param("acceptance_radius", "MIS_ACC_RAD", 1.0, 0.05, 50.0, "m",
+          "Acceptance radius of a waypoint without its own (NAV_WAYPOINT param2 = 0): reached within it"),
+    Param("start", "MIS_START", "vehicle", description="Where a mission starts: 0 from the vehicle (a leg to the "
+          "first waypoint, PX4's way), 1 on the clock (the reference on the first waypoint at t = 0, the paper's)",
+          choices=MISSION_STARTS),
 ))
 #: [manual]
 MANUAL_PARAMS = ParamGroup("manual", (
@@ -67,6 +74,8 @@ class RuntimeSettings:
     default_speed: float
     default_vertical_speed: float
     max_mission_items: int
+    acceptance_radius: float
+    mission_start: str
     manual_timeout: float
     rates: dict
     param_stream_per_tick: int
@@ -86,6 +95,8 @@ class RuntimeSettings:
             default_speed=mission["default_speed"],
             default_vertical_speed=mission["default_vertical_speed"],
             max_mission_items=mission["max_items"],
+            acceptance_radius=mission["acceptance_radius"],
+            mission_start=mission["start"],
             manual_timeout=manual["input_timeout"],
             rates=rates,
             param_stream_per_tick=tel.integer("param_stream_per_tick", ge=1),

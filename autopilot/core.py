@@ -192,7 +192,7 @@ class AutopilotCore:
             s.p_ref = None
             return flight.manual_demand(self.clock(), self.config.runtime.manual_timeout)
         if s.mode is Mode.MISSION and nav.mission.t0 is None:
-            nav.start_mission_clock()
+            nav.start_mission_clock(flight.ekf.p)
             flight.restart_controller()
         if flight.controller is None or nav.trajectory is None:
             self.commander.enter_mode(Mode.HOLD, reason="no reference")
@@ -201,8 +201,12 @@ class AutopilotCore:
             if demand is not None:
                 return demand
         demand = flight.track(nav.t_ref(), nav.trajectory)
-        if s.mode is Mode.MISSION and nav.progress(nav.follow(s.t_path)):
-            self.commander.enter_mode(Mode.HOLD, reason="mission complete", capture=False)
+        if s.mode is Mode.MISSION:
+            after = nav.progress(nav.follow(s.t_path), flight.ekf.p)
+            if after == "return":
+                self.commander.enter_mode(Mode.SURFACE, reason="mission complete")
+            elif after is not None:
+                self.commander.enter_mode(Mode.HOLD, reason="mission complete", capture=False)
         return demand
 
     def handle_gcs(self, msg) -> Output:
@@ -286,12 +290,12 @@ class AutopilotCore:
             nav.clear()
             return mavlink.MAV_MISSION_ACCEPTED, ""
         try:
-            trajectory, seqs = nav.plan(items, float(self.flight.ekf.p[3]))
+            steps = nav.plan(items)
         except ValueError as exc:
             return mavlink.MAV_MISSION_ERROR, f"mission rejected: {exc}"  # said by the navigator
         if s.mode is Mode.MISSION and s.armed and nav.mission.t0 is not None:
             self.commander.enter_mode(Mode.HOLD, reason="new mission uploaded")
-        nav.store(items, trajectory, seqs)
+        nav.store(items, steps)
         return mavlink.MAV_MISSION_ACCEPTED, ""
 
     # -- parameters ----------------------------------------------------------------

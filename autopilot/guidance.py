@@ -280,6 +280,59 @@ def _stacked(c: np.ndarray, breaks: np.ndarray) -> PPoly:
     return PPoly(np.concatenate(parts, axis=-1), breaks, extrapolate=True)
 
 
+@dataclass(frozen=True)
+class _Ramp:
+    """Along-path motion over a leg of length ``length``: from speed
+    ``u_in`` to ``cruise`` at ``accel``, cruise, down (or up) to ``u_out``
+    at the end; a triangle whose peak is below ``cruise`` when the leg is
+    too short, a single ramp when it cannot even join the two speeds."""
+
+    length: float
+    u_in: float
+    cruise: float
+    u_out: float
+    accel: float
+
+    def __post_init__(self):
+        a, L = self.accel, self.length
+        if not (math.isfinite(a) and a > 0.0):
+            raise ValueError(f"acceleration must be finite and > 0 m/s^2, got {a!r}")
+        u_in, u_out = self.u_in, self.u_out
+        if not (math.isfinite(u_in) and 0.0 <= u_in <= MAX_SPEED and math.isfinite(u_out) and 0.0 <= u_out <= MAX_SPEED
+                and u_in + u_out > 0.0):
+            raise ValueError(f"ramp speeds must be in [0, {MAX_SPEED:g}] m/s, not both 0: {u_in!r}, {u_out!r}")
+        peak = min(self.cruise, math.sqrt(max(0.0, a * L + 0.5 * (u_in * u_in + u_out * u_out))))
+        if peak < max(u_in, u_out):  # one ramp over the whole leg
+            a1 = (u_out * u_out - u_in * u_in) / (2.0 * L)
+            t = 2.0 * L / (u_in + u_out)
+            phases = (t, t, t, a1, 0.0)
+            peak = u_out
+        else:
+            t1 = (peak - u_in) / a
+            d1 = (peak * peak - u_in * u_in) / (2.0 * a)
+            d3 = (peak * peak - u_out * u_out) / (2.0 * a)
+            t2 = t1 + max(0.0, L - d1 - d3) / peak
+            phases = (t1, t2, t2 + (peak - u_out) / a, a, -a)
+        object.__setattr__(self, "_phases", phases)
+        object.__setattr__(self, "_peak", peak)
+
+    @property
+    def duration(self) -> float:
+        return self._phases[2]
+
+    def at(self, dt: float) -> tuple[float, float, float]:
+        """(distance along the leg, speed, acceleration) ``dt`` after its start."""
+        t1, t2, t3, a1, a3 = self._phases
+        if dt < t1:
+            return self.u_in * dt + 0.5 * a1 * dt * dt, self.u_in + a1 * dt, a1
+        d1 = self.u_in * t1 + 0.5 * a1 * t1 * t1
+        top = self.u_in + a1 * t1
+        if dt < t2:
+            return d1 + top * (dt - t1), top, 0.0
+        s = min(dt, t3) - t2
+        return d1 + top * (t2 - t1) + top * s + 0.5 * a3 * s * s, top + a3 * s, a3
+
+
 class _CubicTable:
     """A cubic PPoly evaluated on Python floats: ``self(q)`` is
     ``list(ppoly(q))`` (the same sums in the same order as scipy's, so the
@@ -337,6 +390,19 @@ class WaypointTrajectory:
         vehicle's heading to avoid a 2*pi wind-up.
     vertical_tol : float
         Legs with horizontal length below this (m) are vertical.
+    joins : sequence of int
+        Interior waypoint indices where the path is split into separately
+        fitted runs that meet there with a common tangent (the ends of a
+        corner's circular arc, :mod:`autopilot.path_corners`): the spline's
+        coupling stops at a join, so straight legs stay straight.
+    ramps : sequence of (float, float), optional
+        Per leg, the speeds (m/s) at which a horizontal leg starts and ends:
+        the speed ramps from the first to the leg's speed at
+        ``acceleration``, and from it to the second before the leg's end
+        (a trapezoid; a triangle on a short leg).  None: every leg flown at
+        its speed throughout, with a speed step between legs.
+    acceleration : float
+        Along-path acceleration (m/s^2) of the ramps.
     corner_angle : float or None
         If given (rad), the path has a corner (no smoothing, heading step)
         at every waypoint where it turns by more than this; legs between
@@ -371,7 +437,8 @@ class WaypointTrajectory:
                  speed_changes: Sequence[tuple[int, float]] = (),
                  vertical_speed_changes: Sequence[tuple[int, float]] = (),
                  initial_heading: float = 0.0, vertical_tol: float = VERTICAL_TOL,
-                 corner_angle: float | None = None):
+                 corner_angle: float | None = None, joins: Sequence[int] = (),
+                 ramps: Sequence[tuple[float, float]] | None = None, acceleration: float = 0.1):
         try:
             P = np.array(waypoints, dtype=float)
         except (TypeError, ValueError) as exc:
@@ -415,7 +482,10 @@ class WaypointTrajectory:
                              f"< {MIN_LEG_LENGTH:g} m): remove the duplicate")
         vertical = np.hypot(delta[:, 0], delta[:, 1]) < vertical_tol
 
-        runs = self._fit_runs(P, vertical, corner_angle)
+        joins = [int(j) for j in joins]
+        if any(not 0 < j < n_wp - 1 for j in joins):
+            raise ValueError(f"joins must be interior waypoint indices 1..{n_wp - 2}, got {joins}")
+        runs = self._fit_runs(P, vertical, corner_angle, joins)
 
         # --- assemble the runs on one global arc-length axis q ---
         n_leg = n_wp - 1
@@ -440,7 +510,18 @@ class WaypointTrajectory:
 
         speeds = np.where(vertical, W, U)
         with np.errstate(over="ignore"):
-            times = np.concatenate(([0.0], np.cumsum(leg_len / speeds)))
+            durations = leg_len / speeds
+        profiles: list[_Ramp | None] = [None] * n_leg
+        if ramps is not None:
+            ramps = [(float(a), float(b)) for a, b in ramps]
+            if len(ramps) != n_leg:
+                raise ValueError(f"ramps must give (start, end) speeds for each of the {n_leg} legs")
+            for k, (u_in, u_out) in enumerate(ramps):
+                if not vertical[k] and (u_in != speeds[k] or u_out != speeds[k]):
+                    profiles[k] = _Ramp(float(leg_len[k]), u_in, float(speeds[k]), u_out, float(acceleration))
+                    durations[k] = profiles[k].duration
+        with np.errstate(over="ignore"):
+            times = np.concatenate(([0.0], np.cumsum(durations)))
         if not (np.all(np.isfinite(times)) and np.all(np.diff(times) > 0.0)):
             raise ValueError("mission timing not representable (leg durations overflow or vanish "
                              "against the mission time): check speeds and waypoint spacing")
@@ -481,17 +562,19 @@ class WaypointTrajectory:
         self._vertical = vertical.tolist()
         self._q0 = leg_q0.tolist()
         self._speed = speeds.tolist()
+        self._ramp = profiles
         self._p0 = P[:-1].tolist()
         self._vel = (delta / (times[1:] - times[:-1])[:, None]).tolist()
         self._hold = hold.tolist()
         self._end = P[-1].tolist() + [psi_end]
 
     @staticmethod
-    def _fit_runs(P: np.ndarray, vertical: np.ndarray, corner_angle: float | None) -> list[_Run]:
+    def _fit_runs(P: np.ndarray, vertical: np.ndarray, corner_angle: float | None, joins=()) -> list[_Run]:
         """Fit every run of consecutive non-vertical legs, splitting runs at
         corners and where a spline would have a cusp."""
         cut = np.zeros(len(P), dtype=bool)  # waypoints where runs end/start
         cut[0] = cut[-1] = True
+        cut[list(joins)] = True
         cut[:-1] |= vertical
         cut[1:] |= vertical
         if corner_angle is not None and len(P) > 2:
@@ -530,8 +613,13 @@ class WaypointTrajectory:
             p_dot = np.array([vel[0], vel[1], vel[2], 0.0])
             return Reference(t, p, p_dot, body_velocity(psi, p_dot), np.zeros(4))
 
-        U = self._speed[k]
-        q = self._q0[k] + U * dt
+        ramp = self._ramp[k]
+        if ramp is None:
+            U, A = self._speed[k], 0.0
+            q = self._q0[k] + U * dt
+        else:
+            dq, U, A = ramp.at(dt)
+            q = self._q0[k] + dq
         # Y(q) and its derivatives with respect to horizontal arc length q
         (x, y, z, ax, ay, az, bx, by, bz, cx, cy, _) = self._Y(q)
         h2 = ax * ax + ay * ay  # = 1 to ~1e-6: the horizontal speed is U
@@ -542,7 +630,8 @@ class WaypointTrajectory:
         j = bisect_right(self._q_breaks, q) - 1
         ref = self._psi_ref[j if j >= 0 else 0]
         psi = ref + math.remainder(math.atan2(ay, ax) - ref, 2.0 * math.pi)
+        # q_dot = U, q_ddot = A: d/dt of [|Y_h'| U, 0, Y_z' U, kappa U]
         UU = U * U
         p_dot = [ax * U, ay * U, az * U, kappa * U]
-        v_dot = [adb / math.sqrt(h2) * UU, 0.0, bz * UU, kappa_q * UU]
+        v_dot = [adb / math.sqrt(h2) * UU + math.sqrt(h2) * A, 0.0, bz * UU + az * A, kappa_q * UU + kappa * A]
         return Reference(t, np.array([x, y, z, psi]), np.array(p_dot), body_velocity(psi, p_dot), np.array(v_dot))

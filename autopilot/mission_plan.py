@@ -1,10 +1,9 @@
-"""A validated mission (list of MISSION_ITEM_INT-encoded items) -> the reference.
+"""Where a mission's items are: MISSION_ITEM_INT positions -> local NED.
 
-:func:`mission_to_trajectory` turns the items that
-:class:`autopilot.mission_protocol.MissionServer` accepted into the
-:class:`autopilot.guidance.WaypointTrajectory` the controller tracks
-(docs/architecture.md), and the mission seq of each waypoint (for
-MISSION_ITEM_REACHED / MISSION_CURRENT as the reference passes them).
+:func:`item_position` decodes one item's position; :func:`waypoint_positions`
+those of a mission's waypoints, their degE7 rounding smoothed
+(:func:`dequantise_waypoints`).  :mod:`autopilot.mission_items` reads the
+mission with them, :mod:`autopilot.mission_trajectory` builds the reference.
 
 Positions
 ---------
@@ -20,18 +19,6 @@ Positions
   from the origin, 8 cm at 1 km.
 * MAV_FRAME_LOCAL_NED: x north, y east in metres * 1e4 (the spec's encoding
   of local positions in MISSION_ITEM_INT's integer fields), z down in metres.
-
-Speeds (MAV_CMD_DO_CHANGE_SPEED)
---------------------------------
-param1 speed type 0 (airspeed: water speed for a UUV) and 1 (ground speed)
-set the horizontal speed; 2 (climb) and 3 (descent) the speed of purely
-vertical legs going up and down respectively.  param2 is the speed in m/s;
--1 means no change and -2 the default (``default_speed`` /
-``default_vertical_speed``).  A change placed after waypoint k applies to
-the legs from k on (the vehicle passes k, then executes it); one placed
-before the first waypoint sets the starting speed; one after the last
-waypoint changes nothing.  So the paper's helix is DO_CHANGE_SPEED(1, 1 m/s)
-followed by its waypoints.
 
 Quantisation (``dequantise=True``, the default)
 -----------------------------------------------
@@ -65,9 +52,8 @@ from scipy import sparse
 from uuv_core.geodesy import Origin, valid_latitude_e7, valid_longitude_e7
 from uuv_core.mavlink.link import mavlink
 
-from .guidance import MIN_LEG_LENGTH, WaypointTrajectory
 
-__all__ = ["mission_to_trajectory", "item_position", "dequantise_waypoints"]
+__all__ = ["waypoint_positions", "item_position", "dequantise_waypoints"]
 
 _M = mavlink
 _GLOBAL = {_M.MAV_FRAME_GLOBAL, _M.MAV_FRAME_GLOBAL_INT}
@@ -160,100 +146,18 @@ def dequantise_waypoints(P: np.ndarray, jacobians: np.ndarray, free: np.ndarray,
     return out
 
 
-def mission_to_trajectory(items: Sequence, origin: Origin, default_speed: float,
-                          default_vertical_speed: float, initial_heading: float = 0.0, *,
-                          max_height_above_surface: float | None = 0.1,
-                          corner_angle: float | None = None,
-                          dequantise: bool = True) -> tuple[WaypointTrajectory, list[int]]:
-    """(trajectory, waypoint_seqs) of a mission (see the module docstring).
-
-    ``items`` are :class:`~autopilot.mission_protocol.MissionItem` (or any
-    objects with MISSION_ITEM_INT's fields) in seq order.  ``waypoint_seqs[i]``
-    is the seq of the item of ``trajectory.waypoints[i]``.  A waypoint more
-    than ``max_height_above_surface`` (m) above the water surface (NED z < 0)
-    is refused: a UUV cannot reach it (None: no check).  ``initial_heading``
-    (rad, the vehicle's) picks the 2 pi branch of the reference heading.
-    ``dequantise``: smooth the degE7 rounding of global waypoints within
-    their cells (module docstring); ``corner_angle`` goes to the trajectory.
-    """
-    points: list[np.ndarray] = []
-    seqs: list[int] = []
-    cells: list[np.ndarray | None] = []  # degE7 jacobian of global waypoints
-    # speeds in force before the first waypoint, then changes per waypoint index
-    start = {"h": float(default_speed), "climb": float(default_vertical_speed),
-             "descent": float(default_vertical_speed)}
-    changes: dict[str, dict[int, float]] = {"h": {}, "climb": {}, "descent": {}}
-    defaults = {"h": float(default_speed), "climb": float(default_vertical_speed),
-                "descent": float(default_vertical_speed)}
-
-    for item in items:
-        command = int(item.command)
-        if command == _M.MAV_CMD_NAV_WAYPOINT:
-            p = item_position(item, origin)
-            if max_height_above_surface is not None and p[2] < -max_height_above_surface:
-                raise ValueError(f"mission item {item.seq}: waypoint {-p[2]:.2f} m above the water surface "
-                                 f"(altitude is minus the depth: use altitude <= 0)")
-            points.append(p)
-            seqs.append(int(item.seq))
-            cells.append(_quantum_jacobian(item, origin, p) if dequantise and int(item.frame) in _GLOBAL | _RELATIVE
-                         else None)
-        elif command == _M.MAV_CMD_DO_CHANGE_SPEED:
-            speed_type, speed = float(item.param1), float(item.param2)
-            if speed_type in (0.0, 1.0):
-                kinds = ("h",)
-            elif speed_type == 2.0:
-                kinds = ("climb",)
-            elif speed_type == 3.0:
-                kinds = ("descent",)
-            else:
-                raise ValueError(f"mission item {item.seq}: DO_CHANGE_SPEED speed type {speed_type:g} is not 0-3")
-            if speed == -1.0:
-                continue
-            for kind in kinds:
-                value = defaults[kind] if speed == -2.0 else speed
-                if not (math.isfinite(value) and value > 0.0):
-                    raise ValueError(f"mission item {item.seq}: DO_CHANGE_SPEED speed {speed:g} must be > 0 m/s, "
-                                     f"-1 (no change) or -2 (default)")
-                k = len(points) - 1
-                if k < 0:
-                    start[kind] = value
-                else:
-                    changes[kind][k] = value  # later items at the same waypoint win
-        else:
-            raise ValueError(f"mission item {item.seq}: command {command} not supported")
-
-    n = len(points)
-    if n < 2:
-        raise ValueError(f"mission needs at least 2 waypoints, got {n}")
-    P = np.array(points)
-    gaps = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    for k in np.flatnonzero(gaps < MIN_LEG_LENGTH):
-        raise ValueError(f"mission items {seqs[k]} and {seqs[k + 1]} are the same point "
-                         f"({gaps[k]:.3g} m apart): remove the duplicate")
-    if dequantise:
-        free = np.array([c is not None for c in cells])
+def waypoint_positions(items: Sequence, origin: Origin, dequantise: bool = True) -> dict[int, np.ndarray]:
+    """Local NED [north, east, down] of each NAV_WAYPOINT, by seq, in item
+    order; with ``dequantise`` the global waypoints moved within their
+    rounding cells to the smoothest path (module docstring)."""
+    waypoints = [item for item in items if int(item.command) == _M.MAV_CMD_NAV_WAYPOINT]
+    P = np.array([item_position(item, origin) for item in waypoints]).reshape(-1, 3)
+    if dequantise and len(P) >= 4:
+        free = np.array([int(item.frame) in _GLOBAL | _RELATIVE for item in waypoints])
         level = np.hypot(*np.diff(P[:, :2], axis=0).T) < 0.05  # same lat/lon: a vertical leg, keep it so
         free[:-1] &= ~level
         free[1:] &= ~level
-        J = np.array([c if c is not None else np.zeros((2, 2)) for c in cells])
+        J = np.array([_quantum_jacobian(item, origin, p) if f else np.zeros((2, 2))
+                      for item, p, f in zip(waypoints, P, free)])
         P = dequantise_waypoints(P, J, free)
-
-    def per_leg(kind: str) -> list[float]:
-        value, out = start[kind], []
-        for k in range(n - 1):
-            value = changes[kind].get(k, value)
-            out.append(value)
-        return out
-
-    horizontal = per_leg("h")
-    climb, descent = per_leg("climb"), per_leg("descent")
-    vertical = [climb[k] if P[k + 1, 2] < P[k, 2] else descent[k] for k in range(n - 1)]
-    speed_changes = [(k, horizontal[k]) for k in range(1, n - 1) if horizontal[k] != horizontal[k - 1]]
-    vertical_changes = [(k, vertical[k]) for k in range(1, n - 1) if vertical[k] != vertical[k - 1]]
-    try:
-        trajectory = WaypointTrajectory(P, horizontal[0], vertical[0], speed_changes=speed_changes,
-                                        vertical_speed_changes=vertical_changes,
-                                        initial_heading=initial_heading, corner_angle=corner_angle)
-    except ValueError as exc:
-        raise ValueError(f"mission cannot be flown: {exc}") from None
-    return trajectory, seqs
+    return {int(item.seq): p for item, p in zip(waypoints, P)}

@@ -90,17 +90,19 @@ Information"), MAV_FRAME_MISSION x, y as plain integers.  A legacy MISSION_ITEM
 (float degrees / metres) is converted on arrival, and back for a legacy
 download.  An item uploaded with MISSION_ITEM_INT downloads bit-identical.
 
-Supported items (:func:`check_item`):
-* MAV_CMD_NAV_WAYPOINT in MAV_FRAME_GLOBAL(_INT), MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT)
-  or MAV_FRAME_LOCAL_NED.  param1 (hold time) must be 0 or NaN: the reference
-  does not stop at waypoints.  param2-4 (acceptance radius, pass radius, yaw)
-  are accepted and ignored: the reference passes through each waypoint with
-  the path's heading.
-* MAV_CMD_DO_CHANGE_SPEED: param1 speed type 0-3, param2 speed > 0 m/s, -1
-  (no change) or -2 (default speed); param3 (throttle) and param4 ignored.
-  Frame MAV_FRAME_MISSION (QGroundControl, MAVSDK) -- and, since the command
-  has no position, also the waypoint frames, which Mission Planner style
-  files loaded by MAVProxy put on every item.
+Supported items (:func:`check_item`; what each does: :mod:`autopilot.mission_items`):
+* NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_TAKEOFF, NAV_LAND and
+  DO_SET_ROI_LOCATION in MAV_FRAME_GLOBAL(_INT), MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT)
+  or MAV_FRAME_LOCAL_NED; a hold time (param1) and an acceptance radius
+  (param2) of 0 or more (NaN: none).
+* NAV_RETURN_TO_LAUNCH, NAV_DELAY (param1 seconds) and CONDITION_DELAY (as
+  NAV_DELAY, as PX4 maps it), DO_CHANGE_SPEED (param1 speed type 0-3,
+  param2 speed > 0 m/s, -1 no change, -2 default), DO_JUMP (an earlier
+  target, a repeat count of 0 or more), DO_SET_ROI (location or none),
+  DO_SET_ROI_NONE and the camera, gimbal, servo and relay commands
+  (accepted and skipped) in MAV_FRAME_MISSION (QGroundControl, MAVSDK) --
+  and, since they carry no position, also the waypoint frames, which
+  Mission Planner style files loaded by MAVProxy put on every item.
 Anything else: MAV_MISSION_UNSUPPORTED (command) or
 MAV_MISSION_UNSUPPORTED_FRAME (frame).
 """
@@ -116,33 +118,56 @@ from uuv_core.mavlink.mission import (ALL, DEFAULT_MAX_ITEMS, DEFAULT_TIMEOUT, D
                                       ITEM_TIMEOUT, MAX_ALTITUDE, MAX_RETRIES, MAX_SPEED, MISSION, RALLY,
                                       WAYPOINT_FRAMES, MissionItem)
 
+from .mission_items import SKIPPED
+
 __all__ = ["MissionServer", "check_item"]
 
 _M = mavlink
 
-def check_item(item: MissionItem) -> tuple[int, str] | None:
-    """None if the autopilot can fly ``item``, else (MAV_MISSION_RESULT, reason)."""
-    where = f"mission item {item.seq}"
-    if item.command == _M.MAV_CMD_NAV_WAYPOINT:
-        if item.frame not in WAYPOINT_FRAMES:
-            return (_M.MAV_MISSION_UNSUPPORTED_FRAME,
-                    f"{where}: waypoint frame {item.frame} not supported (use GLOBAL_INT, "
-                    f"GLOBAL_RELATIVE_ALT_INT or LOCAL_NED)")
-        if not (math.isnan(item.param1) or item.param1 == 0.0):
-            return (_M.MAV_MISSION_INVALID_PARAM1,
-                    f"{where}: hold time {item.param1:g} s not supported (the reference does not stop)")
-        if item.frame in GLOBAL_FRAMES:
-            if not valid_latitude_e7(item.x):
-                return _M.MAV_MISSION_INVALID_PARAM5_X, f"{where}: latitude {item.x} degE7 out of range"
-            if not valid_longitude_e7(item.y):
-                return _M.MAV_MISSION_INVALID_PARAM6_Y, f"{where}: longitude {item.y} degE7 out of range"
-        if not (math.isfinite(item.z) and abs(item.z) <= MAX_ALTITUDE):
-            return _M.MAV_MISSION_INVALID_PARAM7, f"{where}: altitude/z {item.z} not finite or out of range"
+def _check_position(item: MissionItem, where: str) -> tuple[int, str] | None:
+    """A position-carrying item's frame, latitude/longitude and altitude."""
+    if item.frame not in WAYPOINT_FRAMES:
+        return (_M.MAV_MISSION_UNSUPPORTED_FRAME,
+                f"{where}: frame {item.frame} not supported (use GLOBAL_INT, GLOBAL_RELATIVE_ALT_INT or LOCAL_NED)")
+    if item.frame in GLOBAL_FRAMES:
+        if not valid_latitude_e7(item.x):
+            return _M.MAV_MISSION_INVALID_PARAM5_X, f"{where}: latitude {item.x} degE7 out of range"
+        if not valid_longitude_e7(item.y):
+            return _M.MAV_MISSION_INVALID_PARAM6_Y, f"{where}: longitude {item.y} degE7 out of range"
+    if not (math.isfinite(item.z) and abs(item.z) <= MAX_ALTITUDE):
+        return _M.MAV_MISSION_INVALID_PARAM7, f"{where}: altitude/z {item.z} not finite or out of range"
+    return None
+
+
+def _seconds(value: float, result: int, where: str, what: str) -> tuple[int, str] | None:
+    if math.isnan(value) or (math.isfinite(value) and value >= 0.0):
         return None
-    if item.command == _M.MAV_CMD_DO_CHANGE_SPEED:
-        if item.frame not in DO_FRAMES:
-            return (_M.MAV_MISSION_UNSUPPORTED_FRAME,
-                    f"{where}: frame {item.frame} not supported for DO_CHANGE_SPEED (use MAV_FRAME_MISSION)")
+    return result, f"{where}: {what} {value:g} s must be 0 or more"
+
+
+def check_item(item: MissionItem) -> tuple[int, str] | None:
+    """None if the autopilot can fly ``item``, else (MAV_MISSION_RESULT, reason).
+    The whole mission is judged on upload (:mod:`autopilot.mission_items`)."""
+    where = f"mission item {item.seq}"
+    command = item.command
+    if command in (_M.MAV_CMD_NAV_WAYPOINT, _M.MAV_CMD_NAV_LOITER_TIME, _M.MAV_CMD_NAV_LOITER_UNLIM,
+                   _M.MAV_CMD_NAV_TAKEOFF, _M.MAV_CMD_NAV_LAND, _M.MAV_CMD_DO_SET_ROI_LOCATION):
+        bad = _check_position(item, where)
+        if bad is None and command in (_M.MAV_CMD_NAV_WAYPOINT, _M.MAV_CMD_NAV_LOITER_TIME):
+            bad = _seconds(item.param1, _M.MAV_MISSION_INVALID_PARAM1, where, "hold time")
+        if bad is None and command == _M.MAV_CMD_NAV_WAYPOINT and not (
+                math.isnan(item.param2) or (math.isfinite(item.param2) and item.param2 >= 0.0)):
+            bad = _M.MAV_MISSION_INVALID_PARAM2, f"{where}: acceptance radius {item.param2:g} m must be 0 or more"
+        return bad
+    if item.frame not in DO_FRAMES:
+        return (_M.MAV_MISSION_UNSUPPORTED_FRAME,
+                f"{where}: frame {item.frame} not supported for command {command} (use MAV_FRAME_MISSION)")
+    if command in (_M.MAV_CMD_NAV_DELAY, _M.MAV_CMD_CONDITION_DELAY):
+        if item.param1 == -1.0 and command == _M.MAV_CMD_NAV_DELAY:
+            return (_M.MAV_MISSION_INVALID_PARAM1,
+                    f"{where}: NAV_DELAY until a time of day not supported (give seconds in param1)")
+        return _seconds(item.param1, _M.MAV_MISSION_INVALID_PARAM1, where, "delay")
+    if command == _M.MAV_CMD_DO_CHANGE_SPEED:
         if item.param1 not in (0.0, 1.0, 2.0, 3.0):
             return _M.MAV_MISSION_INVALID_PARAM1, f"{where}: speed type {item.param1:g} is not 0-3"
         speed = item.param2
@@ -150,7 +175,23 @@ def check_item(item: MissionItem) -> tuple[int, str] | None:
             return (_M.MAV_MISSION_INVALID_PARAM2,
                     f"{where}: speed {speed:g} must be > 0 m/s, -1 (no change) or -2 (default)")
         return None
-    return _M.MAV_MISSION_UNSUPPORTED, f"{where}: command {item.command} not supported"
+    if command == _M.MAV_CMD_DO_JUMP:
+        if not (math.isfinite(item.param1) and item.param1 == int(item.param1) and 0 <= item.param1 < item.seq):
+            return (_M.MAV_MISSION_INVALID_PARAM1,
+                    f"{where}: DO_JUMP target {item.param1:g} must be an earlier item")
+        if not (math.isfinite(item.param2) and item.param2 == int(item.param2) and item.param2 >= 0):
+            return (_M.MAV_MISSION_INVALID_PARAM2,
+                    f"{where}: DO_JUMP repeat {item.param2:g} must be 0 or more (no endless repeat)")
+        return None
+    if command == _M.MAV_CMD_DO_SET_ROI:
+        if item.param1 == _M.MAV_ROI_LOCATION:
+            return _check_position(item, where)
+        if item.param1 != _M.MAV_ROI_NONE:
+            return _M.MAV_MISSION_INVALID_PARAM1, f"{where}: DO_SET_ROI mode {item.param1:g} not supported"
+        return None
+    if command in (_M.MAV_CMD_NAV_RETURN_TO_LAUNCH, _M.MAV_CMD_DO_SET_ROI_NONE) or command in SKIPPED:
+        return None
+    return _M.MAV_MISSION_UNSUPPORTED, f"{where}: command {command} not supported"
 
 
 @dataclass

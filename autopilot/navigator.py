@@ -2,13 +2,15 @@
 the mission's progress.
 
 The reference is a trajectory (:mod:`autopilot.reference`,
-:mod:`autopilot.guidance`) with its own clock: ``t_ref = sim_time - t_ref0``.
-HOLD holds a pose, SURFACE rises on a vertical line, MISSION flies the
-uploaded mission from its first waypoint, its clock starting at the first
-armed control step in the mode.  Pausing the reference (out of the loop, a
-realignment) moves ``t_ref0`` on, so a mission resumes where it stopped, as
-PX4 resumes a mission at its current item and ArduPilot's missions resume
-(MIS_RESTART = 0).
+:mod:`autopilot.mission_trajectory`) with its own clock: ``t_ref = sim_time -
+t_ref0``.  HOLD holds a pose, SURFACE rises on a vertical line, MISSION flies
+the uploaded mission.  The mission's reference is built when it starts, at
+the first armed control step in the mode, from where the vehicle is then
+(MIS_START).  The mission is checked whole at upload, built from a start on
+its first waypoint.  Pausing the reference (out of the loop, a realignment,
+a gate the vehicle has not reached) moves ``t_ref0`` on, so a mission
+resumes where it stopped, as PX4 resumes a mission at its current item and
+ArduPilot's missions resume (MIS_RESTART = 0).
 """
 from __future__ import annotations
 
@@ -22,7 +24,8 @@ from uuv_core.mavlink.modes import Mode
 
 from .configuration import RuntimeSettings
 from .engagement import Engagement, Realignment
-from .mission_plan import mission_to_trajectory
+from .mission_items import MissionSteps, mission_steps
+from .mission_trajectory import MissionTrajectory, build_mission
 from .mission_protocol import MissionServer
 from .reference import HoldPose, VerticalLine
 from .vehicle_state import Outbox, VehicleState
@@ -31,14 +34,20 @@ from .vehicle_state import Outbox, VehicleState
 @dataclass
 class MissionState:
     items: list = field(default_factory=list)
-    trajectory: object | None = None
-    waypoint_seqs: list[int] = field(default_factory=list)
-    waypoint_times: np.ndarray | None = None
+    #: the uploaded mission as steps (None: no mission)
+    steps: MissionSteps | None = None
+    #: the reference of the mission being flown (built at its start)
+    trajectory: MissionTrajectory | None = None
     t0: float | None = None  #: simulation time the mission started
-    next_waypoint: int = 0
+    next_checkpoint: int = 0
+    current: int = 0  #: the seq MISSION_CURRENT reports
     complete: bool = False
     #: the mission time at which a started mission was left (another mode, disarmed); None: not left
     paused_at: float | None = None
+
+    @property
+    def uploaded(self) -> bool:
+        return self.steps is not None
 
 
 class Navigator:
@@ -60,6 +69,7 @@ class Navigator:
         self.realignment: Realignment | None = None
         #: how far the path the controller tracks is behind t_ref (a reference governor's lag), s
         self.lag = 0.0
+        self._last_progress = 0.0  #: simulation time of the last progress()
 
     # -- the reference -------------------------------------------------------
     def t_ref(self) -> float:
@@ -113,8 +123,9 @@ class Navigator:
                 self.send_current()
                 return True
             m.t0 = None  # starts at the next armed control step
+            m.trajectory = self.trajectory = None
             m.complete = False
-            m.next_waypoint = 0
+            m.next_checkpoint = 0
             m.paused_at = None
             return False
         self.trajectory = None  # MANUAL
@@ -153,40 +164,80 @@ class Navigator:
         return self.state.mode is Mode.MISSION and self.mission.t0 is not None
 
     def mission_time(self) -> float:
-        return self.state.sim_time - self.mission.t0 if self.in_mission else float("nan")
+        """Mission time for scoring: from the start of the first planned leg
+        (NaN before it, e.g. on the leg from the vehicle to the first waypoint)."""
+        if not self.in_mission:
+            return float("nan")
+        t = self.state.sim_time - self.mission.t0 - self.mission.trajectory.t_start
+        return t if t >= 0.0 else float("nan")
 
-    def start_mission_clock(self) -> None:
+    def start_mission_clock(self, pose: np.ndarray) -> None:
+        """Build the mission's reference from the vehicle's estimated ``pose`` and start its clock."""
         m = self.mission
+        m.trajectory = build_mission(m.steps, [float(x) for x in pose], self.settings.mission_start == "vehicle")
         m.t0 = self.state.sim_time
+        m.next_checkpoint = 0
+        m.current = m.trajectory.current_seq(0.0)
         self.t_ref0 = self.state.sim_time
         self.lag = 0.0
         self.trajectory = m.trajectory
-        self.send_current(m.waypoint_seqs[0] if m.waypoint_seqs else 0)
-        self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission started")
+        self._last_progress = self.state.sim_time
+        self.send_current()
+        self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission started"
+                           + (" from the vehicle" if self.settings.mission_start == "vehicle" else " on the clock"))
 
-    def progress(self, t_ref: float) -> bool:
-        """MISSION_ITEM_REACHED and MISSION_CURRENT for the waypoints passed by
-        ``t_ref``; True when the mission has just completed."""
-        m = self.mission
-        times = m.waypoint_times
-        while m.next_waypoint < len(times) and t_ref >= times[m.next_waypoint] - 1e-9:
-            self.missions.reached(m.waypoint_seqs[m.next_waypoint])
-            m.next_waypoint += 1
-            if m.next_waypoint < len(times):
-                self.send_current(m.waypoint_seqs[m.next_waypoint])
-        if t_ref >= m.trajectory.duration and not m.complete:
+    def progress(self, t_path: float, p: np.ndarray) -> str | None:
+        """The mission's progress at path time ``t_path`` with the vehicle's
+        estimated pose ``p``: MISSION_ITEM_REACHED for each checkpoint the
+        vehicle reaches (within its radius, on the leg to it; a timed one
+        when the path gets there), MISSION_CURRENT when the item changes, the
+        reference held at a gate the vehicle has not reached
+        (:mod:`autopilot.mission_trajectory`).  Returns what follows a
+        mission that has just completed ("hold" or "return"), else None."""
+        m, traj = self.mission, self.mission.trajectory
+        cps = traj.checkpoints
+        waited = self.state.sim_time - self._last_progress
+        self._last_progress = self.state.sim_time
+        if traj.gate is not None:
+            self.pause(max(0.0, waited))  # the clock stood still at the gate
+        while m.next_checkpoint < len(cps):
+            k = m.next_checkpoint
+            cp = cps[k]
+            on_leg = k == 0 or t_path >= cps[k - 1].t - 1e-9
+            if cp.p is None:
+                reached = t_path >= cp.t - 1e-9
+            else:
+                reached = on_leg and float(np.linalg.norm(p[:3] - cp.p)) <= cp.radius
+            if reached:
+                self.missions.reached(cp.seq)
+                m.next_checkpoint += 1
+                traj.gate = None
+                continue
+            if cp.gated:
+                if t_path >= cp.t - 1e-9:
+                    traj.gate = cp.t  # wait here for the vehicle
+            elif k + 1 < len(cps) and t_path >= cps[k + 1].t - 1e-9:
+                m.next_checkpoint += 1  # on the clock: passed without the vehicle
+                continue
+            break
+        seq = traj.current_seq(min(t_path, traj.gate) if traj.gate is not None else t_path)
+        if seq != m.current:
+            m.current = seq
+            self.send_current()
+        if m.next_checkpoint >= len(cps) and t_path >= traj.duration and not m.complete and traj.end != "loiter":
             m.complete = True
             self.send_current()
-            self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission complete: holding")
-            return True
-        return False
+            self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission complete: " +
+                               ("return" if traj.end == "return" else "holding"))
+            return traj.end
+        return None
 
     def mission_state(self) -> int:
         """MISSION_CURRENT.mission_state: NO_MISSION, NOT_STARTED (uploaded, not
         flown), ACTIVE (flying it), PAUSED (started, now out of MISSION mode,
         disarmed, out of the loop or realigning), COMPLETE."""
         m, s = self.mission, self.state
-        if m.trajectory is None:
+        if not m.uploaded:
             return mavlink.MISSION_STATE_NO_MISSION
         if m.complete:
             return mavlink.MISSION_STATE_COMPLETE
@@ -204,20 +255,29 @@ class Navigator:
         self.missions.send_current(seq, self.mission_state(), mode)
 
     def current_seq(self) -> int:
-        m = self.mission
-        if not m.waypoint_seqs:
-            return 0
-        return m.waypoint_seqs[min(m.next_waypoint, len(m.waypoint_seqs) - 1)]
+        return self.mission.current
 
-    def plan(self, items, heading: float):
-        """(trajectory, waypoint seqs) of a mission; ValueError if it cannot be flown.
-        ``heading``: the vehicle's, from which the reference heading starts."""
-        return mission_to_trajectory(items, self.origin, self.settings.default_speed,
-                                     self.settings.default_vertical_speed, initial_heading=heading)
+    def plan(self, items) -> MissionSteps:
+        """The steps of a mission, checked by building its reference from a
+        start on its first waypoint; ValueError if it cannot be flown."""
+        st = self.settings
+        steps = mission_steps(items, self.origin, (st.default_speed, st.default_vertical_speed,
+                                                   st.default_vertical_speed), st.acceptance_radius)
+        first = next((s.p for s in steps.steps if s.p is not None and np.all(np.isfinite(s.p))), np.zeros(3))
+        try:
+            build_mission(steps, [*first, 0.0], from_vehicle=True)
+        except ValueError as exc:
+            raise ValueError(f"mission cannot be flown: {exc}") from None
+        return steps
 
-    def store(self, items, trajectory, seqs) -> None:
-        self.mission = MissionState(list(items), trajectory, list(seqs), np.asarray(trajectory.waypoint_times))
-        self.outbox.status(mavlink.MAV_SEVERITY_INFO, f"mission: {len(seqs)} waypoints, {trajectory.duration:.1f} s")
+    def store(self, items, steps: MissionSteps) -> None:
+        self.mission = MissionState(list(items), steps)
+        self.mission.current = steps.steps[0].seq
+        navigation = len(steps.steps)
+        self.outbox.status(mavlink.MAV_SEVERITY_INFO, f"mission: {len(items)} items, {navigation} steps")
+        if steps.skipped:
+            listed = ", ".join(str(q) for q in steps.skipped[:6]) + (" ..." if len(steps.skipped) > 6 else "")
+            self.outbox.status(mavlink.MAV_SEVERITY_NOTICE, f"no camera/servo: skip {listed}"[:50])
 
     def clear(self) -> None:
         self.mission = MissionState()

@@ -167,9 +167,11 @@ class AutopilotLoop:
     step (mission time, true pose, demanded thrust, out of the loop or
     realigning)."""
 
-    def __init__(self, noise: bool = False, seed: int = 7):
+    def __init__(self, noise: bool = False, seed: int = 7, overrides: tuple[str, ...] = ("mission.start=clock",)):
         self.k = 0
-        self.core = AutopilotCore(AutopilotConfig.load(), Origin.load(), clock=lambda: self.k * DT)
+        # by default the paper's set-up: the helix on the clock from t = 0, the vehicle 10 m off it
+        config = AutopilotConfig.from_section(Section.load("autopilot.toml").with_overrides(overrides))
+        self.core = AutopilotCore(config, Origin.load(), clock=lambda: self.k * DT)
         self.texts: list[str] = []
         sim = SimConfig.load("sim.toml")
         self.vehicle = sim.build_vehicle()

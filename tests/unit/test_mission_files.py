@@ -371,9 +371,9 @@ def test_reads_a_qgroundcontrol_plan(tmp_path):
     assert (wp_abs.x, wp_abs.y, wp_abs.z) == (-1, -1799999999, 537.9)
     assert all(i.autocontinue == 1 for i in items)
     assert read_plan_home(path) == Origin(47.3977419, 8.545594, 487.989)
-    # kept as items; the autopilot refuses what it does not fly when they are uploaded
-    assert check_item(takeoff)[0] == M.MAV_MISSION_UNSUPPORTED
-    assert check_item(speed) is None and check_item(wp) is None
+    # kept as items; each is one the autopilot flies (a takeoff 50 m *above*
+    # the surface is refused when the whole mission is judged)
+    assert all(check_item(item) is None for item in items)
     # and ours says the same as QGC's
     write_plan(tmp_path / "ours.plan", msgs, read_plan_home(path))
     assert_same(read_plan(tmp_path / "ours.plan"), items)
