@@ -11,6 +11,7 @@ from pathlib import Path
 
 from uuv_core.config import Section
 from uuv_core.falcon import Falcon, FalconParameters
+from uuv_core.mavlink.mission import MISSION_STARTS
 from uuv_core.params import Param, ParamGroup, read_group
 
 from .cascade import CascadeController
@@ -26,8 +27,6 @@ from .sliding_mode import SlidingModeController, SlidingModeSettings
 from .thrust_allocation import ThrustAllocator
 from .trajectory_controller import TrajectoryController
 
-#: MIS_START values: a mission flown from the vehicle's position, or on the clock from its first waypoint
-MISSION_STARTS = ("vehicle", "clock")
 #: FS_GCS_ACT values, in order: what to do when the ground station's heartbeat is lost
 GCS_ACTIONS = ("continue", "hold", "surface")
 

@@ -299,8 +299,8 @@ class _Ramp:
             raise ValueError(f"acceleration must be finite and > 0 m/s^2, got {a!r}")
         u_in, u_out = self.u_in, self.u_out
         if not (math.isfinite(u_in) and 0.0 <= u_in <= MAX_SPEED and math.isfinite(u_out) and 0.0 <= u_out <= MAX_SPEED
-                and u_in + u_out > 0.0):
-            raise ValueError(f"ramp speeds must be in [0, {MAX_SPEED:g}] m/s, not both 0: {u_in!r}, {u_out!r}")
+):
+            raise ValueError(f"ramp speeds must be in [0, {MAX_SPEED:g}] m/s: {u_in!r}, {u_out!r}")
         peak = min(self.cruise, math.sqrt(max(0.0, a * L + 0.5 * (u_in * u_in + u_out * u_out))))
         if peak < max(u_in, u_out):  # one ramp over the whole leg
             a1 = (u_out * u_out - u_in * u_in) / (2.0 * L)

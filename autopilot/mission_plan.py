@@ -152,12 +152,18 @@ def waypoint_positions(items: Sequence, origin: Origin, dequantise: bool = True)
     rounding cells to the smoothest path (module docstring)."""
     waypoints = [item for item in items if int(item.command) == _M.MAV_CMD_NAV_WAYPOINT]
     P = np.array([item_position(item, origin) for item in waypoints]).reshape(-1, 3)
-    if dequantise and len(P) >= 4:
-        free = np.array([int(item.frame) in _GLOBAL | _RELATIVE for item in waypoints])
-        level = np.hypot(*np.diff(P[:, :2], axis=0).T) < 0.05  # same lat/lon: a vertical leg, keep it so
+    # a repeated waypoint (reached at once) takes no part: it stays its twin
+    twin = np.concatenate(([False], np.linalg.norm(np.diff(P, axis=0), axis=1) < 1e-3))
+    if dequantise and np.count_nonzero(~twin) >= 4:
+        kept = [item for item, t in zip(waypoints, twin) if not t]
+        Q = P[~twin]
+        free = np.array([int(item.frame) in _GLOBAL | _RELATIVE for item in kept])
+        level = np.hypot(*np.diff(Q[:, :2], axis=0).T) < 0.05  # same lat/lon: a vertical leg, keep it so
         free[:-1] &= ~level
         free[1:] &= ~level
-        J = np.array([_quantum_jacobian(item, origin, p) if f else np.zeros((2, 2))
-                      for item, p, f in zip(waypoints, P, free)])
-        P = dequantise_waypoints(P, J, free)
+        J = np.array([_quantum_jacobian(item, origin, q) if f else np.zeros((2, 2))
+                      for item, q, f in zip(kept, Q, free)])
+        P[~twin] = dequantise_waypoints(Q, J, free)
+        for k in np.flatnonzero(twin):
+            P[k] = P[k - 1]
     return {int(item.seq): p for item, p in zip(waypoints, P)}

@@ -12,8 +12,10 @@ Where the mission starts (MIS_START)
 ------------------------------------
 * ``from_vehicle`` (PX4's way, the default): the first leg goes from the
   vehicle's estimated position at mission start to the first waypoint, at
-  the mission's speeds.  Mission time for scoring (:attr:`MissionTrajectory.t_start`)
-  starts at that waypoint: the planned legs begin there.
+  the mission's speeds, from rest to rest; there the vehicle turns to the
+  path's heading and the planned legs begin, as a mission starts in the
+  paper (at rest, on heading), but on the path.  Mission time for scoring
+  (:attr:`MissionTrajectory.t_start`) starts with the first planned leg.
 * on the clock (the paper's set-up): a mission that begins with a waypoint
   has its reference start on that waypoint at t = 0, wherever the vehicle
   is; mission time starts at t = 0.
@@ -38,11 +40,11 @@ Shape of the path
   turn rate the vehicle follows), the legs ramping down to that speed and
   back at ACCELERATION.
 * The planned legs keep the plan's geometry: depth follows the path, at
-  the horizontal speed.  The leg from the vehicle, which nobody drew, is
-  slowed where its depth change would ask for more than the climb or
-  descent speed: |dz| / h U <= W.
-* An approach that is nearly vertical (under :data:`NEAR_VERTICAL` m
-  horizontally) is one straight line at the vertical speed, heading held.
+  the horizontal speed.
+* The leg from the vehicle, which nobody drew, is slowed where its depth
+  change would ask for more than the climb or descent speed (|dz| / h U <=
+  W); nearly vertical (under :data:`NEAR_VERTICAL` m horizontally) it is one
+  straight line at the vertical speed, heading held.
 * Where a piece starts on another heading than the last one ended with
   (the vehicle's heading at the start, after a hold, a dive, a new region of
   interest) the vehicle first turns on the spot (:class:`Turn`), at most
@@ -211,11 +213,13 @@ class _Builder:
         self.current: list = []
         self.from_vehicle = from_vehicle
         self.first_path = True
+        #: mission time at which the first planned leg (after the leg from the vehicle) begins
+        self.planned_start: float | None = None
 
-    def add(self, piece, seq: int | None = None) -> None:
+    def add(self, piece, seq: int | None = None, turn: bool = True) -> None:
         """Append ``piece``, turning on the spot first if it starts on another heading."""
         psi = float(piece.sample(0.0).p[3])
-        if abs(ssa(psi - self.here[3])) > _TURN_TOL or abs(psi - self.here[3]) > math.pi:
+        if turn and (abs(ssa(psi - self.here[3])) > _TURN_TOL or abs(psi - self.here[3]) > math.pi):
             turn = Turn(tuple(self.here[:3]), float(self.here[3]), float(self.here[3] + ssa(psi - self.here[3])))
             self.pieces.append((self.t, turn))
             self.t += turn.duration
@@ -239,23 +243,20 @@ class _Builder:
 
     def path(self, run: list[Step]) -> None:
         """A path through the waypoints of ``run`` (one region of interest)."""
-        points = [s.p for s in run]
         on_clock = self.first_path and not self.from_vehicle and not self.pieces
+        approach = self.first_path and self.from_vehicle
         self.first_path = False
         if on_clock:
-            self.here[:3] = points[0]
+            self.here[:3] = run[0].p
         # waypoints where the vehicle already is (or a repeated point) are reached at once
         while run and np.linalg.norm(run[0].p - self.here[:3]) < MIN_LEG_LENGTH:
             self.mark(run[0].seq)
             self.reach(self.t, run[0].seq, None if on_clock else run[0].p, run[0].radius)
             run = run[1:]
+        if run and approach:
+            self._approach(run[0])
+            run = run[1:]
         if not run:
-            return
-        first = run[0]
-        approach = not on_clock
-        if math.hypot(*(first.p[:2] - self.here[:2])) < NEAR_VERTICAL:
-            self._line(first)
-            self.path(run[1:]) if len(run) > 1 else None
             return
         P = np.vstack([self.here[:3]] + [s.p for s in run])
         keep = np.concatenate(([True], np.linalg.norm(np.diff(P, axis=0), axis=1) >= MIN_LEG_LENGTH))
@@ -275,25 +276,23 @@ class _Builder:
             u, climb, descent = steps[j].speed
             dz, h = P[j, 2] - P[j - 1, 2], math.hypot(*(P[j, :2] - P[j - 1, :2]))
             w = climb if dz < 0 else descent
-            if j == 1 and approach and abs(dz) > 0:
-                u = min(u, w * h / abs(dz))  # the leg from the vehicle: depth at most at the vertical speed
             rho = rounded.arc_radius[k]
             cruise[k] = min(u, ARC_YAW_RATE * rho) if np.isfinite(rho) else u
             climb_descent[k] = w
         arc = np.isfinite(rounded.arc_radius)
         ramps = [(cruise[k - 1] if k > 0 and arc[k - 1] and not arc[k] else cruise[k],
                   cruise[k + 1] if k + 1 < n_leg and arc[k + 1] and not arc[k] else cruise[k]) for k in range(n_leg)]
-        if approach and not arc[0]:
-            ramps[0] = (0.0, ramps[0][1])  # the vehicle sets off from rest
         changes = [(k, float(cruise[k])) for k in range(1, n_leg) if cruise[k] != cruise[k - 1]]
         vchanges = [(k, float(climb_descent[k])) for k in range(1, n_leg) if climb_descent[k] != climb_descent[k - 1]]
         traj = WaypointTrajectory(rounded.points, float(cruise[0]), float(climb_descent[0]), speed_changes=changes,
                                   vertical_speed_changes=vchanges, initial_heading=float(self.here[3]),
-                                  joins=rounded.joins, ramps=ramps if (arc.any() or approach) else None,
+                                  joins=rounded.joins, ramps=ramps if arc.any() else None,
                                   acceleration=ACCELERATION)
-        piece = traj if first.roi is None else Pointing(traj, tuple(first.roi), float(self.here[3]))
+        piece = traj if run[0].roi is None else Pointing(traj, tuple(run[0].roi), float(self.here[3]))
         t_before = self.t
-        self.add(piece)
+        self.add(piece, turn=not on_clock)  # on the clock the reference starts at t = 0, as it is
+        if self.planned_start is None:
+            self.planned_start = self.t - piece.duration
         t0 = self.t - piece.duration
         for j in range(1, len(P)):
             s = steps[j]
@@ -302,12 +301,22 @@ class _Builder:
             self.reach(t0 + float(traj.waypoint_times[index[j]]), s.seq, None if (on_clock and j == 1) else s.p,
                        s.radius)
 
-    def _line(self, step: Step) -> None:
-        """A nearly vertical approach: a straight line at the vertical speed."""
+    def _approach(self, step: Step) -> None:
+        """The leg from where the vehicle is to the first waypoint: from rest
+        to rest (ramps at ACCELERATION), its depth at most at the vertical
+        speed; nearly vertical, a straight line at the vertical speed."""
         dz = step.p[2] - self.here[2]
-        w = step.speed[1] if dz < 0 else step.speed[2]
-        traj = WaypointTrajectory([self.here[:3], step.p], w, w, initial_heading=float(self.here[3]),
-                                  vertical_tol=NEAR_VERTICAL)
+        u, climb, descent = step.speed
+        w = climb if dz < 0 else descent
+        h = math.hypot(*(step.p[:2] - self.here[:2]))
+        if h < NEAR_VERTICAL:
+            traj = WaypointTrajectory([self.here[:3], step.p], w, w, initial_heading=float(self.here[3]),
+                                      vertical_tol=NEAR_VERTICAL)
+        else:
+            if abs(dz) > 0:
+                u = min(u, w * h / abs(dz))
+            traj = WaypointTrajectory([self.here[:3], step.p], u, w, initial_heading=float(self.here[3]),
+                                      ramps=[(0.0, 0.0)], acceleration=ACCELERATION)
         piece = traj if step.roi is None else Pointing(traj, tuple(step.roi), float(self.here[3]))
         self.add(piece, step.seq)
         self.reach(self.t, step.seq, step.p, step.radius)
@@ -390,6 +399,7 @@ def build_mission(mission: MissionSteps, start, from_vehicle: bool = True) -> Mi
     flush()
     if not b.pieces:
         b.add(HoldPose(tuple(float(x) for x in b.here), 0.0))
-    first = b.checkpoints[0] if b.checkpoints else None
-    t_start = first.t if (from_vehicle and first is not None and mission.steps[0].kind == "waypoint") else 0.0
+    t_start = 0.0
+    if from_vehicle and mission.steps[0].kind == "waypoint":
+        t_start = b.planned_start if b.planned_start is not None else b.checkpoints[0].t
     return MissionTrajectory(b.pieces, b.checkpoints, b.current or [(0.0, mission.steps[0].seq)], t_start, end)

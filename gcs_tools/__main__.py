@@ -14,7 +14,8 @@ sends, as QGroundControl does; --connect takes any pymavlink URL.
   uuv-gcs param list | get NAME | set NAME VALUE
   uuv-gcs log OUT.mcap                  record everything received until Ctrl-C
   uuv-gcs view [--port 8765]            serve the telemetry live to Foxglove (WebSocket) until Ctrl-C
-  uuv-gcs fly [--mission FILE]          upload (or keep the current mission), arm, start, record, summarise
+  uuv-gcs fly [--mission FILE] [--start vehicle|clock]
+                                        upload (or keep the current mission), arm, start, record, summarise
   uuv-gcs report LOG.mcap --out DIR     the paper's tables and figures from a flight log
   uuv-gcs demo [--signed]               start uuv-sim and uuv-autopilot, fly the helix, log, report
   uuv-gcs signing keygen FILE           a MAVLink 2 signing key (then --signing-key FILE everywhere)
@@ -36,11 +37,15 @@ from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from uuv_core.config import ConfigError
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.mission import MISSION_STARTS
 from uuv_core.signing import Signing, generate_key, key_fingerprint, key_from_passphrase, load_key, write_key
 
 from .processes import free_udp_port, program
 from .progress import ProgressBar
 from .vehicle_link import LinkError, VehicleLink, helix_mission_items
+
+START_LABELS = {"vehicle": "from the vehicle (a leg to the first waypoint, PX4's way)",
+                "clock": "on the clock (the reference on the first waypoint at t = 0, the paper's set-up)"}
 
 RESULT_NAMES = {v: k for k, v in vars(mavlink).items() if k.startswith("MAV_RESULT_")}
 MISSION_RESULT_NAMES = {v: k for k, v in vars(mavlink).items() if k.startswith("MAV_MISSION_") and
@@ -168,6 +173,10 @@ def build_parser() -> argparse.ArgumentParser:
     fly = sub.add_parser("fly", help="upload, arm, start, record to MCAP until the mission ends, summarise")
     fly.add_argument("--mission", type=Path, help="a .plan or WPL file (default: the vehicle's current mission)")
     fly.add_argument("--helix", action="store_true", help="fly the paper's helix")
+    fly.add_argument("--start", choices=MISSION_STARTS,
+                     help="where the mission starts (sets MIS_START): 'vehicle', a leg from where the vehicle is to "
+                          "the first waypoint (PX4's way), or 'clock', the reference on the first waypoint at t = 0 "
+                          "wherever the vehicle is (the paper's set-up; the default with --helix)")
     fly.add_argument("--log", type=Path, default=Path("flight.mcap"), help="MCAP output (default flight.mcap)")
     fly.add_argument("--report", type=Path, help="also write the report to this folder")
     fly.add_argument("--scenario", default="noise", choices=("constrained", "noise"),
@@ -503,10 +512,16 @@ def cmd_fly(args, origin: Origin) -> int:
     from .mission_files import read_mission_file
 
     items = read_mission_file(args.mission) if args.mission else (helix_mission_items(origin) if args.helix else None)
+    start = args.start or ("clock" if args.helix and not args.mission else None)
     recorder = Recorder(args.log, origin)
     link = open_link(args, recorder)
     try:
         link.wait_heartbeat(args.timeout)
+        if start is not None:
+            link.param_set("MIS_START", MISSION_STARTS.index(start))
+        else:
+            start = MISSION_STARTS[int(link.param_get("MIS_START").value)]
+        print(f"mission start: {START_LABELS[start]} (MIS_START {MISSION_STARTS.index(start)})", file=sys.stderr)
         fly(link, recorder, items, args.mission_timeout)
     except Stop:
         print("interrupted: disarming", file=sys.stderr)
@@ -543,9 +558,10 @@ def cmd_demo(args, origin: Origin) -> int:
     sim_args = program("uuv-sim", "sim_vehicle") + ["--port", str(sim_port), "--quiet"]
     if args.no_noise:
         sim_args.append("--no-noise")
+    # the paper's set-up: the helix on the clock from t = 0, the vehicle 10 m off its start
     ap_args = program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{sim_port}",
                                                         "--gcs", f"127.0.0.1:{gcs_port}",
-                                                        "--controller", args.controller]
+                                                        "--controller", args.controller, "--set", "mission.start=clock"]
     if args.signed:
         # all three links signed with one key, made here once and kept
         if args.signing_key is None:
@@ -561,7 +577,7 @@ def cmd_demo(args, origin: Origin) -> int:
             procs.append(subprocess.Popen(sim_args, stdout=sim_log, stderr=subprocess.STDOUT))
             procs.append(subprocess.Popen(ap_args, stdout=ap_log, stderr=subprocess.STDOUT))
             print(f"uuv-sim on 127.0.0.1:{sim_port}, uuv-autopilot ({args.controller}) -> ground station "
-                  f"127.0.0.1:{gcs_port}", file=sys.stderr)
+                  f"127.0.0.1:{gcs_port}; mission start: {START_LABELS['clock']}", file=sys.stderr)
             link = open_link(args, recorder, url=f"udpin:127.0.0.1:{gcs_port}")
             link.wait_heartbeat(30.0)
             fly(link, recorder, helix_mission_items(origin), timeout=900.0)

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from uuv_core.helix import helix_waypoints
-from autopilot.mission_plan import mission_to_trajectory
+from tests.support.missions import plan_on_clock
 from autopilot.mission_protocol import MissionServer, check_item
 from uuv_core.mavlink.mission import DEFAULT_MAX_ITEMS, DEFAULT_TIMEOUT, ITEM_TIMEOUT, MAX_RETRIES, MissionItem
 from autopilot.reference import Helix
@@ -215,12 +215,13 @@ def test_ten_thousand_items_accepted_when_they_fit():
     (dict(x=900_000_001), M.MAV_MISSION_INVALID_PARAM5_X),
     (dict(x=-900_000_001), M.MAV_MISSION_INVALID_PARAM5_X),
     (dict(y=1_800_000_001), M.MAV_MISSION_INVALID_PARAM6_Y),
-    (dict(command=M.MAV_CMD_NAV_LOITER_UNLIM), M.MAV_MISSION_UNSUPPORTED),
-    (dict(command=M.MAV_CMD_NAV_LAND), M.MAV_MISSION_UNSUPPORTED),
+    (dict(command=M.MAV_CMD_DO_SET_HOME), M.MAV_MISSION_UNSUPPORTED),
+    (dict(command=M.MAV_CMD_NAV_LOITER_TURNS), M.MAV_MISSION_UNSUPPORTED),
     (dict(frame=M.MAV_FRAME_BODY_NED), M.MAV_MISSION_UNSUPPORTED_FRAME),
     (dict(frame=M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT), M.MAV_MISSION_UNSUPPORTED_FRAME),
     (dict(frame=MISSION_FRAME), M.MAV_MISSION_UNSUPPORTED_FRAME),
-    (dict(param1=5.0), M.MAV_MISSION_INVALID_PARAM1),  # hold time
+    (dict(param1=-5.0), M.MAV_MISSION_INVALID_PARAM1),  # hold time
+    (dict(param2=-1.0), M.MAV_MISSION_INVALID_PARAM2),  # acceptance radius
 ])
 def test_bad_waypoint_refused_with_reason(bad, result):
     v = Vehicle()
@@ -358,7 +359,7 @@ def test_an_item_without_any_upload_is_an_error():
 def test_refused_item_is_refused_again_when_repeated():
     v = Vehicle()
     items = square(3)
-    bad = MissionItem(**(items[1].__dict__ | dict(param1=2.0)))
+    bad = MissionItem(**(items[1].__dict__ | dict(param1=-2.0)))
     v.give(count_msg(3))
     v.give(item_msg(items[0]))
     v.take()
@@ -588,9 +589,9 @@ _CORRUPTIONS = {
     "nan_alt": (dict(z=float("nan")), M.MAV_MISSION_INVALID_PARAM7),
     "lat": (dict(x=950_000_000), M.MAV_MISSION_INVALID_PARAM5_X),
     "lon": (dict(y=-1_850_000_000), M.MAV_MISSION_INVALID_PARAM6_Y),
-    "command": (dict(command=M.MAV_CMD_NAV_RETURN_TO_LAUNCH), M.MAV_MISSION_UNSUPPORTED),
+    "command": (dict(command=M.MAV_CMD_DO_SET_HOME), M.MAV_MISSION_UNSUPPORTED),
     "frame": (dict(frame=M.MAV_FRAME_LOCAL_ENU), M.MAV_MISSION_UNSUPPORTED_FRAME),
-    "hold": (dict(param1=2.0), M.MAV_MISSION_INVALID_PARAM1),
+    "hold": (dict(param1=-2.0), M.MAV_MISSION_INVALID_PARAM1),
 }
 
 
@@ -699,13 +700,14 @@ def test_helix_round_trip_reproduces_the_paper_helix():
     got = [MissionItem.from_message(m) for m in download(v)]
     assert same(got, items)
     # MIS_SPEED 0.5 as the default: the DO_CHANGE_SPEED must set the 1 m/s
-    trajectory, seqs = mission_to_trajectory(got, ORIGIN, 0.5, 0.5, 0.0)
-    assert seqs == list(range(1, 102)) and np.allclose(trajectory.leg_speeds, 1.0)
+    mission, trajectory = plan_on_clock(got, ORIGIN, 0.5, 0.5)
+    assert [c.seq for c in mission.checkpoints] == list(range(1, 102)) and np.allclose(trajectory.leg_speeds, 1.0)
+    assert len(mission.pieces) == 1 and len(trajectory.waypoints) == 101  # no corner of the helix is an arc
     assert abs(trajectory.duration - 100.0) < 0.02
     pos, psi = helix_errors(trajectory)
     assert pos < 0.01 and psi < 0.01, (pos, psi)  # measured 9.3 mm, 0.0057 rad
     # the dequantisation moves no waypoint by more than half a degE7 quantum per axis
-    raw, _ = mission_to_trajectory(got, ORIGIN, 0.5, 0.5, 0.0, dequantise=False)
+    _, raw = plan_on_clock(got, ORIGIN, 0.5, 0.5, dequantise=False)
     moved = np.abs(trajectory.waypoints - raw.waypoints)
     assert moved[:, 0].max() <= 0.56e-2 and moved[:, 1].max() <= 0.40e-2 and moved[:, 2].max() == 0.0
     pos_raw, psi_raw = helix_errors(raw)  # measured 8.6 mm, 0.023 rad (at the end; 0.012 inside)
@@ -731,8 +733,8 @@ def test_speed_changes_land_on_the_right_legs():
     ]
     for item in items:
         assert check_item(item) is None
-    trajectory, seqs = mission_to_trajectory(items, ORIGIN, 0.5, 0.4, 0.0)
-    assert seqs == [1, 2, 4, 6, 9, 10, 12]
+    mission, trajectory = plan_on_clock(items, ORIGIN, 0.5, 0.4)
+    assert [c.seq for c in mission.checkpoints] == [1, 2, 4, 6, 9, 10, 12]
     assert np.allclose(trajectory.leg_speeds, [0.7, 1.2, 0.4, 0.2, 0.3, 0.5])
     assert list(trajectory.vertical_legs) == [False, False, True, True, True, False]
     assert np.allclose(trajectory.waypoints[-1], [30.0, 0.0, 8.0])
@@ -741,7 +743,7 @@ def test_speed_changes_land_on_the_right_legs():
 def test_local_ned_is_metres_times_1e4():
     items = [MissionItem(0, LOCAL, WP, 1, 1, 0.0, 0, 0, 0, 12345, -67890, 2.5),
              MissionItem(1, LOCAL, WP, 0, 1, 0.0, 0, 0, 0, 112345, -67890, 2.5)]
-    trajectory, _ = mission_to_trajectory(items, ORIGIN, 1.0, 0.5)
+    _, trajectory = plan_on_clock(items, ORIGIN, 1.0, 0.5)
     assert np.allclose(trajectory.waypoints, [[1.2345, -6.789, 2.5], [11.2345, -6.789, 2.5]])
 
 
@@ -751,20 +753,25 @@ def test_global_altitudes():
     lat, lon, _ = origin.to_global_int(5.0, 5.0, 0.0)
     items = [MissionItem(0, GLOBAL, WP, 1, 1, 0.0, 0, 0, 0, lat, lon, 2.0),  # 10 m deep
              MissionItem(1, REL, WP, 0, 1, 0.0, 0, 0, 0, lat + 1000, lon, -10.0)]  # 10 m deep
-    trajectory, _ = mission_to_trajectory(items, origin, 1.0, 0.5, dequantise=False)
+    _, trajectory = plan_on_clock(items, origin, 1.0, 0.5, dequantise=False)
     assert np.allclose(trajectory.waypoints[:, 2], 10.0, atol=1e-5)
     assert np.allclose(trajectory.waypoints[0, :2], 5.0, atol=0.01)
 
 
 @pytest.mark.parametrize("items, message", [
-    ([waypoint(0, 0.0, 0.0, 1.0)], "at least 2 waypoints"),
-    ([change_speed(0, 1.0)], "at least 2 waypoints"),
-    ([waypoint(0, 0.0, 0.0, 1.0), waypoint(1, 0.0, 0.0, 1.0)], "mission items 0 and 1 are the same point"),
-    ([waypoint(0, 0.0, 0.0, 1.0), waypoint(1, 5.0, 0.0, -3.0)], "mission item 1: waypoint 3.00 m above"),
-    ([waypoint(0, 0.0, 0.0, 1.0), MissionItem(1, REL, M.MAV_CMD_NAV_LAND, 0, 1, 0, 0, 0, 0, 0, 0, 0)],
-     "mission item 1: command 21 not supported"),
+    ([change_speed(0, 1.0)], "no navigation item"),
+    ([waypoint(0, 0.0, 0.0, 1.0), waypoint(1, 5.0, 0.0, -3.0)], "mission item 1: 3.00 m above"),
+    ([waypoint(0, 0.0, 0.0, 1.0), MissionItem(1, REL, M.MAV_CMD_NAV_LAND, 0, 1, 0, 0, 0, 0, 0, 0, 0),
+      MissionItem(2, REL, M.MAV_CMD_DO_SET_HOME, 0, 1, 0, 0, 0, 0, 0, 0, 0)], None),
     ([waypoint(0, 0.0, 0.0, 1.0), change_speed(1, 0.0), waypoint(2, 5.0, 0.0, 1.0)], "mission item 1"),
+    ([waypoint(0, 0.0, 0.0, 1.0), MissionItem(1, M.MAV_FRAME_MISSION, M.MAV_CMD_DO_JUMP, 0, 1, 5, 1, 0, 0, 0, 0, 0)],
+     "mission item 1: DO_JUMP target 5 is not a mission item"),
+    ([waypoint(0, 0.0, 0.0, 1.0), MissionItem(1, M.MAV_FRAME_MISSION, M.MAV_CMD_NAV_DELAY, 0, 1, -1, 0, 0, 0, 0, 0, 0)],
+     "mission item 1: NAV_DELAY until a time of day"),
 ])
 def test_plan_errors_name_the_items(items, message):
+    if message is None:  # the mission ends at the landing: the item after it is never read
+        plan_on_clock(items, ORIGIN, 1.0, 0.5)
+        return
     with pytest.raises(ValueError, match=message):
-        mission_to_trajectory(items, ORIGIN, 1.0, 0.5)
+        plan_on_clock(items, ORIGIN, 1.0, 0.5)

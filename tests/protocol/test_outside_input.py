@@ -43,10 +43,10 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from autopilot.app import Autopilot
+from autopilot.mission_items import NAVIGATION, SKIPPED
 from autopilot.navigator import MissionState
 from uuv_core.mavlink.protocol import ID_STREAMS
 from autopilot.configuration import AutopilotConfig
-from autopilot.mission_plan import mission_to_trajectory
 from uuv_core.mavlink.mission import MissionItem
 from uuv_core.mavlink.modes import ARDUSUB_MODES, Mode
 from uuv_core.mavlink.param_encoding import decode, encode
@@ -546,6 +546,9 @@ CORRUPTIONS = {
     "speed": M.MAV_MISSION_INVALID_PARAM2,
 }
 odd = st.sampled_from([math.nan, math.inf, -math.inf, 1e30, -1.0, 0.0])  # in parameters the vehicle ignores
+#: the commands a mission may hold (autopilot/mission_items.py)
+FLOWN = NAVIGATION | SKIPPED | {SPEED, M.MAV_CMD_DO_JUMP, M.MAV_CMD_DO_SET_ROI_LOCATION, M.MAV_CMD_DO_SET_ROI_NONE,
+                                M.MAV_CMD_DO_SET_ROI}
 
 
 @st.composite
@@ -571,7 +574,8 @@ def mission_items(draw, origin: Origin):
             else:
                 x, y, alt = origin.to_global_int(north, east, depth)
                 z = alt - origin.altitude if frame in (REL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT) else alt
-            f = dict(frame=frame, command=WP, param1=draw(st.sampled_from([0.0, math.nan])), param2=draw(odd),
+            f = dict(frame=frame, command=WP, param1=draw(st.sampled_from([0.0, math.nan])),
+                     param2=draw(st.sampled_from([math.nan, 0.0, 2.0, 1e30])),  # acceptance radius
                      param3=draw(odd), param4=draw(odd), x=x, y=y, z=float(np.float32(z)))
             bad_kinds = ["z not finite", "z beyond any depth", "hold time", "unsupported command", "unsupported frame"]
             if frame != LOCAL:
@@ -586,9 +590,9 @@ def mission_items(draw, origin: Origin):
         elif bad == "longitude out of range":
             f["y"] = draw(st.sampled_from([1_800_000_001, -2 ** 31]))
         elif bad == "hold time":
-            f["param1"] = draw(st.sampled_from([1.0, -1.0, math.inf, 5.0]))
+            f["param1"] = draw(st.sampled_from([-1.0, math.inf, -5.0, -math.inf]))
         elif bad == "unsupported command":
-            f["command"] = draw(st.integers(0, 65535).filter(lambda c: c not in (WP, SPEED)))
+            f["command"] = draw(st.integers(0, 65535).filter(lambda c: c not in FLOWN))
         elif bad == "unsupported frame":
             f["frame"] = draw(st.integers(0, 255).filter(
                 lambda fr: fr not in WAYPOINT_FRAMES + (M.MAV_FRAME_MISSION,)))
@@ -670,8 +674,7 @@ def test_missions_are_answered_with_the_result_that_says_why(bench):
             received = [MissionItem.from_message(M.MAVLink(None).decode(bytearray(bench.pack(
                 it.to_float_message(*US) if legacy else it.to_int_message(*US))))) for it in items]
             try:
-                mission_to_trajectory(received, origin, ap.core.config.runtime.default_speed,
-                                      ap.core.config.runtime.default_vertical_speed, initial_heading=float(ap.core.flight.ekf.p[3]))
+                ap.core.navigator.plan(received)
                 expected, label = M.MAV_MISSION_ACCEPTED, "accepted"
             except ValueError:
                 expected, label = M.MAV_MISSION_ERROR, "impossible as a whole"
@@ -683,7 +686,7 @@ def test_missions_are_answered_with_the_result_that_says_why(bench):
             assert texts(replies), "a refusal says why"
             return
         assert all(a.same_as(b) for a, b in zip(ap.core.navigator.missions.items, received)) and len(ap.core.navigator.missions.items) == len(items)
-        assert ap.core.navigator.mission.trajectory is None if not items else len(ap.core.navigator.mission.items) == len(items)
+        assert not ap.core.navigator.mission.uploaded if not items else len(ap.core.navigator.mission.items) == len(items)
         assert {k: post[k] for k in ("armed", "mode", "params", "config")} == \
             {k: pre[k] for k in ("armed", "mode", "params", "config")}
 
@@ -710,12 +713,12 @@ def test_ten_thousand_items_and_one_more(bench):
     acks, _ = upload(bench, items)
     took = time.perf_counter() - start
     assert [a.type for a in acks] == [M.MAV_MISSION_ACCEPTED]
-    assert len(ap.core.navigator.missions.items) == 10_000 and len(ap.core.navigator.mission.waypoint_seqs) == 10_000
+    assert len(ap.core.navigator.missions.items) == 10_000 and len(ap.core.navigator.mission.steps.steps) == 10_000
     kept = ap.core.navigator.mission
     replies = bench.send(M.MAVLink_mission_count_message(*US, 10_001, 0))
     assert [m.type for m in replies if m.get_type() == "MISSION_ACK"] == [M.MAV_MISSION_NO_SPACE]
     assert ap.core.navigator.mission is kept and len(ap.core.navigator.missions.items) == 10_000 and texts(replies)
-    print(f"\n10,000 items uploaded in {took:.2f} s ({ap.core.navigator.mission.trajectory.duration:.0f} s of mission); "
+    print(f"\n10,000 items uploaded in {took:.2f} s ({len(ap.core.navigator.mission.steps.steps)} steps); "
           f"10,001 refused: NO_SPACE")
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uuv_core.mavlink.mission import MISSION_STARTS
 from uuv_core.mavlink.modes import Mode
 from autopilot.reference import Helix
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT
@@ -157,8 +158,11 @@ class HilSession:
             time.sleep(0.2)
         raise AssertionError("the autopilot never accepted arming")
 
-    def fly_helix(self, timeout: float = 240.0, **helix) -> float:
-        """Upload the paper's helix, arm, start it, wait for its end; the wall time it took."""
+    def fly_helix(self, timeout: float = 240.0, start: str = "clock", **helix) -> float:
+        """Upload the paper's helix, arm, start it (``start``: MIS_START, by
+        default the paper's set-up, on the clock), wait for its end; the wall
+        time it took."""
+        assert self.link.param_set("MIS_START", MISSION_STARTS.index(start)) is not None
         result = self.link.upload_mission(helix_mission_items(self.origin, **helix))
         assert result == 0, f"mission upload refused: MAV_MISSION_RESULT {result}"
         self.arm_when_ready()

@@ -27,7 +27,7 @@ from .link import mavlink
 __all__ = [
     "MissionItem", "ITEM_TIMEOUT", "DEFAULT_TIMEOUT", "MAX_RETRIES", "DEFAULT_MAX_ITEMS",
     "MISSION", "FENCE", "RALLY", "ALL", "GLOBAL_FRAMES", "RELATIVE_ALT_FRAMES", "LOCAL_FRAMES",
-    "WAYPOINT_FRAMES", "DO_FRAMES", "MAX_ALTITUDE", "MAX_SPEED",
+    "WAYPOINT_FRAMES", "DO_FRAMES", "MAX_ALTITUDE", "MAX_SPEED", "MISSION_STARTS",
 ]
 
 #: Spec "Timeouts and Retries": timeout for mission items (s), the default
@@ -35,6 +35,10 @@ __all__ = [
 ITEM_TIMEOUT = 0.25
 DEFAULT_TIMEOUT = 1.5
 MAX_RETRIES = 20
+#: MIS_START's values, in order (the parameter's integer is the index): a
+#: mission flown from where the vehicle is (PX4's way), or on the clock from
+#: its first waypoint at t = 0 (the paper's set-up).
+MISSION_STARTS = ("vehicle", "clock")
 #: Mission items the vehicle stores by default.
 DEFAULT_MAX_ITEMS = 2000
 
