@@ -202,7 +202,9 @@ class AutopilotCore:
                 return demand
         demand = flight.track(nav.t_ref(), nav.trajectory)
         if s.mode is Mode.MISSION:
-            after = nav.progress(nav.follow(s.t_path), flight.ekf.p)
+            # reached only with the vehicle surely inside: the estimate 3 sigma within the radius
+            margin = 3.0 * float(np.max(flight.ekf.position_std))
+            after = nav.progress(nav.follow(s.t_path), flight.ekf.p, margin)
             if after == "return":
                 self.commander.enter_mode(Mode.SURFACE, reason="mission complete")
             elif after is not None:

@@ -207,7 +207,7 @@ def mission_steps(items: Sequence, origin: Origin, speeds: tuple[float, float, f
         steps.append(step)
         if len(steps) > MAX_STEPS:
             raise ValueError(f"mission longer than {MAX_STEPS} navigation steps once its DO_JUMPs are unrolled")
-        if step.kind in ("surface", "return") or (step.kind == "hold" and math.isinf(step.hold)):
+        if step.kind in ("surface", "return") or math.isinf(step.hold):
             break  # the mission ends here: later items are never flown
     if not steps:
         raise ValueError("mission has no navigation item (waypoint, loiter, takeoff, land, delay or return)")

@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -86,13 +86,15 @@ class Checkpoint:
     """A point of the mission the vehicle must reach.  ``t`` the mission
     time the reference gets there; ``p`` (3,) the point (None: reached when
     the reference gets there, a timed item); ``gated``: the reference waits
-    there for the vehicle."""
+    there for the vehicle; ``report``: MISSION_ITEM_REACHED is sent (not for
+    the arrival at a waypoint with a hold time: PX4 reports it after the hold)."""
 
     t: float
     seq: int
     p: np.ndarray | None
     radius: float
     gated: bool
+    report: bool = True
 
 
 @dataclass(frozen=True)
@@ -253,6 +255,7 @@ class _Builder:
             self.mark(run[0].seq)
             self.reach(self.t, run[0].seq, None if on_clock else run[0].p, run[0].radius)
             run = run[1:]
+            approach = False  # the vehicle is on the first waypoint: the planned legs start here
         if run and approach:
             self._approach(run[0])
             run = run[1:]
@@ -376,6 +379,8 @@ def build_mission(mission: MissionSteps, start, from_vehicle: bool = True) -> Mi
             run.append(step)
             if step.hold > 0:
                 flush()
+                if b.checkpoints and b.checkpoints[-1].seq == step.seq:
+                    b.checkpoints[-1] = replace(b.checkpoints[-1], report=False)  # reported after the hold
                 b.hold(step)
                 if math.isinf(step.hold):
                     end = "loiter"

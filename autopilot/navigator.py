@@ -186,11 +186,12 @@ class Navigator:
         self.outbox.status(mavlink.MAV_SEVERITY_INFO, "mission started"
                            + (" from the vehicle" if self.settings.mission_start == "vehicle" else " on the clock"))
 
-    def progress(self, t_path: float, p: np.ndarray) -> str | None:
+    def progress(self, t_path: float, p: np.ndarray, margin: float = 0.0) -> str | None:
         """The mission's progress at path time ``t_path`` with the vehicle's
         estimated pose ``p``: MISSION_ITEM_REACHED for each checkpoint the
-        vehicle reaches (within its radius, on the leg to it; a timed one
-        when the path gets there), MISSION_CURRENT when the item changes, the
+        vehicle reaches (the estimate ``margin`` inside its radius -- the
+        estimate's uncertainty, so that the vehicle itself is inside --, on
+        the leg to it; a timed one when the path gets there), MISSION_CURRENT when the item changes, the
         reference held at a gate the vehicle has not reached
         (:mod:`autopilot.mission_trajectory`).  Returns what follows a
         mission that has just completed ("hold" or "return"), else None."""
@@ -207,9 +208,10 @@ class Navigator:
             if cp.p is None:
                 reached = t_path >= cp.t - 1e-9
             else:
-                reached = on_leg and float(np.linalg.norm(p[:3] - cp.p)) <= cp.radius
+                reached = on_leg and float(np.linalg.norm(p[:3] - cp.p)) + margin <= cp.radius
             if reached:
-                self.missions.reached(cp.seq)
+                if cp.report:
+                    self.missions.reached(cp.seq)
                 m.next_checkpoint += 1
                 traj.gate = None
                 continue

@@ -167,13 +167,16 @@ class AutopilotLoop:
     step (mission time, true pose, demanded thrust, out of the loop or
     realigning)."""
 
-    def __init__(self, noise: bool = False, seed: int = 7, overrides: tuple[str, ...] = ("mission.start=clock",)):
+    def __init__(self, noise: bool = False, seed: int = 7, overrides: tuple[str, ...] = ("mission.start=clock",),
+                 sim_overrides: tuple[str, ...] = ()):
         self.k = 0
         # by default the paper's set-up: the helix on the clock from t = 0, the vehicle 10 m off it
         config = AutopilotConfig.from_section(Section.load("autopilot.toml").with_overrides(overrides))
         self.core = AutopilotCore(config, Origin.load(), clock=lambda: self.k * DT)
         self.texts: list[str] = []
-        sim = SimConfig.load("sim.toml")
+        #: (simulation time, message, true pose, estimated pose) of each MISSION_ITEM_REACHED and MISSION_CURRENT
+        self.mission_events: list[tuple] = []
+        sim = SimConfig.load("sim.toml", sim_overrides)
         self.vehicle = sim.build_vehicle()
         self.sensors = sim.build_sensors(noise=noise, seed=seed)
         self.log: list[tuple] = []
@@ -186,6 +189,9 @@ class AutopilotLoop:
         fresh = self.sensors.sample(self.k * DT, v.p, v.v, v.v_dot)
         out = core.step(self.k * DT_US, DT if self.k else 0.0, fresh, freewheel)
         self.texts += out.statustexts
+        for m in out.gcs:
+            if m.get_type() in ("MISSION_ITEM_REACHED", "MISSION_CURRENT"):
+                self.mission_events.append((self.k * DT, m, v.p.copy(), core.flight.ekf.p.copy()))
         self.reply = core.state.T_applied.copy()
         self.log.append((core.navigator.mission_time(), v.p.copy(), core.state.T_demand.copy(),
                          core.engagement.interrupted or core.navigator.realignment is not None))
