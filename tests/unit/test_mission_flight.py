@@ -16,6 +16,8 @@ from uuv_core.mavlink.link import mavlink as M
 from uuv_core.mavlink.mission import MissionItem
 from uuv_core.mavlink.modes import Mode
 
+from tests.support.missions import off_legs
+
 LOCAL, MISSION = M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_MISSION
 #: the issue's lawnmower: legs of 20 m and 5 m at 5 m depth, 90 degree
 #: corners, its first waypoint 10 m from the vehicle (which starts at (0, -10, 0))
@@ -56,14 +58,6 @@ def reached(loop):
     return [(t, m.seq, truth) for t, m, truth, _ in loop.mission_events if m.get_type() == "MISSION_ITEM_REACHED"]
 
 
-def off_legs(p, legs):
-    def distance(a, b):
-        ab = b[:2] - a[:2]
-        s = np.clip((p[:2] - a[:2]) @ ab / (ab @ ab), 0.0, 1.0)
-        return float(np.linalg.norm(a[:2] + s * ab - p[:2]))
-    return min(distance(a, b) for a, b in legs)
-
-
 @pytest.mark.parametrize("controller", ["fbstt", "fbstt_robust"])
 def test_a_survey_is_flown_from_the_vehicle_along_its_legs(controller):
     P = np.array(SURVEY, dtype=float)
@@ -85,22 +79,26 @@ def test_a_survey_is_flown_from_the_vehicle_along_its_legs(controller):
     assert max(float(np.max(np.abs(T))) for _, _, T in rows) <= 1.0  # measured 0.68 fbstt, 0.99 fbstt_robust
 
 
+#: a plan with each command the vehicle flies (docs/missions.md)
+ALL_COMMANDS = [
+    at(0, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 3.0),  # dive to 3 m where it is
+    at(1, M.MAV_CMD_NAV_WAYPOINT, 0, -6, 3.0, p1=4.0, p2=0.5),  # hold 4 s within 0.5 m
+    do(2, M.MAV_CMD_DO_SET_CAM_TRIGG_DIST, 5.0, 0.0, 1.0),  # no camera: skipped
+    do(3, M.MAV_CMD_NAV_DELAY, 3.0),
+    do(4, M.MAV_CMD_CONDITION_DELAY, 2.0),
+    at(5, M.MAV_CMD_DO_SET_ROI_LOCATION, 10, -6, 0.0),
+    at(6, M.MAV_CMD_NAV_LOITER_TIME, 4, -6, 3.0, p1=5.0),  # fly there facing the ROI, hold 5 s
+    do(7, M.MAV_CMD_DO_SET_ROI_NONE),
+    do(8, M.MAV_CMD_DO_CHANGE_SPEED, 1.0, 0.5, -1.0),
+    at(9, M.MAV_CMD_NAV_WAYPOINT, 4, -2, 3.0),
+    at(10, M.MAV_CMD_NAV_WAYPOINT, 0, -2, 3.0),
+    do(11, M.MAV_CMD_DO_JUMP, 9, 3),  # the block 9-10 flown 4 times
+    do(12, M.MAV_CMD_NAV_RETURN_TO_LAUNCH),
+]
+
+
 def test_every_mission_command_flies_as_px4_flies_it():
-    items = [
-        at(0, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 3.0),  # dive to 3 m where it is
-        at(1, M.MAV_CMD_NAV_WAYPOINT, 0, -6, 3.0, p1=4.0, p2=0.5),  # hold 4 s within 0.5 m
-        do(2, M.MAV_CMD_DO_SET_CAM_TRIGG_DIST, 5.0, 0.0, 1.0),  # no camera: skipped
-        do(3, M.MAV_CMD_NAV_DELAY, 3.0),
-        do(4, M.MAV_CMD_CONDITION_DELAY, 2.0),
-        at(5, M.MAV_CMD_DO_SET_ROI_LOCATION, 10, -6, 0.0),
-        at(6, M.MAV_CMD_NAV_LOITER_TIME, 4, -6, 3.0, p1=5.0),  # fly there facing the ROI, hold 5 s
-        do(7, M.MAV_CMD_DO_SET_ROI_NONE),
-        do(8, M.MAV_CMD_DO_CHANGE_SPEED, 1.0, 0.5, -1.0),
-        at(9, M.MAV_CMD_NAV_WAYPOINT, 4, -2, 3.0),
-        at(10, M.MAV_CMD_NAV_WAYPOINT, 0, -2, 3.0),
-        do(11, M.MAV_CMD_DO_JUMP, 9, 3),  # the block 9-10 flown 4 times
-        do(12, M.MAV_CMD_NAV_RETURN_TO_LAUNCH),
-    ]
+    items = ALL_COMMANDS
     loop, rows, _ = fly(items, sim_overrides=("initial.pose=[0.0, -10.0, 0.0, 0.0]",))
     core = loop.core
     assert "no camera/servo: skip 2" in loop.texts
