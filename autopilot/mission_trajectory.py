@@ -22,8 +22,9 @@ Where the mission starts (MIS_START)
 
 Reached means reached
 ---------------------
-A waypoint counts as reached when the vehicle's estimate is within its
-acceptance radius (3-D) while the reference is on the leg to it.  Flown from
+A waypoint counts as reached when the reference has got there and the
+vehicle's estimate is within its acceptance radius (3-D): never before its
+planned time, and never without the vehicle.  Flown from
 the vehicle, every waypoint is a *gate*: a reference that gets to a waypoint
 the vehicle has not reached waits there (zero velocity; the mission clock
 stands still) until it does, so a hold time counts from the vehicle's
@@ -217,6 +218,8 @@ class _Builder:
         self.first_path = True
         #: mission time at which the first planned leg (after the leg from the vehicle) begins
         self.planned_start: float | None = None
+        #: the last piece left the vehicle at rest on purpose (a hold, a dive or rise)
+        self.at_rest = False
 
     def add(self, piece, seq: int | None = None, turn: bool = True) -> None:
         """Append ``piece``, turning on the spot first if it starts on another heading."""
@@ -243,8 +246,9 @@ class _Builder:
         self.checkpoints.append(Checkpoint(t, seq, None if p is None else np.array(p, dtype=float)[:3],
                                            radius, self.from_vehicle and p is not None))
 
-    def path(self, run: list[Step]) -> None:
-        """A path through the waypoints of ``run`` (one region of interest)."""
+    def path(self, run: list[Step], stop: bool = False) -> None:
+        """A path through the waypoints of ``run`` (one region of interest);
+        ``stop``: the vehicle stops at its end (a hold, a dive, a rise follows)."""
         on_clock = self.first_path and not self.from_vehicle and not self.pieces
         approach = self.first_path and self.from_vehicle
         self.first_path = False
@@ -285,11 +289,21 @@ class _Builder:
         arc = np.isfinite(rounded.arc_radius)
         ramps = [(cruise[k - 1] if k > 0 and arc[k - 1] and not arc[k] else cruise[k],
                   cruise[k + 1] if k + 1 < n_leg and arc[k + 1] and not arc[k] else cruise[k]) for k in range(n_leg)]
+        # out of a stop (a hold, a dive) and into one, the speed ramps from and to rest; a
+        # mission's first planned leg and its end keep their speed steps (the paper's helix is
+        # flown at its speed from t = 0 to its end)
+        start_rest = self.at_rest and not arc[0]
+        end_rest = stop and not arc[-1]
+        if start_rest:
+            ramps[0] = (0.0, ramps[0][1])
+        if end_rest:
+            ramps[-1] = (ramps[-1][0], 0.0)
+        self.at_rest = False
         changes = [(k, float(cruise[k])) for k in range(1, n_leg) if cruise[k] != cruise[k - 1]]
         vchanges = [(k, float(climb_descent[k])) for k in range(1, n_leg) if climb_descent[k] != climb_descent[k - 1]]
         traj = WaypointTrajectory(rounded.points, float(cruise[0]), float(climb_descent[0]), speed_changes=changes,
                                   vertical_speed_changes=vchanges, initial_heading=float(self.here[3]),
-                                  joins=rounded.joins, ramps=ramps if arc.any() else None,
+                                  joins=rounded.joins, ramps=ramps if (arc.any() or start_rest or end_rest) else None,
                                   acceleration=ACCELERATION)
         piece = traj if run[0].roi is None else Pointing(traj, tuple(run[0].roi), float(self.here[3]))
         t_before = self.t
@@ -301,8 +315,7 @@ class _Builder:
             s = steps[j]
             prior = t0 + float(traj.waypoint_times[index[j - 1]]) if j > 1 else (t_before if j == 1 else t0)
             self.mark(s.seq, prior)
-            self.reach(t0 + float(traj.waypoint_times[index[j]]), s.seq, None if (on_clock and j == 1) else s.p,
-                       s.radius)
+            self.reach(t0 + float(traj.waypoint_times[index[j]]), s.seq, s.p, s.radius)
 
     def _approach(self, step: Step) -> None:
         """The leg from where the vehicle is to the first waypoint: from rest
@@ -330,6 +343,7 @@ class _Builder:
             pose = pose[:3] + (float(self.here[3] + ssa(math.atan2(step.roi[1] - pose[1], step.roi[0] - pose[0])
                                                         - self.here[3])),)
         self.add(HoldPose(pose, step.hold), step.seq)
+        self.at_rest = True
         if math.isfinite(step.hold):
             self.reach(self.t, step.seq, None, step.radius)
 
@@ -339,6 +353,7 @@ class _Builder:
             self.mark(step.seq)
         else:
             self.add(VerticalLine(tuple(float(x) for x in self.here), float(z), w), step.seq)
+        self.at_rest = True
         self.reach(self.t, step.seq, [self.here[0], self.here[1], z], step.radius)
 
 
@@ -367,15 +382,15 @@ def build_mission(mission: MissionSteps, start, from_vehicle: bool = True) -> Mi
     run: list[Step] = []
     end = "hold"
 
-    def flush() -> None:
+    def flush(stop: bool = True) -> None:
         if run:
-            b.path(list(run))
+            b.path(list(run), stop)
             run.clear()
 
     for step in mission.steps:
         if step.kind == "waypoint":
             if run and (step.roi is not run[-1].roi):
-                flush()
+                flush(stop=False)
             run.append(step)
             if step.hold > 0:
                 flush()
@@ -395,13 +410,13 @@ def build_mission(mission: MissionSteps, start, from_vehicle: bool = True) -> Mi
         elif step.kind == "surface":
             if step.p is not None:
                 b.path([Step(step.seq, "waypoint", np.array([step.p[0], step.p[1], b.here[2]]), step.radius,
-                             0.0, step.speed, step.roi)])
+                             0.0, step.speed, step.roi)], stop=True)
             b.vertical(step, 0.0)
         elif step.kind == "return":
             b.mark(step.seq)
             b.reach(b.t, step.seq, None, step.radius)
             end = "return"
-    flush()
+    flush(stop=False)
     if not b.pieces:
         b.add(HoldPose(tuple(float(x) for x in b.here), 0.0))
     t_start = 0.0

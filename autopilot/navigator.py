@@ -188,10 +188,10 @@ class Navigator:
 
     def progress(self, t_path: float, p: np.ndarray, margin: float = 0.0) -> str | None:
         """The mission's progress at path time ``t_path`` with the vehicle's
-        estimated pose ``p``: MISSION_ITEM_REACHED for each checkpoint the
-        vehicle reaches (the estimate ``margin`` inside its radius -- the
-        estimate's uncertainty, so that the vehicle itself is inside --, on
-        the leg to it; a timed one when the path gets there), MISSION_CURRENT when the item changes, the
+        estimated pose ``p``: MISSION_ITEM_REACHED for each checkpoint once
+        the path has got there with the vehicle inside its radius (the
+        estimate ``margin`` inside -- the estimate's uncertainty, so that the
+        vehicle itself is inside; a timed one: once the path has got there), MISSION_CURRENT when the item changes, the
         reference held at a gate the vehicle has not reached
         (:mod:`autopilot.mission_trajectory`).  Returns what follows a
         mission that has just completed ("hold" or "return"), else None."""
@@ -201,31 +201,28 @@ class Navigator:
         self._last_progress = self.state.sim_time
         if traj.gate is not None:
             self.pause(max(0.0, waited))  # the clock stood still at the gate
+        self._update_current(t_path)
         while m.next_checkpoint < len(cps):
             k = m.next_checkpoint
             cp = cps[k]
-            on_leg = k == 0 or t_path >= cps[k - 1].t - 1e-9
-            if cp.p is None:
-                reached = t_path >= cp.t - 1e-9
-            else:
-                reached = on_leg and float(np.linalg.norm(p[:3] - cp.p)) + margin <= cp.radius
+            # the reference has got there and the vehicle is inside the radius (a timed item: the reference only)
+            reached = t_path >= cp.t - 1e-9 and (
+                cp.p is None or float(np.linalg.norm(p[:3] - cp.p)) + margin <= cp.radius)
             if reached:
                 if cp.report:
                     self.missions.reached(cp.seq)
                 m.next_checkpoint += 1
                 traj.gate = None
+                self._update_current(t_path)  # the next item is current before it can be reached
                 continue
             if cp.gated:
                 if t_path >= cp.t - 1e-9:
                     traj.gate = cp.t  # wait here for the vehicle
             elif k + 1 < len(cps) and t_path >= cps[k + 1].t - 1e-9:
                 m.next_checkpoint += 1  # on the clock: passed without the vehicle
+                self._update_current(t_path)
                 continue
             break
-        seq = traj.current_seq(min(t_path, traj.gate) if traj.gate is not None else t_path)
-        if seq != m.current:
-            m.current = seq
-            self.send_current()
         if m.next_checkpoint >= len(cps) and t_path >= traj.duration and not m.complete and traj.end != "loiter":
             m.complete = True
             self.send_current()
@@ -233,6 +230,17 @@ class Navigator:
                                ("return" if traj.end == "return" else "holding"))
             return traj.end
         return None
+
+    def _update_current(self, t_path: float) -> None:
+        """MISSION_CURRENT when the item being flown changes: the next one to
+        reach (PX4's current item); after the last, the mission's timeline."""
+        m, traj = self.mission, self.mission.trajectory
+        cps = traj.checkpoints
+        seq = (cps[m.next_checkpoint].seq if m.next_checkpoint < len(cps)
+               else traj.current_seq(min(t_path, traj.gate) if traj.gate is not None else t_path))
+        if seq != m.current:
+            m.current = seq
+            self.send_current()
 
     def mission_state(self) -> int:
         """MISSION_CURRENT.mission_state: NO_MISSION, NOT_STARTED (uploaded, not

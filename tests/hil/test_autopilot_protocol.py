@@ -98,9 +98,9 @@ def test_unsupported_mission_item_is_refused_and_the_old_mission_kept(session):
     good = helix_mission_items(session.origin, duration=10.0)
     assert link.upload_mission(good) == mavlink.MAV_MISSION_ACCEPTED
     bad = list(helix_mission_items(session.origin, duration=10.0))
-    land = bad[3]
-    bad[3] = mavlink.MAVLink_mission_item_int_message(1, 1, land.seq, land.frame, mavlink.MAV_CMD_NAV_LAND, 0, 1,
-                                                      0, 0, 0, 0, land.x, land.y, land.z, 0)
+    home = bad[3]  # a command no submarine mission flies
+    bad[3] = mavlink.MAVLink_mission_item_int_message(1, 1, home.seq, home.frame, mavlink.MAV_CMD_DO_SET_HOME, 0, 1,
+                                                      0, 0, 0, 0, home.x, home.y, home.z, 0)
     assert link.upload_mission(bad) == mavlink.MAV_MISSION_UNSUPPORTED
     nan = list(good)
     w = nan[2]
@@ -112,7 +112,8 @@ def test_unsupported_mission_item_is_refused_and_the_old_mission_kept(session):
 def test_impossible_mission_is_refused_with_a_reason(session):
     link = session.link
     lat, lon, _ = session.origin.to_global_int(0.0, 0.0, 0.0)
-    one = [waypoint_item(0, lat, lon, -5.0), change_speed_item(1, 1.0)]
+    # each item well formed, the mission impossible: its second waypoint 5 m above the water
+    one = [waypoint_item(0, lat, lon, -5.0), change_speed_item(1, 1.0), waypoint_item(2, lat, lon + 100, 5.0)]
     since = time.monotonic()
     assert link.upload_mission(one) == mavlink.MAV_MISSION_ERROR
     assert session.wait_statustext("mission rejected", 2.0, since) is not None

@@ -56,13 +56,14 @@ from hypothesis.extra.numpy import array_shapes, arrays
 from autopilot.core import AutopilotCore
 from autopilot.configuration import AutopilotConfig
 from uuv_core.mavlink.modes import Mode
-from autopilot.reference import HoldPose, Reference
+from autopilot.reference import Reference
 from autopilot.sim_link import SimLink
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from autopilot.trajectory_controller import ControlOutput
 from gcs_tools.vehicle_link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, helix_mission_items
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.mission import MissionItem
 from uuv_core.thrusters import saturate
 
 from tests.support.hil_harness import HilSession, _env, free_udp_port, program
@@ -788,10 +789,10 @@ def test_forced_controller_output_never_reaches_the_thrusters(bench, monkeypatch
     core.state.armed = True
     core.state.last_tick_wall = core.clock()
     if mode is Mode.MISSION:  # a mission that does not end within the steps below
-        mission = core.navigator.mission
-        mission.trajectory = HoldPose((0.0, 0.0, 5.0, 0.0))
-        mission.waypoint_times = np.array([math.inf])
-        mission.waypoint_seqs = [0]
+        lat, lon, _ = core.origin.to_global_int(0.0, 0.0, 0.0)
+        items = [MissionItem(0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_LOITER_UNLIM, 0, 1, 0, 0, 0,
+                             math.nan, lat, lon, -5.0)]
+        assert core.upload_mission(items)[0] == mavlink.MAV_MISSION_ACCEPTED
     core.commander.enter_mode(mode)
     for k in range(3 * len(HOSTILE_DEMANDS)):
         bench.step((k + 1) * DT_US, 0.02)

@@ -55,7 +55,7 @@ def _helix_error(record):
 
 def test_the_whole_mission_arrived(noise_free):
     record, wall, texts = noise_free
-    assert "mission started" in texts and any("mission complete" in t for t in texts)
+    assert "mission started on the clock" in texts and any("mission complete" in t for t in texts)
     # every 20 ms step of the 100 s mission, joined truth + controller telemetry
     assert len(record.t) >= 0.98 * 5000
     assert record.t[0] < 0.05 and record.t[-1] > 99.9

@@ -83,6 +83,7 @@ def live(tmp_path_factory):
         from uuv_core.mavlink.modes import Mode
         from gcs_tools.vehicle_link import helix_mission_items
 
+        session.link.param_set("MIS_START", 1)  # the paper's helix on the clock: mission time from t = 0
         assert session.link.upload_mission(helix_mission_items(session.origin)) == 0
         session.arm_when_ready()
         assert session.link.set_mode(Mode.MISSION) == 0

@@ -215,6 +215,8 @@ def test_mavsdk_flies_the_helix_then_holds_returns_and_disarms(vehicle):
                 rec.follow(name, getattr(tel, f"subscribe_{name}")())
             rec.follow("progress", mission.subscribe_mission_progress())
 
+            # the paper's set-up: the helix on the clock from t = 0 (MIS_START 1), the vehicle 10 m off
+            await ParamAsync(system).set_param_int("MIS_START", 1)
             await mission.upload_mission([as_mavsdk(m) for m in items])
             seen["downloaded"] = await mission.download_mission()
 
@@ -235,7 +237,9 @@ def test_mavsdk_flies_the_helix_then_holds_returns_and_disarms(vehicle):
             await until(tel.flight_mode, lambda m: m is FlightMode.MISSION, 3.0, "MISSION")
             done = await until(mission.mission_progress, lambda p: p.total > 0 and p.current == p.total,
                                120.0, "mission progress to the end")
-            seen["done"] = (done.current, done.total, await mission.is_mission_finished())
+            # MAVSDK's is_mission_finished can follow its progress stream by a few of its updates
+            seen["done"] = (done.current, done.total,
+                            await until(mission.is_mission_finished, lambda f: f, 3.0, "mission finished"))
             await until(tel.flight_mode, lambda m: m is FlightMode.HOLD, 3.0, "HOLD after the mission")
             t["after"] = time.monotonic()
 
@@ -255,6 +259,7 @@ def test_mavsdk_flies_the_helix_then_holds_returns_and_disarms(vehicle):
             await action.disarm()
             await until(tel.armed, lambda a: a is False, 3.0, "disarmed")
             await until(tel.landed_state, lambda s: s is LandedState.ON_GROUND, 5.0, "ON_GROUND when disarmed")
+            await ParamAsync(system).set_param_int("MIS_START", 0)  # back to the default for the module's other tests
             t["end"] = time.monotonic()
             await rec.stop()
 
