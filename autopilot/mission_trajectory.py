@@ -40,6 +40,10 @@ Shape of the path
   (:mod:`autopilot.path_corners`), flown at most at ARC_YAW_RATE rho (a
   turn rate the vehicle follows), the legs ramping down to that speed and
   back at ACCELERATION.
+* Into a stop (a hold, a dive or rise, a Return) the speed ramps down to
+  rest, and out of a hold or a dive up from rest, at ACCELERATION.  The
+  first planned leg and the mission's end keep their speed steps: the
+  paper's helix is its speed from t = 0 to its end.
 * The planned legs keep the plan's geometry: depth follows the path, at
   the horizontal speed.
 * The leg from the vehicle, which nobody drew, is slowed where its depth
@@ -75,7 +79,7 @@ TURN_RATE = 0.3
 #: yaw rate (rad/s) of the path on a corner's arc: the arc's speed is at most ARC_YAW_RATE rho
 ARC_YAW_RATE = 0.2
 #: along-path acceleration (m/s^2) of the ramps into and out of an arc
-ACCELERATION = 0.1
+ACCELERATION = 0.2
 #: headings closer than this (rad) need no turn on the spot
 _TURN_TOL = 0.05
 #: an approach with less horizontal travel than this (m) is flown as a vertical line

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import bisect
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -102,15 +103,18 @@ def test_every_mission_command_uploads_downloads_identical_and_flies(tmp_path):
     with HilSession(tmp_path, noise=True, sim_args=["--set", "initial.pose=[0.0, -10.0, 0.0, 0.0]"]) as session:
         assert session.link.upload_mission(items) == 0
         back = [MissionItem.from_message(m) for m in session.link.download_mission()]
-        assert len(back) == len(ALL_COMMANDS) and all(a.same_as(b) for a, b in zip(back, ALL_COMMANDS))
+        # identical but for `current`, which the vehicle sets on the item it flies next
+        assert len(back) == len(ALL_COMMANDS) and all(replace(a, current=b.current).same_as(b)
+                                                      for a, b in zip(back, ALL_COMMANDS))
         session.arm_when_ready()
         assert session.link.set_mode(Mode.MISSION) == 0
         assert session.wait_statustext("mission complete: return", 400.0) is not None, session.statustexts()[-5:]
-        beat = session.link.wait_heartbeat(5.0)
+        beat = session.link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == Mode.SURFACE.custom_mode,
+                                 5.0)
         reached = [m.seq for m in session.recorded("MISSION_ITEM_REACHED")]
         current = [m.seq for m in session.recorded("MISSION_CURRENT")]
         texts = session.statustexts()
-    assert Mode.from_custom(beat.custom_mode) is Mode.SURFACE  # Return, PX4's AUTO_RTL
+    assert beat is not None  # Return, PX4's AUTO_RTL, reported after the mission
     assert "no camera/servo: skip 2" in texts
     assert reached == [0, 1, 3, 4, 6] + [9, 10] * 4 + [12]
     order = [c for i, c in enumerate(current) if i == 0 or c != current[i - 1]]

@@ -11,7 +11,7 @@ import pytest
 
 from autopilot.guidance import WaypointTrajectory
 from autopilot.mission_items import mission_steps
-from autopilot.mission_trajectory import ARC_YAW_RATE, TURN_RATE, Pointing, Turn, build_mission
+from autopilot.mission_trajectory import ACCELERATION, ARC_YAW_RATE, TURN_RATE, Pointing, Turn, build_mission
 from autopilot.path_corners import RADIUS_SHARE, round_corners
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink as M
@@ -126,7 +126,7 @@ def test_arcs_are_flown_at_a_bounded_turn_rate_with_ramps():
     u = np.array([ref.v[0] for ref in refs])
     assert np.max(np.abs(r)) <= max(ARC_YAW_RATE, TURN_RATE) + 1e-6
     du = np.abs(np.diff(u)) / 0.02
-    assert np.percentile(du, 99.9) <= 0.1 + 1e-6  # speed changes at the ramps' 0.1 m/s^2 (one step at the start)
+    assert np.percentile(du, 99.9) <= ACCELERATION + 1e-6  # speed changes at the ramps' rate (one step at the start)
     assert np.max(u) == pytest.approx(1.0)
 
 
