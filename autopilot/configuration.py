@@ -54,10 +54,21 @@ MISSION_PARAMS = ParamGroup("mission", (
           "first waypoint, PX4's way), 1 on the clock (the reference on the first waypoint at t = 0, the paper's)",
           choices=MISSION_STARTS),
 ))
-#: [manual]
+#: NAV_RCL_ACT values, in order: what to do when the pilot's MANUAL_CONTROL
+#: stops in Manual.  1 and 2 are PX4's own numbers (1 Hold mode, 2 Return
+#: mode, which is surfacing here); 0 is PX4's former "Disabled": no mode
+#: change, the sticks read as neutral (zero thrust in Manual).
+MANUAL_ACTIONS = ("neutral", "hold", "surface")
+
+#: [manual]: the pilot input's failsafe, under PX4's names (commander_params.yaml:
+#: COM_RC_LOSS_T "Manual control loss timeout", NAV_RCL_ACT "Set manual control
+#: loss failsafe mode"; PX4's defaults are 0.5 s and Return)
 MANUAL_PARAMS = ParamGroup("manual", (
-    Param("input_timeout", None, 1.0, 0.0, 60.0, "s", "MANUAL_CONTROL older than this gives zero thrust",
+    Param("input_timeout", "COM_RC_LOSS_T", 1.0, 0.0, 60.0, "s",
+          "Manual control loss: no MANUAL_CONTROL for longer than this (wall clock) in Manual triggers NAV_RCL_ACT",
           min_open=True),
+    Param("input_action", "NAV_RCL_ACT", "neutral", description="Action on manual control loss in Manual: 0 neutral "
+          "sticks (zero thrust, back with the next input), 1 hold position, 2 surface", choices=MANUAL_ACTIONS),
 ))
 
 
@@ -76,6 +87,7 @@ class RuntimeSettings:
     acceptance_radius: float
     mission_start: str
     manual_timeout: float
+    manual_action: str
     rates: dict
     param_stream_per_tick: int
 
@@ -97,6 +109,7 @@ class RuntimeSettings:
             acceptance_radius=mission["acceptance_radius"],
             mission_start=mission["start"],
             manual_timeout=manual["input_timeout"],
+            manual_action=manual["input_action"],
             rates=rates,
             param_stream_per_tick=tel.integer("param_stream_per_tick", ge=1),
         )

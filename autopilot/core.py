@@ -189,8 +189,17 @@ class AutopilotCore:
             s.p_ref = nav.paused_reference()
             return np.zeros(5)
         if s.mode is Mode.MANUAL:
-            s.p_ref = None
-            return flight.manual_demand(self.clock(), self.config.runtime.manual_timeout)
+            # the pilot's input; stale beyond COM_RC_LOSS_T (wall clock): NAV_RCL_ACT
+            runtime = self.config.runtime
+            was_lost = flight.manual_lost
+            demand = flight.manual_demand(self.clock(), runtime.manual_timeout)
+            if flight.manual_lost and not was_lost:
+                self.outbox.status(mavlink.MAV_SEVERITY_WARNING, f"manual control lost: {runtime.manual_action}")
+            if not flight.manual_lost or runtime.manual_action == "neutral":
+                s.p_ref = None
+                return demand
+            self.commander.enter_mode(Mode.HOLD if runtime.manual_action == "hold" else Mode.SURFACE,
+                                      reason="manual control lost")
         if s.mode is Mode.MISSION and nav.mission.t0 is None:
             nav.start_mission_clock(flight.ekf.p)
             flight.restart_controller()
@@ -236,10 +245,13 @@ class AutopilotCore:
             if msg.target_system in (0, self.system_id):
                 self.outbox.status(mavlink.MAV_SEVERITY_WARNING, "SETUP_SIGNING refused: key comes from key file")
         elif kind == "MANUAL_CONTROL":
+            # x forward, y right, z 0..1000 (500 neutral, 1000 up), r clockwise;
+            # INT16_MAX or a bad axis neutral, the others taken; buttons not
+            # read (FlightControl.set_manual)
             if msg.target in (0, self.system_id):
-                values = [msg.x, msg.y, msg.z, msg.r]
-                if all(isinstance(x, (int, float)) and -1000 <= x <= 1000 for x in values):
-                    self.flight.set_manual(msg.x, msg.y, msg.z, msg.r, self.clock())
+                warning = self.flight.set_manual(msg.x, msg.y, msg.z, msg.r, self.clock())
+                if warning:
+                    self.outbox.status(mavlink.MAV_SEVERITY_WARNING, warning)
         return self.output()
 
     def tick(self, now: float) -> Output:

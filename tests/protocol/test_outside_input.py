@@ -744,7 +744,8 @@ def other_messages(draw):
 
 def test_other_messages_change_only_what_they_may(bench):
     """SET_MODE (no answer in the protocol: the HEARTBEAT shows the mode),
-    MANUAL_CONTROL (taken only within [-1000, 1000] and for us) and TIMESYNC
+    MANUAL_CONTROL (taken when for us, axis by axis: INT16_MAX and an axis
+    out of its range neutral, the latter with a WARNING) and TIMESYNC
     (a request, tc1 = 0, answered with its ts1; a reply ignored)."""
     ap = bench.ap
     seen = Counter()
@@ -755,6 +756,7 @@ def test_other_messages_change_only_what_they_may(bench):
     def check(msg, armed, mode, has_mission):
         _prepare(bench, armed, mode, has_mission)
         ap.core.flight.manual_input, ap.core.flight.manual_input_wall = np.zeros(4), None
+        ap.core.flight.manual_warned_wall = None
         sent = M.MAVLink(None).decode(bytearray(bench.pack(msg)))
         pre = snapshot(ap)
         replies = bench.send(msg)
@@ -774,12 +776,19 @@ def test_other_messages_change_only_what_they_may(bench):
                 assert {k: v for k, v in post.items() if k not in ("mode", "controller", "trajectory")} == \
                     {k: v for k, v in pre.items() if k not in ("mode", "controller", "trajectory")}
         elif kind == "MANUAL_CONTROL":
+            # x, y, r in [-1000, 1000], z in [0, 1000] (500 neutral, 1000 up); INT16_MAX unused
             axes = [sent.x, sent.y, sent.z, sent.r]
-            taken = sent.target in (0, US[0]) and all(-1000 <= v <= 1000 for v in axes)
-            seen[f"MANUAL_CONTROL {'taken' if taken else 'ignored'}"] += 1
-            assert replies == [] and post == pre
+            ranges = [(-1000, 1000), (-1000, 1000), (0, 1000), (-1000, 1000)]
+            valid = [v if lo <= v <= hi else None for v, (lo, hi) in zip(axes, ranges)]
+            bad = [v for v, ok in zip(axes, valid) if ok is None and v != 32767]
+            taken = sent.target in (0, US[0])
+            seen[f"MANUAL_CONTROL {'ignored' if not taken else 'with a bad axis' if bad else 'taken'}"] += 1
+            assert post == pre
+            assert [m.get_type() for m in replies] == (["STATUSTEXT"] if taken and bad else [])
             assert (ap.core.flight.manual_input_wall is not None) == taken
-            assert np.all(np.isfinite(ap.core.flight.manual_input)) and np.all(np.abs(ap.core.flight.manual_input) <= 1.0)
+            x, y, z, r = (v if v is not None else n for v, n in zip(valid, (0, 0, 500, 0)))
+            expected = [x / 1000, y / 1000, (500 - z) / 500, r / 1000] if taken else [0.0] * 4
+            np.testing.assert_allclose(ap.core.flight.manual_input, expected)
         else:
             answers = [m for m in replies if m.get_type() == "TIMESYNC"]
             seen[f"TIMESYNC {'request' if sent.tc1 == 0 else 'reply'}"] += 1
