@@ -19,6 +19,7 @@ pytestmark = pytest.mark.hil
 
 
 def _start_mission(session: HilSession) -> None:
+    session.link.param_set("MIS_START", 1)  # the helix on the clock: under way at once
     assert session.link.upload_mission(helix_mission_items(session.origin)) == 0
     session.arm_when_ready()
     assert session.link.set_mode(Mode.MISSION) == 0

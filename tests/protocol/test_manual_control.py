@@ -260,10 +260,6 @@ def param_list(core) -> dict:
 #: autopilot/parameters.py's _groups() lists the modules' ParamGroups by
 #: hand and MANUAL_PARAMS is not among them, so neither parameter is served
 #: yet (a file this change could not edit); strict: remove the mark once it is
-NOT_SERVED = pytest.mark.xfail(strict=True, reason="MANUAL_PARAMS is not in autopilot/parameters.py _groups()")
-
-
-@NOT_SERVED
 def test_timeout_and_action_are_in_the_parameter_list(bench):
     values = param_list(bench.core)
     count = {int(m.param_count) for m in values.values()}
@@ -273,7 +269,6 @@ def test_timeout_and_action_are_in_the_parameter_list(bench):
     assert action.param_type == INT32 and decode(action.param_value, INT32) == 0  # neutral
 
 
-@NOT_SERVED
 def test_param_set_changes_the_timeout_and_the_action(bench):
     core = bench.core
     out = core.handle_gcs(wire(mavlink.MAVLink_param_set_message(*US, b"COM_RC_LOSS_T", 0.3, REAL32)))
