@@ -67,10 +67,12 @@ class Commander:
         self.state.reported_mode = custom_mode if px4 and custom_mode != mode.custom_mode else None
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
-    def hold_at(self, pose: tuple[float, float, float, float], reason: str) -> None:
-        """HOLD at ``pose`` (a reposition) rather than where the vehicle is."""
+    def hold_at(self, pose: tuple[float, float, float, float], reason: str, speed: float | None = None) -> None:
+        """HOLD at ``pose`` (a reposition) rather than where the vehicle is:
+        flown there from the estimate along a limited path, at ``speed``
+        (None: MIS_SPEED)."""
         self.enter_mode(Mode.HOLD, reason=reason)
-        self.navigator.hold_at(pose)
+        self.navigator.hold_at(pose, self.flight.ekf.p, speed)
         self.flight.restart_controller()
 
     # -- arming ----------------------------------------------------------------

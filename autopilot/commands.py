@@ -16,6 +16,7 @@ import math
 import struct
 
 from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.mission import MAX_SPEED
 from uuv_core.mavlink.modes import ARDUSUB_MODES, Mode
 from uuv_core.mavlink.protocol import MAX_MESSAGE_ID
 
@@ -144,12 +145,14 @@ class Commands:
         return U, ""
 
     def reposition(self, p: list, frame: int) -> tuple[int, str]:
-        """MAV_CMD_DO_REPOSITION: hold at a position (param5-7: latitude,
-        longitude, altitude; NaN keeps the current one) with a heading
-        (param4; NaN keeps the current one).  QGroundControl's "Pause" is a
-        reposition with every position NaN: hold where the vehicle is.
-        param1 (speed) and param3 (loiter radius) have no meaning for a
-        vehicle that holds a pose; param2 (flags) is accepted as given."""
+        """MAV_CMD_DO_REPOSITION: go to a position (param5-7: latitude,
+        longitude, altitude; NaN keeps the current one) and hold there with a
+        heading (param4, rad; NaN keeps the current one), along a limited path
+        (from rest to rest, no faster than param1 m/s, or MIS_SPEED for -1
+        or NaN).  QGroundControl's "Pause" is a reposition with every
+        position NaN: hold where the vehicle is.  param3 (loiter radius) has
+        no meaning for a vehicle that holds a pose; param2 (flags) is
+        accepted as given."""
         if not self.commander.state.armed:
             return F, "reposition: not armed"
         if frame not in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -158,6 +161,9 @@ class Commands:
         values = p[3:7]
         if any(not _unset(v) and not math.isfinite(v) for v in values):
             return D, "reposition: non-finite yaw or position"
+        speed = None if (_unset(p[0]) or p[0] < 0.0) else p[0]
+        if speed is not None and not (math.isfinite(speed) and 0.0 < speed <= MAX_SPEED):
+            return D, f"reposition: speed {speed:g} m/s out of range (-1: the default)"
         lat, lon, alt = p[4], p[5], p[6]
         if not _unset(lat) and not -90.0 <= lat <= 90.0 or not _unset(lon) and not -180.0 <= lon <= 180.0:
             return D, "reposition: latitude or longitude out of range"
@@ -170,8 +176,10 @@ class Commands:
             relative = frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
             pose[2] = max(0.0, -alt if relative else origin.altitude - alt)
         if not _unset(p[3]):
-            pose[3] = math.radians(p[3])
-        self.commander.hold_at(tuple(pose), reason="reposition")
+            # radians, as PX4's navigator reads it and MAVSDK's goto_location sends it
+            # (common.xml's text says degrees; QGroundControl sends NaN)
+            pose[3] = float(p[3])
+        self.commander.hold_at(tuple(pose), reason="reposition", speed=speed)
         return A, ""
 
 

@@ -72,7 +72,8 @@ from .mission_items import MissionSteps, Step
 from .path_corners import round_corners
 from .reference import HoldPose, Reference, VerticalLine, body_velocity
 
-__all__ = ["MissionTrajectory", "Checkpoint", "Turn", "Pointing", "build_mission", "TURN_RATE", "NEAR_VERTICAL"]
+__all__ = ["MissionTrajectory", "Checkpoint", "Turn", "Pointing", "build_mission", "build_goto", "TURN_RATE",
+           "NEAR_VERTICAL"]
 
 #: peak yaw rate (rad/s) of a turn on the spot
 TURN_RATE = 0.3
@@ -427,3 +428,20 @@ def build_mission(mission: MissionSteps, start, from_vehicle: bool = True) -> Mi
     if from_vehicle and mission.steps[0].kind == "waypoint":
         t_start = b.planned_start if b.planned_start is not None else b.checkpoints[0].t
     return MissionTrajectory(b.pieces, b.checkpoints, b.current or [(0.0, mission.steps[0].seq)], t_start, end)
+
+
+def build_goto(start, target, speed: float, vertical_speed: float, radius: float) -> MissionTrajectory:
+    """Go to ``target`` [x, y, z, psi] from ``start`` and hold there
+    (MAV_CMD_DO_REPOSITION): the leg from the vehicle of a mission (from rest
+    to rest, after a turn to face it, its depth at most at
+    ``vertical_speed``), then a turn on the spot to the target's heading and
+    an unlimited hold.  A target within MIN_LEG_LENGTH of the start is a turn
+    and a hold where the vehicle is."""
+    b = _Builder(start, from_vehicle=True)
+    goal = np.asarray(target, dtype=float)
+    step = Step(0, "waypoint", goal[:3].copy(), radius, math.inf, (speed, vertical_speed, vertical_speed), None)
+    if np.linalg.norm(goal[:3] - b.here[:3]) >= MIN_LEG_LENGTH:
+        b._approach(step)
+    b.add(HoldPose((float(goal[0]), float(goal[1]), float(goal[2]), float(b.here[3] + ssa(goal[3] - b.here[3])))),
+          step.seq)
+    return MissionTrajectory(b.pieces, b.checkpoints, b.current, 0.0, "loiter")

@@ -25,7 +25,7 @@ from uuv_core.mavlink.modes import Mode
 from .configuration import RuntimeSettings
 from .engagement import Engagement, Realignment
 from .mission_items import MissionSteps, mission_steps
-from .mission_trajectory import MissionTrajectory, build_mission
+from .mission_trajectory import MissionTrajectory, build_goto, build_mission
 from .mission_protocol import MissionServer
 from .reference import HoldPose, VerticalLine
 from .vehicle_state import Outbox, VehicleState
@@ -131,9 +131,17 @@ class Navigator:
         self.trajectory = None  # MANUAL
         return False
 
-    def hold_at(self, pose: tuple[float, float, float, float]) -> None:
-        """The HOLD reference moved to ``pose``."""
-        self.trajectory = HoldPose(tuple(float(x) for x in pose))
+    def hold_at(self, pose: tuple[float, float, float, float], start: np.ndarray | None = None,
+                speed: float | None = None) -> None:
+        """The HOLD reference moved to ``pose``: from the estimated pose
+        ``start`` along a limited path (:func:`~autopilot.mission_trajectory.build_goto`,
+        at ``speed`` or MIS_SPEED), then held; without ``start``, at once."""
+        st = self.settings
+        if start is None:
+            self.trajectory = HoldPose(tuple(float(x) for x in pose))
+        else:
+            self.trajectory = build_goto([float(x) for x in start], [float(x) for x in pose],
+                                         speed or st.default_speed, st.default_vertical_speed, st.acceptance_radius)
         self.t_ref0 = self.state.sim_time
         self.lag = 0.0
 

@@ -156,3 +156,46 @@ def test_the_helix_from_its_first_point_holds_on_the_mission_clock():
     rms, final = float(np.sqrt(np.mean(e[last] ** 2))), float(e[-1])
     assert t[0] == pytest.approx(0.0, abs=DT) and t[-1] == pytest.approx(100.0, abs=0.05)
     assert rms < 0.05 and final < 0.05, (rms, final)  # measured 0.016 m and 0.007 m (10 m off on the clock: 0.043 m)
+
+
+def test_go_to_flies_a_limited_path_and_holds_there():
+    """MAV_CMD_DO_REPOSITION (QGroundControl's "Go to location", MAVSDK's
+    goto_location) as COMMAND_INT: from rest to rest along a limited path,
+    then held at the point and heading; QGroundControl's Pause (all NaN)
+    still holds where the vehicle is."""
+    loop = AutopilotLoop(noise=True, overrides=(), sim_overrides=("initial.pose=[0.0, 0.0, 2.0, 0.0]",))
+    core = loop.core
+    loop.run(25)
+    core.commander.arm(True)
+    core.commander.enter_mode(Mode.HOLD)
+    loop.run(100)
+    lat, lon, _ = core.origin.to_global_int(8.0, 12.0, 0.0)
+    goto = M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
+                                         -1.0, 1.0, 0.0, math.radians(90.0), lat, lon, -4.0)
+    acks = [m for m in core.handle_gcs(goto).gcs if m.get_type() == "COMMAND_ACK"]
+    assert [a.result for a in acks] == [M.MAV_RESULT_ACCEPTED] and core.state.mode is Mode.HOLD
+    peak, track = 0.0, []
+    for _ in range(int(60.0 / DT)):
+        loop.run(1)
+        peak = max(peak, float(np.max(np.abs(core.state.T_demand))))
+        track.append(loop.vehicle.p.copy())
+    track = np.array(track)
+    assert peak <= 1.0  # measured 0.51: no step of the hold point
+    # the straight line from the start (0, 0, 2) to the target: the vehicle stays near it
+    a, b = np.array([0.0, 0.0, 2.0]), np.array([8.0, 12.0, 4.0])
+    s = np.clip((track[:, :3] - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+    assert np.max(np.linalg.norm(a + s[:, None] * (b - a) - track[:, :3], axis=1)) < 0.3
+    end = track[-1]
+    assert np.linalg.norm(end[:3] - b) < 0.15 and abs(math.degrees(end[3]) - 90.0) < 3.0  # measured 0.02 m, 0.04 deg
+    # Pause: every position NaN -> hold where it is, at once
+    pause = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_REPOSITION, 0, -1.0, 1.0, 0.0, math.nan, math.nan,
+                                           math.nan, math.nan)
+    core.handle_gcs(pause)
+    here = loop.vehicle.p.copy()
+    loop.run(int(10.0 / DT))
+    assert np.linalg.norm(loop.vehicle.p[:3] - here[:3]) < 0.15
+    # a speed that is no speed is refused, saying why
+    bad = M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
+                                        0.0, 1.0, 0.0, math.radians(90.0), lat, lon, -4.0)
+    out = core.handle_gcs(bad)
+    assert [m.result for m in out.gcs if m.get_type() == "COMMAND_ACK"] == [M.MAV_RESULT_DENIED]
