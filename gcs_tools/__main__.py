@@ -17,6 +17,7 @@ sends, as QGroundControl does; --connect takes any pymavlink URL.
   uuv-gcs fly [--mission FILE] [--start vehicle|clock]
                                         upload (or keep the current mission), arm, start, record, summarise
   uuv-gcs report LOG.mcap --out DIR     the paper's tables and figures from a flight log
+  uuv-gcs goto LAT LON DEPTH [--local]  fly to a point and hold there (N E DEPTH with --local)
   uuv-gcs demo [--signed]               start uuv-sim and uuv-autopilot, fly the helix, log, report
   uuv-gcs signing keygen FILE           a MAVLink 2 signing key (then --signing-key FILE everywhere)
 """
@@ -144,6 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("arm", help="arm the thrusters (refused until the estimator has converged)")
     sub.add_parser("disarm", help="disarm (thrust zero)")
     sub.add_parser("start", help="start the mission (MAV_CMD_MISSION_START)")
+    goto = sub.add_parser("goto", help="fly to a point and hold there (MAV_CMD_DO_REPOSITION, QGC's Go to location)")
+    goto.add_argument("lat", type=float, metavar="LAT|N", help="latitude (deg), or metres north with --local")
+    goto.add_argument("lon", type=float, metavar="LON|E", help="longitude (deg), or metres east with --local")
+    goto.add_argument("depth", type=float, metavar="DEPTH", help="depth below the surface (m, >= 0)")
+    goto.add_argument("--local", action="store_true", help="LAT LON are north and east (m) from the site's origin")
+    goto.add_argument("--yaw", type=float, metavar="DEG", help="heading to hold there (default: keep)")
+    goto.add_argument("--speed", type=float, metavar="M/S", help="speed on the way (default: the vehicle's MIS_SPEED)")
     mode = sub.add_parser("mode", help="set the flight mode")
     mode.add_argument("name", help="manual, hold, mission or surface")
 
@@ -374,6 +382,28 @@ def cmd_simple(args) -> int:
                 return 2
             result = link.set_mode(mode)
         print(f"{args.command}: {_result(result)}")
+        if result != 0:
+            text = link.wait_type("STATUSTEXT", 0.5)
+            if text is not None:
+                print(f"  vehicle says: {_text(text.text)}")
+        return 0 if result == 0 else 1
+
+
+def cmd_goto(args, origin: Origin) -> int:
+    if not (math.isfinite(args.depth) and args.depth >= 0.0):
+        print(f"uuv-gcs: goto: depth must be 0 m or more, got {args.depth}", file=sys.stderr)
+        return 2
+    if args.local:
+        lat_e7, lon_e7, _ = origin.to_global_int(args.lat, args.lon, 0.0)
+    else:
+        if not (-90.0 <= args.lat <= 90.0 and -180.0 <= args.lon <= 180.0):
+            print(f"uuv-gcs: goto: latitude/longitude out of range: {args.lat}, {args.lon}", file=sys.stderr)
+            return 2
+        lat_e7, lon_e7 = round(args.lat * 1e7), round(args.lon * 1e7)
+    yaw = math.nan if args.yaw is None else math.radians(args.yaw)
+    with connect(args) as link:
+        result = link.goto(lat_e7, lon_e7, args.depth, yaw, -1.0 if args.speed is None else args.speed)
+        print(f"goto: {_result(result)}")
         if result != 0:
             text = link.wait_type("STATUSTEXT", 0.5)
             if text is not None:
@@ -616,6 +646,8 @@ def main(argv=None) -> int:
             return cmd_simple(args)
         if args.command == "param":
             return cmd_param(args)
+        if args.command == "goto":
+            return cmd_goto(args, origin)
         if args.command == "log":
             return cmd_log(args, origin)
         if args.command == "view":

@@ -222,6 +222,26 @@ class VehicleLink:
                 return ack.result
         raise LinkError(f"no COMMAND_ACK for command {command} after {retries + 1} tries")
 
+    def command_int(self, command: int, frame: int, params=(0.0, 0.0, 0.0, 0.0), x: int = 0, y: int = 0,
+                    z: float = 0.0, timeout: float = 1.0, retries: int = 10) -> int:
+        """COMMAND_INT (positions in degE7), resent until its COMMAND_ACK; the MAV_RESULT."""
+        self.drain_where(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command)
+        for _ in range(retries + 1):
+            self.send(mavlink.MAVLink_command_int_message(self.target_system, self.target_component, frame, command,
+                                                          0, 0, *params, int(x), int(y), float(z)))
+            ack = self.wait_type("COMMAND_ACK", timeout, where=lambda m: m.command == command)
+            if ack is not None:
+                return ack.result
+        raise LinkError(f"no COMMAND_ACK for command {command} after {retries + 1} tries")
+
+    def goto(self, lat_e7: int, lon_e7: int, depth: float, yaw: float = math.nan, speed: float = -1.0) -> int:
+        """MAV_CMD_DO_REPOSITION as COMMAND_INT (QGroundControl's *Go to
+        location*): fly to the point at ``depth`` (m), ``yaw`` (rad; NaN:
+        keep), ``speed`` (m/s; -1: the vehicle's MIS_SPEED), and hold there."""
+        return self.command_int(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                (float(speed), float(mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), 0.0, float(yaw)),
+                                lat_e7, lon_e7, -float(depth))
+
     def arm(self, arm: bool = True) -> int:
         return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
 

@@ -85,6 +85,33 @@ def test_params_and_commands_from_the_command_line(vehicle):
     assert bad.returncode == 2 and "unknown mode" in bad.stderr
 
 
+def test_goto_flies_to_a_local_point_and_holds(vehicle):
+    """`uuv-gcs goto N E DEPTH --local --yaw DEG` (DO_REPOSITION as COMMAND_INT):
+    the vehicle goes there and holds, judged on the simulator's truth."""
+    from gcs_tools.flight_record import truth_pose
+
+    session, port = vehicle
+    refused = gcs("goto", "1", "2", "3", "--local", port=port, check=False)
+    assert refused.returncode == 1 and "FAILED" in refused.stdout and "not armed" in refused.stdout
+    assert gcs("goto", "1", "2", "-1", "--local", port=port, check=False).returncode == 2  # above the surface
+    session.arm_when_ready()
+    try:
+        out = gcs("goto", "6", "-4", "3", "--local", "--yaw", "45", port=port).stdout
+        assert "goto: MAV_RESULT_ACCEPTED" in out
+        start = session.recorded("HIL_STATE_QUATERNION")[-1].time_usec
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline:
+            last = session.recorded("HIL_STATE_QUATERNION")[-1]
+            if last.time_usec > start + 40e6:  # 40 s of simulation time
+                break
+            time.sleep(0.1)
+        pose, _ = truth_pose(last, session.origin)
+    finally:
+        session.link.arm(False)
+    assert np.linalg.norm(pose[:3] - [6.0, -4.0, 3.0]) < 0.15, pose
+    assert abs(np.degrees(pose[3]) - 45.0) < 3.0, pose
+
+
 def test_no_vehicle_is_a_clear_error():
     port = free_udp_port()
     done = gcs("--timeout", "1", "arm", port=port, check=False)
