@@ -381,12 +381,17 @@ def cmd_simple(args) -> int:
                 print(f"uuv-gcs: unknown mode {args.name!r}; choose manual, hold, mission or surface", file=sys.stderr)
                 return 2
             result = link.set_mode(mode)
-        print(f"{args.command}: {_result(result)}")
-        if result != 0:
-            text = link.wait_type("STATUSTEXT", 0.5)
-            if text is not None:
-                print(f"  vehicle says: {_text(text.text)}")
-        return 0 if result == 0 else 1
+        return _answered(link, args.command, result)
+
+
+def _answered(link: VehicleLink, what: str, result: int) -> int:
+    """Print a command's MAV_RESULT and, on a refusal, the vehicle's reason; the exit status."""
+    print(f"{what}: {_result(result)}")
+    if result != 0:
+        text = link.wait_type("STATUSTEXT", 0.5)
+        if text is not None:
+            print(f"  vehicle says: {_text(text.text)}")
+    return 0 if result == 0 else 1
 
 
 def cmd_goto(args, origin: Origin) -> int:
@@ -403,12 +408,7 @@ def cmd_goto(args, origin: Origin) -> int:
     yaw = math.nan if args.yaw is None else math.radians(args.yaw)
     with connect(args) as link:
         result = link.goto(lat_e7, lon_e7, args.depth, yaw, -1.0 if args.speed is None else args.speed)
-        print(f"goto: {_result(result)}")
-        if result != 0:
-            text = link.wait_type("STATUSTEXT", 0.5)
-            if text is not None:
-                print(f"  vehicle says: {_text(text.text)}")
-        return 0 if result == 0 else 1
+        return _answered(link, "goto", result)
 
 
 def cmd_param(args) -> int:
