@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import bisect
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -91,31 +90,3 @@ def test_a_survey_plan_is_flown_from_the_vehicle_on_its_legs(tmp_path, controlle
     print(f"\n{controller}: cross-track max {cross:.3f} m, depth max {depth:.3f} m, "
           f"reached at {max(misses):.2f} m at most, peak demand {np.max(np.abs(record.T_demand)):.2f}")
 
-
-def test_every_mission_command_uploads_downloads_identical_and_flies(tmp_path):
-    """The plan of tests/unit/test_mission_flight.py over MAVLink: takeoff,
-    a waypoint with a hold and its own radius, a skipped camera item, both
-    delays, a loiter facing a region of interest, a speed change, a DO_JUMP
-    repeated 3 times and a Return at the end."""
-    from tests.unit.test_mission_flight import ALL_COMMANDS
-
-    items = [item.to_int_message(1, 1) for item in ALL_COMMANDS]
-    with HilSession(tmp_path, noise=True, sim_args=["--set", "initial.pose=[0.0, -10.0, 0.0, 0.0]"]) as session:
-        assert session.link.upload_mission(items) == 0
-        back = [MissionItem.from_message(m) for m in session.link.download_mission()]
-        # identical but for `current`, which the vehicle sets on the item it flies next
-        assert len(back) == len(ALL_COMMANDS) and all(replace(a, current=b.current).same_as(b)
-                                                      for a, b in zip(back, ALL_COMMANDS))
-        session.arm_when_ready()
-        assert session.link.set_mode(Mode.MISSION) == 0
-        assert session.wait_statustext("mission complete: return", 400.0) is not None, session.statustexts()[-5:]
-        beat = session.link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == Mode.SURFACE.custom_mode,
-                                 5.0)
-        reached = [m.seq for m in session.recorded("MISSION_ITEM_REACHED")]
-        current = [m.seq for m in session.recorded("MISSION_CURRENT")]
-        texts = session.statustexts()
-    assert beat is not None  # Return, PX4's AUTO_RTL, reported after the mission
-    assert "no camera/servo: skip 2" in texts
-    assert reached == [0, 1, 3, 4, 6] + [9, 10] * 4 + [12]
-    order = [c for i, c in enumerate(current) if i == 0 or c != current[i - 1]]
-    assert order[:8] == [0, 1, 3, 4, 6, 9, 10, 9] and order.count(9) == 4

@@ -7,7 +7,9 @@ clients against the real simulator and autopilot:
   a camera trigger distance (accepted and skipped), DO_JUMP with repeat 1,
   DO_CHANGE_SPEED and NAV_RETURN_TO_LAUNCH; downloaded back item by item,
   flown from where the vehicle is (MIS_START 0) to its end in Return, which
-  surfaces where the vehicle is.
+  surfaces where the vehicle is.  And the plan with every command
+  (tests/unit/test_mission_flight.py's ALL_COMMANDS: takeoff, both delays, a
+  DO_JUMP repeated 3 times, ...) downloaded identical and flown to Return.
 * QGroundControl's PX4 plugin, replayed on the wire (tests/support/qgc_replay.py):
   a .plan file as QGC's Plan view saves it (SimpleItems, waypoints below
   the surface: negative relative altitude, which QGC's editor would not let
@@ -568,3 +570,62 @@ def test_qgc_plan_ending_in_return_flies_to_the_surface(tmp_path):
     assert speech == [], f"QGC would read out: {speech}"
     print(f"QGC replay: {wall:.1f} s wall in all, Start Mission to the Return item {t_last - t_start:.1f} s, "
           f"to the surface {t_surfaced - t_start:.1f} s")
+
+
+@pytest.mark.skipif(not HAVE_MAVSDK, reason="MAVSDK 4.x not installed (pip install '.[test]')")
+def test_mavsdk_missionraw_flies_the_plan_with_every_command(tmp_path):
+    """The plan with each command (tests/unit/test_mission_flight.py's
+    ALL_COMMANDS: takeoff, a hold with its own radius, a skipped camera item,
+    both delays, a loiter facing a region of interest, a speed change, a
+    DO_JUMP repeated 3 times, Return) through MissionRaw: downloaded
+    identical, flown to its end, finished as MAVSDK reads it, in Return."""
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.mission_raw import MissionItem
+    from mavsdk.plugins.telemetry import FlightMode
+
+    from tests.hil.test_mavsdk import SIM_ARGS, connect, ground_station, same, until
+    from tests.unit.test_mission_flight import ALL_COMMANDS
+
+    session, port = start_vehicle(tmp_path, SIM_ARGS + ["--set", "initial.pose=[0.0, -10.0, 0.0, 0.0]"])
+    items = [MissionItem(seq=i.seq, frame=i.frame, command=i.command, current=1 if i.seq == 0 else 0, autocontinue=1,
+                         param1=i.param1, param2=i.param2, param3=i.param3, param4=i.param4, x=i.x, y=i.y, z=i.z,
+                         mission_type=M.MAV_MISSION_TYPE_MISSION) for i in ALL_COMMANDS]
+    seen: dict[str, object] = {}
+
+    async def fly():
+        async with ground_station() as mavsdk:
+            system = await connect(mavsdk, port)
+            tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionRawAsync(system)
+            await mission.upload_mission(items)
+            seen["downloaded"] = await mission.download_mission()
+            await until(tel.health, lambda h: h.is_armable and h.is_global_position_ok, 30.0, "armable")
+            await action.arm()
+            await mission.start_mission()
+            await until(tel.flight_mode, lambda m: m is FlightMode.MISSION, 3.0, "MISSION")
+            done = await until(mission.mission_progress, lambda p: p.total > 0 and p.current == p.total,
+                               180.0, "mission progress to the end")
+            seen["done"] = (done.current, done.total,
+                            await until(mission.is_mission_finished, lambda f: f, 3.0, "mission finished"))
+            seen["mode"] = await until(tel.flight_mode, lambda m: m is FlightMode.RETURN_TO_LAUNCH, 5.0, "Return")
+            await action.disarm()
+
+    try:
+        asyncio.run(fly())
+        reached = [m.seq for m in session.recorded("MISSION_ITEM_REACHED")]
+        current = [m.seq for m in session.recorded("MISSION_CURRENT")]
+        texts = session.statustexts()
+    finally:
+        session.stop()
+    fields = ("seq", "frame", "command", "autocontinue", "x", "y", "mission_type")
+    assert len(seen["downloaded"]) == len(items)
+    for up, down in zip(items, seen["downloaded"]):
+        assert all(getattr(up, f) == getattr(down, f) for f in fields), (up, down)
+        assert all(same(getattr(up, f), getattr(down, f)) for f in ("param1", "param2", "param3", "param4", "z"))
+    assert seen["done"] == (len(items), len(items), True)
+    assert seen["mode"] is FlightMode.RETURN_TO_LAUNCH
+    assert reached == [0, 1, 3, 4, 6] + [9, 10] * 4 + [12]
+    assert "no camera/servo: skip 2" in texts and "mission complete: return" in texts
+    order = dedup(current)
+    assert order[:8] == [0, 1, 3, 4, 6, 9, 10, 9] and order.count(9) == 4  # the jump's block 4 times
