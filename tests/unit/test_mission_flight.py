@@ -58,10 +58,15 @@ def reached(loop):
     return [(t, m.seq, truth) for t, m, truth, _ in loop.mission_events if m.get_type() == "MISSION_ITEM_REACHED"]
 
 
-@pytest.mark.parametrize("controller", ["fbstt", "fbstt_robust"])
-def test_a_survey_is_flown_from_the_vehicle_along_its_legs(controller):
+@pytest.mark.parametrize("controller, water", [
+    ("fbstt", ()),
+    # in a current fbstt leaves the lines by 1.4-1.8 m (docs/missions.md); fbstt_robust holds them
+    ("fbstt_robust", ("current.speed=0.3", "current.direction=225.0")),
+])
+def test_a_survey_is_flown_from_the_vehicle_along_its_legs(controller, water):
     P = np.array(SURVEY, dtype=float)
-    loop, rows, gated = fly([at(i, M.MAV_CMD_NAV_WAYPOINT, *p) for i, p in enumerate(SURVEY)], controller)
+    loop, rows, gated = fly([at(i, M.MAV_CMD_NAV_WAYPOINT, *p) for i, p in enumerate(SURVEY)], controller,
+                            sim_overrides=water)
     legs = list(zip(P[:-1], P[1:]))
     scored = [(t, p) for t, p, _ in rows if math.isfinite(t)]
     # mission time starts once the vehicle is on the first waypoint and faces the first leg
@@ -76,7 +81,7 @@ def test_a_survey_is_flown_from_the_vehicle_along_its_legs(controller):
     events = reached(loop)
     assert [seq for _, seq, _ in events] == list(range(len(SURVEY)))
     assert max(np.linalg.norm(truth[:3] - P[seq]) for _, seq, truth in events) < RADIUS
-    assert max(float(np.max(np.abs(T))) for _, _, T in rows) <= 1.0  # measured 0.68 fbstt, 0.99 fbstt_robust
+    assert max(float(np.max(np.abs(T))) for _, _, T in rows) <= 1.0  # measured 0.89 fbstt, 1.00 fbstt_robust
 
 
 #: a plan with each command the vehicle flies (docs/missions.md)
