@@ -229,13 +229,13 @@ class _Builder:
     def add(self, piece, seq: int | None = None, turn: bool = True) -> None:
         """Append ``piece``, turning on the spot first if it starts on another heading."""
         psi = float(piece.sample(0.0).p[3])
-        if turn and (abs(ssa(psi - self.here[3])) > _TURN_TOL or abs(psi - self.here[3]) > math.pi):
-            turn = Turn(tuple(self.here[:3]), float(self.here[3]), float(self.here[3] + ssa(psi - self.here[3])))
-            self.pieces.append((self.t, turn))
-            self.t += turn.duration
-            # the piece's own branch may differ by 2 pi from the turn's end: keep the turn's
-            if abs(psi - turn.psi1) > math.pi:
-                piece = _Shifted(piece, turn.psi1 - psi)
+        target = float(self.here[3] + ssa(psi - self.here[3]))  # the piece's start heading on our 2 pi branch
+        if abs(psi - target) > math.pi:
+            piece = _Shifted(piece, target - psi)
+        if turn and abs(target - self.here[3]) > _TURN_TOL:
+            spin = Turn(tuple(self.here[:3]), float(self.here[3]), target)
+            self.pieces.append((self.t, spin))
+            self.t += spin.duration
         if seq is not None:
             self.mark(seq)
         self.pieces.append((self.t, piece))
