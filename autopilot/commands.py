@@ -148,8 +148,8 @@ class Commands:
         """MAV_CMD_DO_REPOSITION: go to a position (param5-7: latitude,
         longitude, altitude; NaN keeps the current one) and hold there with a
         heading (param4, rad; NaN keeps the current one), along a limited path
-        (from rest to rest, no faster than param1 m/s, or MIS_SPEED for -1
-        or NaN).  QGroundControl's "Pause" is a reposition with every
+        (from rest to rest, no faster than param1 m/s when it is above 0,
+        else MIS_SPEED, as PX4 reads it).  QGroundControl's "Pause" is a reposition with every
         position NaN: hold where the vehicle is.  param3 (loiter radius) has
         no meaning for a vehicle that holds a pose; param2 (flags) is
         accepted as given."""
@@ -161,8 +161,9 @@ class Commands:
         values = p[3:7]
         if any(not _unset(v) and not math.isfinite(v) for v in values):
             return D, "reposition: non-finite yaw or position"
-        speed = None if (_unset(p[0]) or p[0] < 0.0) else p[0]
-        if speed is not None and not (math.isfinite(speed) and 0.0 < speed <= MAX_SPEED):
+        # param1 > 0 sets the speed; -1, 0 (QGroundControl's unused parameters) and NaN keep the default, as PX4
+        speed = p[0] if (math.isfinite(p[0]) and p[0] > 0.0) else None
+        if speed is not None and speed > MAX_SPEED:
             return D, f"reposition: speed {speed:g} m/s out of range (-1: the default)"
         lat, lon, alt = p[4], p[5], p[6]
         if not _unset(lat) and not -90.0 <= lat <= 90.0 or not _unset(lon) and not -180.0 <= lon <= 180.0:

@@ -199,8 +199,9 @@ def test_go_to_flies_a_limited_path_and_holds_there():
     here = loop.vehicle.p.copy()
     loop.run(int(10.0 / DT))
     assert np.linalg.norm(loop.vehicle.p[:3] - here[:3]) < 0.15
-    # a speed that is no speed is refused, saying why
+    # a speed beyond any the mission takes is refused, saying why (0, -1 and NaN: the default, as PX4)
     bad = M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
-                                        0.0, 1.0, 0.0, math.radians(90.0), lat, lon, -4.0)
+                                        5e3, 1.0, 0.0, math.radians(90.0), lat, lon, -4.0)
     out = core.handle_gcs(bad)
     assert [m.result for m in out.gcs if m.get_type() == "COMMAND_ACK"] == [M.MAV_RESULT_DENIED]
+    assert any("speed" in text for text in out.statustexts)
