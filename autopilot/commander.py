@@ -1,7 +1,8 @@
 """The commander: arming, flight modes and the failsafes.
 
 As PX4's commander, it owns the vehicle's status: whether it is armed, its
-mode, and the failsafes that change them -- the sensor stream falling silent
+mode (one object per mode, :mod:`autopilot.modes`, the active one flying
+each control step), and the failsafes that change them -- the sensor stream falling silent
 (FS_SENS_TOUT: zero thrust) and the ground station's heartbeat lost
 (FS_GCS_TOUT: FS_GCS_ACT continue, hold or surface).  Requests come as MAVLink
 results: ACCEPTED, DENIED for what this vehicle cannot do, TEMPORARILY_REJECTED
@@ -17,13 +18,16 @@ from uuv_core.mavlink.modes import Mode
 from .configuration import RuntimeSettings
 from .engagement import Engagement
 from .flight_control import FlightControl
+from .modes import MODES, ModeContext
 from .navigator import Navigator
+from .offboard import OffboardInput
+from .pilot import PilotInput
 from .vehicle_state import Outbox, VehicleState
 
 
 class Commander:
     def __init__(self, settings: RuntimeSettings, state: VehicleState, outbox: Outbox, flight: FlightControl,
-                 navigator: Navigator, engagement: Engagement, clock):
+                 navigator: Navigator, engagement: Engagement, clock, pilot: PilotInput, offboard: OffboardInput):
         self.settings = settings
         self.state = state
         self.outbox = outbox
@@ -34,21 +38,25 @@ class Commander:
         self.gcs_seen = False
         self.last_gcs_heartbeat: float | None = None
         self.gcs_lost = False
+        context = ModeContext(state, flight, navigator, outbox, pilot, offboard, clock, lambda: self.settings,
+                              self.enter_mode)
+        #: one object per mode (autopilot/modes), and the one flown
+        self.modes = {mode: cls(context) for mode, cls in MODES.items()}
+        self.active = self.modes[state.mode]
+        state.mode_flags = self.active.flags
 
     # -- modes -----------------------------------------------------------------
     def enter_mode(self, mode: Mode, reason: str = "", capture: bool = True, restart: bool = False) -> None:
-        """Switch to ``mode`` with its reference from the current estimate.  A
-        mission left before its end resumes where it was left, unless
-        ``restart`` (MISSION_START) asks for it from the first item."""
+        """Leave the active mode and enter ``mode`` (its reference from the
+        current estimate; ``capture`` and ``restart`` as
+        :meth:`FlightMode.on_activation`).  Re-entering the active mode
+        (arming) refreshes its reference."""
         s = self.state
         previous = s.mode
-        self.navigator.suspend()
-        s.mode = mode
-        s.reported_mode = None
-        if self.navigator.set_reference(mode, self.flight.ekf.p, capture, restart):
-            self.flight.restart_controller()
-        elif mode is Mode.MANUAL:
-            self.flight.controller = None
+        self.active.on_inactivation()
+        self.active = self.modes[mode]
+        s.mode, s.mode_flags = mode, self.active.flags
+        self.active.on_activation(capture, restart)
         if previous is not mode:
             self.outbox.status(mavlink.MAV_SEVERITY_INFO, f"mode {mode.label}" + (f" ({reason})" if reason else ""))
 
@@ -58,13 +66,12 @@ class Commander:
         mode = Mode.from_custom(custom_mode)
         if mode is None:
             return mavlink.MAV_RESULT_DENIED, f"mode: unknown custom mode {custom_mode:#x}"
-        if mode is Mode.MISSION and not self.navigator.mission.uploaded:
-            return mavlink.MAV_RESULT_FAILED, "mission mode: no mission uploaded"
         if mode is not self.state.mode:
+            target = self.modes[mode]
+            reason = target.can_enter()
+            if reason:
+                return target.refusal, reason
             self.enter_mode(mode)
-        # QGroundControl confirms a mode change by HEARTBEAT.custom_mode: report the PX4 mode asked for
-        px4 = custom_mode >= 1 << 16
-        self.state.reported_mode = custom_mode if px4 and custom_mode != mode.custom_mode else None
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
     def hold_at(self, pose: tuple[float, float, float, float], reason: str, speed: float | None = None) -> None:
@@ -72,8 +79,7 @@ class Commander:
         flown there from the estimate along a limited path, at ``speed``
         (None: MIS_SPEED)."""
         self.enter_mode(Mode.HOLD, reason=reason)
-        self.navigator.hold_at(pose, self.flight.ekf.p, speed)
-        self.flight.restart_controller()
+        self.active.go_to(pose, speed)
 
     # -- arming ----------------------------------------------------------------
     def arm(self, arm: bool, force: bool = False) -> tuple[int, str]:
@@ -82,7 +88,7 @@ class Commander:
         data or out of the loop: no controller could run)."""
         s = self.state
         if not arm:
-            self.navigator.suspend()
+            self.active.on_inactivation()
             s.armed = False
             self.outbox.status(mavlink.MAV_SEVERITY_INFO, "disarmed")
             return mavlink.MAV_RESULT_ACCEPTED, ""
@@ -105,9 +111,7 @@ class Commander:
             return "estimator not converged"
         if self.engagement.interrupted:
             return "simulator freewheeling without us"
-        if s.mode is Mode.MISSION and not self.navigator.mission.uploaded:
-            return "mission mode without a mission"
-        return ""
+        return self.active.can_enter()
 
     # -- failsafes ---------------------------------------------------------------
     def on_gcs_heartbeat(self) -> None:

@@ -6,6 +6,7 @@ study and the MAVLink program run the very same objects.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,8 +68,33 @@ MANUAL_PARAMS = ParamGroup("manual", (
     Param("input_timeout", "COM_RC_LOSS_T", 1.0, 0.0, 60.0, "s",
           "Manual control loss: no MANUAL_CONTROL for longer than this (wall clock) in Manual triggers NAV_RCL_ACT",
           min_open=True),
-    Param("input_action", "NAV_RCL_ACT", "neutral", description="Action on manual control loss in Manual: 0 neutral "
-          "sticks (zero thrust, back with the next input), 1 hold position, 2 surface", choices=MANUAL_ACTIONS),
+    Param("input_action", "NAV_RCL_ACT", "neutral", description="Action on manual control loss in the modes that "
+          "take sticks: 0 neutral sticks (back with the next input), 1 hold position, 2 surface",
+          choices=MANUAL_ACTIONS),
+    # the pilot-assisted modes' stick-to-rate limits (PX4: MPC_VEL_MANUAL, MPC_Z_VEL_MAX_UP, MPC_MAN_Y_MAX,
+    # MPC_ACC_HOR, MPC_HOLD_DZ)
+    Param("speed", "MAN_VEL_XY", 0.5, 0.05, 2.0, "m/s",
+          "Altitude and Position: horizontal speed at full x or y stick (body frame)"),
+    Param("vertical_speed", "MAN_VEL_Z", 0.3, 0.05, 1.0, "m/s",
+          "Altitude and Position: vertical speed at full z stick"),
+    Param("yaw_rate", "MAN_YAW_MAX", 30.0, 1.0, 180.0, "deg/s",
+          "Stabilized, Altitude and Position: yaw rate at full r stick"),
+    Param("acceleration", "MAN_ACC", 0.3, 0.05, 2.0, "m/s^2",
+          "Altitude and Position: the reference's largest acceleration (no step the thrusters cannot fly)"),
+    Param("deadzone", "MAN_DZ", 0.05, 0.0, 0.5, "",
+          "Stick deadzone of the pilot-assisted modes, as a share of full stick"),
+))
+#: COM_OBL_RC_ACT values, in PX4's order: the mode taken when offboard
+#: setpoints stop (return and land both surface here)
+OFFBOARD_ACTIONS = ("position", "altitude", "manual", "return", "land", "hold")
+
+#: [offboard]: the setpoint stream's failsafe, under PX4's names
+OFFBOARD_PARAMS = ParamGroup("offboard", (
+    Param("loss_timeout", "COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s",
+          "Offboard loss: no setpoint for longer than this (wall clock) in Offboard triggers COM_OBL_RC_ACT",
+          min_open=True),
+    Param("loss_action", "COM_OBL_RC_ACT", "position", description="Mode on offboard loss: 0 Position, "
+          "1 Altitude, 2 Manual, 3 Return (surface), 4 Land (surface), 5 Hold", choices=OFFBOARD_ACTIONS),
 ))
 
 
@@ -88,6 +114,14 @@ class RuntimeSettings:
     mission_start: str
     manual_timeout: float
     manual_action: str
+    #: the pilot-assisted modes' limits: m/s, m/s, rad/s, m/s^2, share of full stick
+    manual_speed: float
+    manual_vertical_speed: float
+    manual_yaw_rate: float
+    manual_acceleration: float
+    manual_deadzone: float
+    offboard_timeout: float
+    offboard_action: str
     rates: dict
     param_stream_per_tick: int
 
@@ -96,6 +130,7 @@ class RuntimeSettings:
         fs = read_group(section, FAILSAFE_PARAMS)
         mission = read_group(section, MISSION_PARAMS)
         manual = read_group(section, MANUAL_PARAMS)
+        offboard = read_group(section, OFFBOARD_PARAMS)
         tel = section.section("telemetry")
         rates = {name: tel.number(name, ge=0.0) for name in tel.keys() if name != "param_stream_per_tick"}
         return cls(
@@ -110,6 +145,13 @@ class RuntimeSettings:
             mission_start=mission["start"],
             manual_timeout=manual["input_timeout"],
             manual_action=manual["input_action"],
+            manual_speed=manual["speed"],
+            manual_vertical_speed=manual["vertical_speed"],
+            manual_yaw_rate=math.radians(manual["yaw_rate"]),
+            manual_acceleration=manual["acceleration"],
+            manual_deadzone=manual["deadzone"],
+            offboard_timeout=offboard["loss_timeout"],
+            offboard_action=offboard["loss_action"],
             rates=rates,
             param_stream_per_tick=tel.integer("param_stream_per_tick", ge=1),
         )

@@ -35,7 +35,9 @@ from .configuration import AutopilotConfig
 from .engagement import Engagement
 from .flight_control import FlightControl
 from .navigator import Navigator
+from .offboard import OffboardInput
 from .parameters import ParameterServer
+from .pilot import PilotInput
 from .recovery import Recovery
 from .sim_link import SimLink
 from .streams import Telemetry
@@ -71,8 +73,10 @@ class AutopilotCore:
         self.navigator = Navigator(settings, origin, self.state, self.outbox, self.engagement, clock,
                                    self.upload_mission,
                                    system_id, component_id)
+        self.pilot = PilotInput()
+        self.offboard = OffboardInput()
         self.commander = Commander(settings, self.state, self.outbox, self.flight, self.navigator,
-                                   self.engagement, clock)
+                                   self.engagement, clock, self.pilot, self.offboard)
         self.recovery = Recovery(config, self.state, self.outbox, self.engagement, self.flight, self.navigator,
                                  self.commander, clock)
         self.telemetry = Telemetry(settings.rates, origin, self.state, self.outbox, self.flight, self.navigator,
@@ -87,7 +91,7 @@ class AutopilotCore:
         self.next_heartbeat = 0.0
         self.next_sim_heartbeat = 0.0
         self.ticks = 0
-        self._announced = (self.state.armed, self.state.mode, self.state.reported_mode)
+        self._announced = (self.state.armed, self.state.mode)
 
     # -- inputs ------------------------------------------------------------------
     def handle_sim(self, msg) -> Output:
@@ -151,7 +155,7 @@ class AutopilotCore:
         elif self.navigator.realignment is not None:
             self.navigator.pause(max(0.0, dt))
         self.ticks += 1
-        demand = self._demand()
+        demand = self._demand(max(0.0, dt))
         s.T_demand = demand
         # the last line before the thrusters: finite and within [-1, 1]
         s.T_applied = saturate(demand) if s.armed else np.zeros(5)
@@ -176,8 +180,10 @@ class AutopilotCore:
             s = self.state
             self.flight.predict_ahead((s.time_usec + self._step_us) * 1e-6 - s.sim_time)
 
-    def _demand(self) -> np.ndarray:
-        s, nav, flight = self.state, self.navigator, self.flight
+    def _demand(self, dt: float) -> np.ndarray:
+        """The active mode's demand, out of the loop zero, while a mission
+        realigns the realignment's."""
+        s, nav = self.state, self.navigator
         s.controller_us = float("nan")
         s.p_mission, s.path_lag = None, float("nan")  # until a controller step tracks a reference
         if not s.armed or s.sensors_lost:
@@ -186,39 +192,17 @@ class AutopilotCore:
         if self.engagement.interrupted:
             # zero thrust, no controller step (its integrators would wind up
             # against a vehicle it does not drive); show the paused reference
-            s.p_ref = nav.paused_reference()
+            s.p_ref = self.commander.active.paused_reference()
             return np.zeros(5)
-        if s.mode is Mode.MANUAL:
-            # the pilot's input; stale beyond COM_RC_LOSS_T (wall clock): NAV_RCL_ACT
-            runtime = self.config.runtime
-            was_lost = flight.manual_lost
-            demand = flight.manual_demand(self.clock(), runtime.manual_timeout)
-            if flight.manual_lost and not was_lost:
-                self.outbox.status(mavlink.MAV_SEVERITY_WARNING, f"manual control lost: {runtime.manual_action}")
-            if not flight.manual_lost or runtime.manual_action == "neutral":
-                s.p_ref = None
-                return demand
-            self.commander.enter_mode(Mode.HOLD if runtime.manual_action == "hold" else Mode.SURFACE,
-                                      reason="manual control lost")
-        if s.mode is Mode.MISSION and nav.mission.t0 is None:
-            nav.start_mission_clock(flight.ekf.p)
-            flight.restart_controller()
-        if flight.controller is None or nav.trajectory is None:
-            self.commander.enter_mode(Mode.HOLD, reason="no reference")
         if nav.realignment is not None:
             demand = self.recovery.realign_demand()
             if demand is not None:
                 return demand
-        demand = flight.track(nav.t_ref(), nav.trajectory)
-        if s.mode is Mode.MISSION:
-            # reached only with the vehicle surely inside: the estimate 3 sigma within the radius
-            margin = 3.0 * float(np.max(flight.ekf.position_std))
-            after = nav.progress(nav.follow(s.t_path), flight.ekf.p, margin)
-            if after == "return":
-                self.commander.enter_mode(Mode.SURFACE, reason="mission complete")
-            elif after is not None:
-                self.commander.enter_mode(Mode.HOLD, reason="mission complete", capture=False)
-        return demand
+        for _ in range(len(self.commander.modes)):
+            demand = self.commander.active.on_active(dt)
+            if demand is not None:
+                return demand
+        raise RuntimeError("the modes switched in a circle without a demand")
 
     def handle_gcs(self, msg) -> Output:
         """One message from a ground station, and what it is answered with."""
@@ -247,9 +231,15 @@ class AutopilotCore:
         elif kind == "MANUAL_CONTROL":
             # x forward, y right, z 0..1000 (500 neutral, 1000 up), r clockwise;
             # INT16_MAX or a bad axis neutral, the others taken; buttons not
-            # read (FlightControl.set_manual)
+            # read (PilotInput.set)
             if msg.target in (0, self.system_id):
-                warning = self.flight.set_manual(msg.x, msg.y, msg.z, msg.r, self.clock())
+                warning = self.pilot.set(msg.x, msg.y, msg.z, msg.r, self.clock())
+                if warning:
+                    self.outbox.status(mavlink.MAV_SEVERITY_WARNING, warning)
+        elif kind in ("SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"):
+            # kept in any mode, flown in OFFBOARD (autopilot/offboard.py)
+            if msg.target_system in (0, self.system_id):
+                warning = self.offboard.handle(msg, self.flight.ekf.p, self.origin, self.clock())
                 if warning:
                     self.outbox.status(mavlink.MAV_SEVERITY_WARNING, warning)
         return self.output()
@@ -286,7 +276,7 @@ class AutopilotCore:
         changed (QGroundControl confirms an arm or a mode change by the
         HEARTBEAT within 1 s)."""
         s = self.state
-        now = (s.armed, s.mode, s.reported_mode)
+        now = (s.armed, s.mode)
         if now != self._announced:
             self._announced = now
             self.telemetry.heartbeat()

@@ -3,8 +3,8 @@ the mission's progress.
 
 The reference is a trajectory (:mod:`autopilot.reference`,
 :mod:`autopilot.mission_trajectory`) with its own clock: ``t_ref = sim_time -
-t_ref0``.  HOLD holds a pose, SURFACE rises on a vertical line, MISSION flies
-the uploaded mission.  The mission's reference is built when it starts, at
+t_ref0``.  Each mode (:mod:`autopilot.modes`) sets the reference it flies
+(:meth:`Navigator.set_trajectory`); MISSION's is the uploaded mission.  The mission's reference is built when it starts, at
 the first armed control step in the mode, from where the vehicle is then
 (MIS_START).  The mission is checked whole at upload, built from a start on
 its first waypoint.  Pausing the reference (out of the loop, a realignment,
@@ -27,7 +27,7 @@ from .engagement import Engagement, Realignment
 from .mission_items import MissionSteps, mission_steps
 from .mission_trajectory import MissionTrajectory, build_goto, build_mission
 from .mission_protocol import MissionServer
-from .reference import HoldPose, VerticalLine
+from .reference import HoldPose
 from .vehicle_state import Outbox, VehicleState
 
 
@@ -93,42 +93,34 @@ class Navigator:
             self.mission.t0 += self.lag
         self.lag = 0.0
 
-    def set_reference(self, mode: Mode, p: np.ndarray, capture: bool = True, restart: bool = False) -> bool:
-        """The reference of ``mode`` from the estimated pose ``p``; True if
-        the mode needs a fresh controller now.  HOLD holds ``p`` (or, with
-        ``capture`` False, the last reference pose: a mission's end).
-        MISSION resumes a mission left before its end at the mission time it
-        was left (PX4 resumes at the current item; QGroundControl's
-        *Continue Mission* is the same request as *Start Mission*), or
-        starts it from the first item: a new or completed mission, or
-        ``restart``."""
-        s = self.state
-        self.realignment = None  # a new reference: nothing left to resume
+    def set_trajectory(self, trajectory) -> None:
+        """Track ``trajectory`` from now on its own clock (a mode's new
+        reference: nothing is left to resume or realign)."""
+        self.realignment = None
         self.lag = 0.0
-        if mode is Mode.HOLD:
-            hold = s.p_ref if (not capture and s.p_ref is not None) else p
-            self.trajectory = HoldPose(tuple(float(x) for x in hold))
-            self.t_ref0 = s.sim_time
-            return True
-        if mode is Mode.SURFACE:
-            self.trajectory = VerticalLine(tuple(float(x) for x in p), 0.0, self.settings.default_vertical_speed)
-            self.t_ref0 = s.sim_time
-            return True
-        if mode is Mode.MISSION:
-            m = self.mission
+        self.trajectory = trajectory
+        self.t_ref0 = self.state.sim_time
+
+    def enter_mission(self, restart: bool = False) -> bool:
+        """MISSION's reference: True if a mission left before its end
+        resumes now at the mission time it was left (PX4 resumes at the
+        current item; QGroundControl's *Continue Mission* is the same request
+        as *Start Mission*); False if it starts from the first item at the
+        next armed control step (a new or completed mission, or ``restart``)."""
+        m = self.mission
+        self.realignment = None
+        self.lag = 0.0
+        if m.paused_at is not None and not m.complete and not restart and m.trajectory is not None:
             self.trajectory = m.trajectory
-            if m.paused_at is not None and not m.complete and not restart and m.trajectory is not None:
-                self.t_ref0 = m.t0 = s.sim_time - m.paused_at
-                m.paused_at = None
-                self.send_current()
-                return True
-            m.t0 = None  # starts at the next armed control step
-            m.trajectory = self.trajectory = None
-            m.complete = False
-            m.next_checkpoint = 0
+            self.t_ref0 = m.t0 = self.state.sim_time - m.paused_at
             m.paused_at = None
-            return False
-        self.trajectory = None  # MANUAL
+            self.send_current()
+            return True
+        m.t0 = None
+        m.trajectory = self.trajectory = None
+        m.complete = False
+        m.next_checkpoint = 0
+        m.paused_at = None
         return False
 
     def hold_at(self, pose: tuple[float, float, float, float], start: np.ndarray | None = None,
@@ -138,12 +130,11 @@ class Navigator:
         at ``speed`` or MIS_SPEED), then held; without ``start``, at once."""
         st = self.settings
         if start is None:
-            self.trajectory = HoldPose(tuple(float(x) for x in pose))
+            self.set_trajectory(HoldPose(tuple(float(x) for x in pose)))
         else:
-            self.trajectory = build_goto([float(x) for x in start], [float(x) for x in pose],
-                                         speed or st.default_speed, st.default_vertical_speed, st.acceptance_radius)
-        self.t_ref0 = self.state.sim_time
-        self.lag = 0.0
+            self.set_trajectory(build_goto([float(x) for x in start], [float(x) for x in pose],
+                                           speed or st.default_speed, st.default_vertical_speed,
+                                           st.acceptance_radius))
 
     def suspend(self) -> None:
         """The mission flown is being left (a mode change, disarming): keep
@@ -157,13 +148,6 @@ class Navigator:
         self.t_ref0 += seconds
         if self.mission.t0 is not None:
             self.mission.t0 += seconds
-
-    def paused_reference(self) -> np.ndarray | None:
-        """The pose the reference waits at while out of the loop (None: no reference)."""
-        mode = self.state.mode
-        if self.trajectory is None or mode is Mode.MANUAL or (mode is Mode.MISSION and self.mission.t0 is None):
-            return None
-        return self.trajectory.sample(self.t_path()).p
 
     # -- the mission -----------------------------------------------------------
     @property

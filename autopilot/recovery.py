@@ -59,7 +59,7 @@ class Recovery:
         integral sliding surface on s = 0, no adaptive term)."""
         s, nav, flight = self.state, self.navigator, self.flight
         out = f"{it.paused:.1f} s"
-        controlled = s.armed and s.mode is not Mode.MANUAL
+        controlled = s.armed and self.commander.active.tracks_reference
         if it.restart:
             if controlled:
                 # a new vehicle: the old reference means nothing to it

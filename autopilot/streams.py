@@ -75,7 +75,7 @@ class Telemetry:
             p=ekf.p, v=ekf.v, P=ekf.P, T_applied=s.T_applied, T_demand=s.T_demand,
             v_c=s.v_c, p_ref=s.p_ref, v_ref_world=s.v_ref_world, mission_time=self.navigator.mission_time(),
             controller_us=s.controller_us, sensors_healthy=not s.sensors_lost,
-            estimator_us=s.estimator_us, autopilot_us=s.autopilot_us, reported_mode=s.reported_mode,
+            estimator_us=s.estimator_us, autopilot_us=s.autopilot_us, mode_flags=s.mode_flags,
             estimate_converged=bool(ekf.converged), armable=self.armable(),
             p_mission=s.p_mission, path_lag=s.path_lag, disturbance=ekf.disturbance)
 

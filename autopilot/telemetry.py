@@ -66,8 +66,8 @@ class Snapshot:
     estimator_us: float = float("nan")
     autopilot_us: float = float("nan")
     comm_drop_rate: float = 0.0
-    #: HEARTBEAT.custom_mode: the PX4 mode last asked for that this mode serves (default: the mode's own)
-    reported_mode: int | None = None
+    #: HEARTBEAT.base_mode flags of the mode flown (MANUAL_INPUT, STABILIZE, GUIDED, AUTO)
+    mode_flags: int = 0
     estimate_converged: bool = True
     #: arming would pass its checks now
     armable: bool = True
@@ -75,10 +75,6 @@ class Snapshot:
     p_mission: np.ndarray | None = None
     path_lag: float = float("nan")
     disturbance: np.ndarray | None = None
-
-    @property
-    def custom_mode(self) -> int:
-        return self.mode.custom_mode if self.reported_mode is None else self.reported_mode
 
     @property
     def time_boot_ms(self) -> int:
@@ -98,13 +94,9 @@ def heartbeat(s: Snapshot) -> object:
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if s.armed:
         base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    if s.mode is Mode.MANUAL:
-        base |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-    else:
-        base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-        if s.mode is Mode.MISSION:
-            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-    return mavlink.MAVLink_heartbeat_message(VEHICLE_TYPE, AUTOPILOT_TYPE, base, s.custom_mode, s.system_status, 3)
+    base |= s.mode_flags
+    return mavlink.MAVLink_heartbeat_message(VEHICLE_TYPE, AUTOPILOT_TYPE, base, s.mode.custom_mode,
+                                             s.system_status, 3)
 
 
 def sys_status(s: Snapshot) -> object:

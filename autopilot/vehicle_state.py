@@ -26,9 +26,8 @@ NAN = float("nan")
 class VehicleState:
     armed: bool = False
     mode: Mode = Mode.HOLD
-    #: the PX4 custom_mode last asked for, when it names another PX4 mode this
-    #: mode serves (Position -> HOLD); HEARTBEAT reports it (None: the mode's own)
-    reported_mode: int | None = None
+    #: HEARTBEAT.base_mode flags of the mode flown (autopilot/modes/base.py), set on entry
+    mode_flags: int = 0
     #: simulation time of the last control step (s, and as HIL_SENSOR.time_usec)
     sim_time: float = 0.0
     time_usec: int = 0

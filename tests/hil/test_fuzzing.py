@@ -53,6 +53,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import array_shapes, arrays
 
+from autopilot.pilot import Sticks
 from autopilot.core import AutopilotCore
 from autopilot.configuration import AutopilotConfig
 from uuv_core.mavlink.modes import Mode
@@ -814,15 +815,16 @@ def test_raw_demand_is_saturated_by_the_last_line(bench, monkeypatch, armed):
     core = bench.core
     core.state.armed = armed
     demands = iter(HOSTILE_DEMANDS)
-    monkeypatch.setattr(core, "_demand", lambda: np.array(next(demands), dtype=float))
+    monkeypatch.setattr(core, "_demand", lambda dt: np.array(next(demands), dtype=float))
     for k in range(len(HOSTILE_DEMANDS)):
         bench.step((k + 1) * DT_US, 0.0)
     monkeypatch.undo()
     core.state.armed = armed
-    core.state.mode = Mode.MANUAL
+    core.commander.enter_mode(Mode.MANUAL)
     for k, value in enumerate((NAN, INF, -INF, 1e9, 1e308)):
-        core.flight.manual_input = np.array([value, -value, value, 1.0])
-        core.flight.manual_input_wall = core.clock()
+        # sticks no MANUAL_CONTROL can carry, past PilotInput.set's checks
+        core.pilot._sticks = Sticks(value, -value, -value, 1.0)
+        core.pilot.wall = core.clock()
         bench.step((100 + k) * DT_US, 0.02)
     assert len(bench.sent) == len(HOSTILE_DEMANDS) + 5
     for msg in bench.sent:

@@ -170,14 +170,14 @@ def test_a_bad_axis_is_neutral_the_others_kept_and_said_once_a_second(bench):
 
 def test_a_non_finite_axis_is_neutral_the_others_kept(bench):
     """On the wire an axis is an int16; a caller in process can pass a float."""
-    flight = bench.core.flight
-    warning = flight.set_manual(math.nan, 500.0, math.inf, 250.0, bench.wall)
+    pilot = bench.core.pilot
+    warning = pilot.set(math.nan, 500.0, math.inf, 250.0, bench.wall)
     assert warning == "MANUAL_CONTROL bad x=nan z=inf: neutral"
-    np.testing.assert_allclose(flight.manual_input, [0, 0.5, 0, 0.25])
+    np.testing.assert_allclose(pilot.sticks(bench.wall, 1.0).forces(), [0, 0.5, 0, 0.25])
     np.testing.assert_allclose(bench.tau() / bench.tau_m, [0, 0.5, 0, 0.25], atol=1e-9)
-    assert flight.set_manual(None, 0, "500", True, bench.wall + 5.0) == \
+    assert pilot.set(None, 0, "500", True, bench.wall + 5.0) == \
         "MANUAL_CONTROL bad x=None z=500 r=True: neutral"
-    np.testing.assert_allclose(flight.manual_input, [0, 0, 0, 0])
+    np.testing.assert_allclose(pilot.sticks(bench.wall + 5.0, 1.0).forces(), [0, 0, 0, 0])
 
 
 def test_buttons_change_nothing(bench):

@@ -51,6 +51,7 @@ from uuv_core.mavlink.mission import MissionItem
 from uuv_core.mavlink.modes import ARDUSUB_MODES, Mode
 from uuv_core.mavlink.param_encoding import decode, encode
 from autopilot.parameters import INT32, REAL32, validate_autopilot_config
+from uuv_core.mavlink.mission import MAX_SPEED as REPOSITION_MAX_SPEED
 from gcs_tools.vehicle_link import helix_mission_items
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink as M
@@ -227,7 +228,7 @@ def expected_mode(main: int, sub: int) -> Mode | None:
     if Mode.from_px4(main, sub) is not None:
         return Mode.from_px4(main, sub)
     if sub == 0 and main in ARDUSUB_MODES:
-        return Mode[ARDUSUB_MODES[main]]
+        return ARDUSUB_MODES[main]
     return None
 
 
@@ -260,6 +261,8 @@ def expect(command: int, p: list, pre: dict, has_mission: bool, n_items: int, fr
             return D, {}
         if mode is Mode.MISSION and not has_mission:
             return F, {}
+        if mode is Mode.OFFBOARD and pre["mode"] is not Mode.OFFBOARD:
+            return T, {}  # no setpoint stream: waiting (for one) fixes it
         return A, {"mode": mode}
     if command == M.MAV_CMD_MISSION_START:  # param1 first item, param2 last item (NaN: defaults)
         if not has_mission:
@@ -280,6 +283,8 @@ def expect(command: int, p: list, pre: dict, has_mission: bool, n_items: int, fr
                 return D, {}
             q[4], q[5] = (math.nan if v == 2 ** 31 - 1 else v * 1e-7 for v in (p[4], p[5]))
         if any(not _nan(v) and not math.isfinite(v) for v in q[3:7]):
+            return D, {}
+        if math.isfinite(p[0]) and p[0] > REPOSITION_MAX_SPEED:  # param1 > 0: the speed, m/s
             return D, {}
         if (not _nan(q[4]) and not -90 <= q[4] <= 90) or (not _nan(q[5]) and not -180 <= q[5] <= 180):
             return D, {}
@@ -755,8 +760,7 @@ def test_other_messages_change_only_what_they_may(bench):
            has_mission=st.booleans())
     def check(msg, armed, mode, has_mission):
         _prepare(bench, armed, mode, has_mission)
-        ap.core.flight.manual_input, ap.core.flight.manual_input_wall = np.zeros(4), None
-        ap.core.flight.manual_warned_wall = None
+        ap.core.pilot.__init__()  # no input yet
         sent = M.MAVLink(None).decode(bytearray(bench.pack(msg)))
         pre = snapshot(ap)
         replies = bench.send(msg)
@@ -765,8 +769,8 @@ def test_other_messages_change_only_what_they_may(bench):
         if kind == "SET_MODE":
             new = Mode.from_custom(sent.custom_mode) if sent.target_system in (0, US[0]) and sent.base_mode & 1 \
                 else None
-            if new is Mode.MISSION and not has_mission:
-                new = None
+            if new is Mode.MISSION and not has_mission or new is Mode.OFFBOARD:
+                new = None  # no mission; no setpoint stream
             seen[f"SET_MODE {'taken' if new else 'ignored'}"] += 1
             assert [m for m in replies if m.get_type() == "COMMAND_ACK"] == []
             if new is None or new is mode:
@@ -785,10 +789,10 @@ def test_other_messages_change_only_what_they_may(bench):
             seen[f"MANUAL_CONTROL {'ignored' if not taken else 'with a bad axis' if bad else 'taken'}"] += 1
             assert post == pre
             assert [m.get_type() for m in replies] == (["STATUSTEXT"] if taken and bad else [])
-            assert (ap.core.flight.manual_input_wall is not None) == taken
+            assert (ap.core.pilot.wall is not None) == taken
             x, y, z, r = (v if v is not None else n for v, n in zip(valid, (0, 0, 500, 0)))
             expected = [x / 1000, y / 1000, (500 - z) / 500, r / 1000] if taken else [0.0] * 4
-            np.testing.assert_allclose(ap.core.flight.manual_input, expected)
+            np.testing.assert_allclose(ap.core.pilot.sticks(ap.core.clock(), math.inf).forces(), expected)
         else:
             answers = [m for m in replies if m.get_type() == "TIMESYNC"]
             seen[f"TIMESYNC {'request' if sent.tc1 == 0 else 'reply'}"] += 1

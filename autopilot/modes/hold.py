@@ -1,0 +1,28 @@
+"""HOLD (PX4 AUTO.LOITER): hold the pose captured on entry; a go-to
+(DO_REPOSITION) flies to its pose along a limited path and holds there."""
+from __future__ import annotations
+
+import numpy as np
+
+from uuv_core.mavlink.modes import Mode
+
+from ..reference import HoldPose
+from .base import FlightMode
+
+
+class Hold(FlightMode):
+    mode = Mode.HOLD
+
+    def on_activation(self, capture: bool = True, restart: bool = False) -> None:
+        s = self.ctx.state
+        pose = s.p_ref if (not capture and s.p_ref is not None) else self.ctx.p
+        self.ctx.navigator.set_trajectory(HoldPose(tuple(float(x) for x in pose)))
+        self.ctx.flight.restart_controller()
+
+    def go_to(self, pose: tuple[float, float, float, float], speed: float | None = None) -> None:
+        """Fly from the estimate to ``pose`` (at ``speed``, None: MIS_SPEED) and hold there."""
+        self.ctx.navigator.hold_at(pose, self.ctx.p, speed)
+        self.ctx.flight.restart_controller()
+
+    def on_active(self, dt: float) -> np.ndarray:
+        return self.track()
