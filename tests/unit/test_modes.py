@@ -119,11 +119,12 @@ def test_position_holds_with_centred_sticks(current, bound):
     assert pilot.core.state.mode is Mode.POSITION
 
 
-def test_position_sticks_move_the_reference_the_way_ardusub_and_px4_do():
+@pytest.mark.parametrize("mode", [Mode.POSITION, Mode.ALTITUDE])
+def test_assisted_sticks_move_the_vehicle_the_way_ardusub_and_px4_do(mode):
     """x forward, y right, z up (MAVSDK z = 1), r clockwise; each stick at
     full for 8 s, from the pose the one before left, heading north."""
     pilot = Pilot()
-    assert pilot.mode(Mode.POSITION) == M.MAV_RESULT_ACCEPTED
+    assert pilot.mode(mode) == M.MAV_RESULT_ACCEPTED
     pilot.fly(2.0)
     moves = {}
     for name, stick in (("forward", (1000, 0, 500, 0)), ("right", (0, 1000, 500, 0)), ("up", (0, 0, 1000, 0)),
@@ -157,6 +158,26 @@ def test_altitude_holds_depth_at_half_forward_stick():
     print(f"altitude hold at half stick: depth within {error:.3f} m over {north:.1f} m forward")
     assert error < 0.1
     assert north > 8.0  # half of MAN_VEL_XY for most of 40 s
+
+
+def test_stabilized_sticks_move_the_vehicle_the_way_ardusub_and_px4_do():
+    """Forces from x, y, z, compared with centred sticks (the Falcon floats:
+    centred, it rises); r a clockwise turn."""
+    moves = {}
+    for name, stick in (("centred", (0, 0, 500, 0)), ("forward", (800, 0, 500, 0)), ("right", (0, 800, 500, 0)),
+                        ("up", (0, 0, 1000, 0)), ("down", (0, 0, 0, 0)), ("clockwise", (0, 0, 500, 500))):
+        pilot = Pilot()
+        assert pilot.mode(Mode.STABILIZED) == M.MAV_RESULT_ACCEPTED
+        pilot.stick = stick
+        rows = pilot.fly(6.0)
+        moves[name] = rows[-1][0] - rows[0][0]
+        assert peak(rows) <= 1.0
+    print({k: np.round(v, 2) for k, v in moves.items()})
+    assert moves["forward"][0] > 1.0 + moves["centred"][0] and abs(moves["forward"][1]) < 0.2
+    assert moves["right"][1] > 1.0 + moves["centred"][1]
+    assert moves["up"][2] < moves["centred"][2] - 0.5 and moves["down"][2] > moves["centred"][2] + 0.5
+    assert math.degrees(moves["clockwise"][3]) > 45.0
+    assert all(abs(math.degrees(moves[k][3])) < 3.0 for k in ("centred", "forward", "up", "down"))
 
 
 # -- Stabilized ------------------------------------------------------------------------
