@@ -9,9 +9,11 @@ MAVSDK, uuv-gcs) with standard MAVLink: HEARTBEAT (MAV_TYPE_SUBMARINE,
 PX4 autopilot, PX4 custom modes), parameters, missions,
 commands with COMMAND_ACK, TIMESYNC and telemetry.
 
-Modes: manual (MANUAL_CONTROL to the thrusters), hold (AUTO/LOITER or
-POSCTL: hold the pose), mission (AUTO/MISSION: fly the uploaded mission),
-surface (AUTO/RTL: rise vertically).  Arming is refused until the sensors
+Modes (PX4's, docs/modes.md): manual (MANUAL_CONTROL to the thrusters),
+stabilized, altitude and position (the sticks through the controller),
+hold (AUTO/LOITER: hold the pose), mission (AUTO/MISSION: fly the uploaded
+mission), surface (AUTO/RTL: rise vertically) and offboard
+(SET_POSITION_TARGET_* setpoints).  Arming is refused until the sensors
 flow and the EKF has converged.
 """
 from __future__ import annotations
