@@ -155,14 +155,23 @@ RULES: dict[str, Rule] = {
     "fbstt_robust": Rule(
         "at its limit (peak demand 1.0, held there by its prioritised allocation, never "
         "beyond) and its governor picks the path's rate among discrete candidates, so a "
-        "rounding-level change can tip a choice at the edge of the limit: with numpy's "
-        "AVX2/AVX-512 paths and OpenBLAS's kernel switched the sampled series moved by "
-        "2.5e-7 and the sums over the 5001 steps by 4.4e-4.  Every sampled series and "
-        "figure is held to 1e-6 as fbstt's; a sum to 5e-3, 1e-6 for each of its 5001 "
-        "steps.  (A change that brings it to chaos fails here and needs a rule like "
-        "bstt's.)",
-        (Within(SERIES + ("rms_last_50s",) + FIGURES, 1e-6),
-         Within(tuple(name + "_sum" for name in SERIES), 5e-3))),
+        "rounding-level change can tip a choice at the edge of the limit, and the run after "
+        "it follows the other choice.  Between the machine that stored the entries and an "
+        "AMD EPYC the constrained run's positions moved by 1.5e-4 m, velocities by 9.1e-4 "
+        "m/s, one sampled demand by 0.0086 (RMS 0.0011 over the sampled rows), v_c by 0.0027 "
+        "(RMS 3e-4), the error figures by 4.9e-5 m and the sums over the 5001 steps by 0.11; "
+        "the noise run held to 1e-6.  So: positions within 1e-3 m, velocities 1e-2 m/s, the "
+        "error figures 5e-4 m, the thrust series by the RMS of their difference, 0.01, v_c "
+        "by 0.005, the sums by 1 (2e-4 a step), and the peak demand and saturated fraction "
+        "exactly (1e-6): the bound and whether it is crossed do not move.  A changed law or "
+        "gain moves every row, and the positions first, by far more.",
+        (Within(("p_true", "p_estimate", "p_measured"), 1e-3),
+         Within(("v_true",), 1e-2),
+         Within(("rms_last_50s", "rms_error_last_50s", "max_error_last_50s", "final_error"), 5e-4),
+         RmsWithin(("T_demand", "T_applied"), 0.01),
+         RmsWithin(("v_c",), 0.005),
+         Within(tuple(name + "_sum" for name in SERIES), 1.0),
+         Within(("peak_abs_thrust_demand", "saturated_fraction"), 1e-6))),
     "mpc": Rule(
         "OSQP stops once its residuals are below eps_abs = eps_rel = 1e-4, so the iterate it "
         "returns moves with the rounding of its iterations, most in the climb (6-12 s) where "

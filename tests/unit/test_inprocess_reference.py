@@ -1,7 +1,9 @@
 """The in-process study's numbers hold to those stored in
 tests/unit/data/inprocess_reference.json (made with
 tests/support/inprocess_reference.py), each controller to its rule in
-``RULES`` there: FBSTT and fbstt_robust to 1e-6 over the whole 100 s helix,
+``RULES`` there: FBSTT to 1e-6 over the whole 100 s helix, fbstt_robust
+(at its thrust limit, where its governor's discrete choices can tip with
+another CPU's rounding) to 1e-3 m in position and the RMS of its thrust to 0.01,
 the MPC to the order of OSQP's tolerance over its first 10 s (its whole runs:
 ``pytest -m soak tests/unit/test_inprocess_reference.py`` or ``python
 tests/support/inprocess_reference.py --check --only mpc``), BSTT by what it
