@@ -54,6 +54,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.param_encoding import decode, encode
 
@@ -208,12 +209,6 @@ def _wire_float(value: float) -> float:
     if not np.isfinite(f32):
         return float(f32)
     return float(str(f32))
-
-
-def _decode_id(raw: Any) -> str:
-    if isinstance(raw, (bytes, bytearray)):
-        raw = bytes(raw).split(b"\x00", 1)[0].decode("ascii", errors="replace")
-    return str(raw).split("\x00", 1)[0]
 
 
 class ParameterServer:
@@ -403,14 +398,14 @@ class ParameterServer:
                 return
             self._send_value(index)
             return
-        name = _decode_id(msg.param_id)
+        name = decode_text(msg.param_id)
         if name not in self._index:
             self._reject(name, f"unknown parameter {name!r}")
             return
         self._send_value(self._index[name])
 
     def _handle_set(self, msg) -> None:
-        name = _decode_id(msg.param_id)
+        name = decode_text(msg.param_id)
         if name not in self._index:
             self._reject(name, f"unknown parameter {name!r}")  # no current value to answer with
             return

@@ -18,12 +18,12 @@ so (``freewheel``) and the program keeps the controller out of the loop.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
+from uuv_core.mavlink.fields import finite
 from uuv_core.mavlink.hil import ABS_PRESSURE, FREEWHEEL, GYRO_Z, LOCKSTEP_FLAG, MAG_XY, RESTART_JUMP_US
 from uuv_core.mavlink.link import mavlink
 from uuv_core.thrusters import saturate
@@ -54,10 +54,6 @@ class Truth:
 
     message: object
     time_usec: int
-
-
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
 
 
 class SimLink:
@@ -101,13 +97,13 @@ class SimLink:
 
     @staticmethod
     def _position(msg) -> Measurement | None:
-        if not _finite(msg.x, msg.y):
+        if not finite(msg.x, msg.y):
             return None
         return Measurement("position", msg.usec * 1e-6, np.array([msg.x, msg.y]))
 
     @staticmethod
     def _velocity(msg) -> Measurement | None:
-        if msg.child_frame_id != mavlink.MAV_FRAME_BODY_FRD or not _finite(msg.vx, msg.vy, msg.vz):
+        if msg.child_frame_id != mavlink.MAV_FRAME_BODY_FRD or not finite(msg.vx, msg.vy, msg.vz):
             return None
         return Measurement("velocity", msg.time_usec * 1e-6, np.array([msg.vx, msg.vy, msg.vz]))
 
@@ -124,11 +120,11 @@ class SimLink:
         measurements = self._pending if self._pending_time == time_usec else []
         self._pending, self._pending_time = [], None
         updated = int(msg.fields_updated)
-        if updated & ABS_PRESSURE and _finite(msg.abs_pressure):
+        if updated & ABS_PRESSURE and finite(msg.abs_pressure):
             measurements.append(Measurement("depth", t, np.array([pressure_hpa_to_depth(msg.abs_pressure)])))
-        if updated & MAG_XY == MAG_XY and _finite(msg.xmag, msg.ymag) and (msg.xmag or msg.ymag):
+        if updated & MAG_XY == MAG_XY and finite(msg.xmag, msg.ymag) and (msg.xmag or msg.ymag):
             measurements.append(Measurement("heading", t, np.array([mag_to_heading(msg.xmag, msg.ymag)])))
-        if updated & GYRO_Z and _finite(msg.zgyro):
+        if updated & GYRO_Z and finite(msg.zgyro):
             measurements.append(Measurement("yaw_rate", t, np.array([msg.zgyro])))
         freewheel = bool(updated & FREEWHEEL)
         self.freewheel_ticks += freewheel

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.modes import Mode
 
 from .telemetry import statustext
@@ -65,11 +66,7 @@ class Output:
 
     @property
     def statustexts(self) -> list[str]:
-        return [_text(m) for m in self.gcs if m.get_type() == "STATUSTEXT"]
-
-
-def _text(msg) -> str:
-    return msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+        return [decode_text(m.text) for m in self.gcs if m.get_type() == "STATUSTEXT"]
 
 
 class Outbox:

@@ -37,6 +37,7 @@ from uuv_core.mavlink.modes import Mode
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from uuv_core.config import ConfigError
 from uuv_core.geodesy import Origin
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.mission import MISSION_STARTS
 from uuv_core.signing import Signing, generate_key, key_fingerprint, key_from_passphrase, load_key, write_key
@@ -390,7 +391,7 @@ def _answered(link: VehicleLink, what: str, result: int) -> int:
     if result != 0:
         text = link.wait_type("STATUSTEXT", 0.5)
         if text is not None:
-            print(f"  vehicle says: {_text(text.text)}")
+            print(f"  vehicle says: {decode_text(text.text)}")
     return 0 if result == 0 else 1
 
 
@@ -429,10 +430,6 @@ def cmd_param(args) -> int:
         return 0 if ok else 1
 
 
-def _text(raw) -> str:
-    return (raw.decode(errors="replace") if isinstance(raw, (bytes, bytearray)) else str(raw)).rstrip("\x00")
-
-
 class Recorder:
     """Every received message to MCAP, from the link's receive thread."""
 
@@ -453,10 +450,10 @@ class Recorder:
         self.logger.write(msg, time.time_ns())
         self.count += 1
         kind = msg.get_type()
-        if kind == "DEBUG_FLOAT_ARRAY" and _text(msg.name) == "CTRL":
+        if kind == "DEBUG_FLOAT_ARRAY" and decode_text(msg.name) == "CTRL":
             self.mission_time = msg.data[CTRL_LAYOUT["mission_time"].start]
         elif kind == "STATUSTEXT":
-            self.texts.append(_text(msg.text))
+            self.texts.append(decode_text(msg.text))
         elif kind == "MISSION_CURRENT":
             self.mission_current = (msg.seq, msg.total, msg.mission_state)
             if not self.mission_states or self.mission_states[-1] != msg.mission_state:

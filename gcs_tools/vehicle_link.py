@@ -27,6 +27,7 @@ from typing import Callable
 from uuv_core.mavlink.link import DatagramReader, bind_to_route, mavlink, mavutil, receive
 
 from uuv_core.helix import helix_waypoints
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.mission import ITEM_TIMEOUT, MAX_RETRIES
 from uuv_core.mavlink.modes import Mode
 from uuv_core.mavlink.param_encoding import decode, encode
@@ -255,8 +256,7 @@ class VehicleLink:
     # -- parameters --------------------------------------------------------
     @staticmethod
     def _param(msg) -> ParamValue:
-        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-        return ParamValue(name.rstrip("\x00"), decode(msg.param_value, msg.param_type), msg.param_type,
+        return ParamValue(decode_text(msg.param_id), decode(msg.param_value, msg.param_type), msg.param_type,
                           msg.param_index, msg.param_count)
 
     def param_list(self, timeout: float = 60.0, retries: int = 10, quiet: float = 0.5) -> dict[str, ParamValue]:

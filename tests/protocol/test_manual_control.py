@@ -25,6 +25,7 @@ from autopilot.core import AutopilotCore
 from autopilot.parameters import INT32, REAL32
 from uuv_core.config import Section
 from uuv_core.geodesy import Origin
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.modes import Mode
 from uuv_core.mavlink.param_encoding import decode
@@ -42,8 +43,7 @@ def wire(msg, src=GCS):
 
 
 def texts(output) -> list[str]:
-    return [m.text if isinstance(m.text, str) else m.text.decode() for m in output.gcs
-            if m.get_type() == "STATUSTEXT"]
+    return [decode_text(m.text) for m in output.gcs if m.get_type() == "STATUSTEXT"]
 
 
 class Bench:
@@ -253,7 +253,7 @@ def param_list(core) -> dict:
         if not got:
             break
         for m in got:
-            values[m.param_id if isinstance(m.param_id, str) else m.param_id.decode()] = m
+            values[decode_text(m.param_id)] = m
     return values
 
 

@@ -47,6 +47,7 @@ from autopilot.mission_items import NAVIGATION, SKIPPED
 from autopilot.navigator import MissionState
 from uuv_core.mavlink.protocol import ID_STREAMS
 from autopilot.configuration import AutopilotConfig
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.mission import MissionItem
 from uuv_core.mavlink.modes import ARDUSUB_MODES, Mode
 from uuv_core.mavlink.param_encoding import decode, encode
@@ -487,7 +488,7 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
             seen["list: streamed"] += 1
             assert ap.core.params.pending() == len(names) and snapshot(ap) == pre
             return
-        name = str(sent.param_id).split("\x00", 1)[0]
+        name = decode_text(sent.param_id)
         if kind == "PARAM_REQUEST_READ" and sent.param_index >= 0:
             known, index = sent.param_index < len(names), sent.param_index
         else:

@@ -22,6 +22,7 @@ from uuv_core.mavlink.mission import MISSION_STARTS
 from uuv_core.mavlink.modes import Mode
 from autopilot.reference import Helix
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT
+from uuv_core.mavlink.fields import decode_text
 from gcs_tools.flight_record import record_from_messages
 from gcs_tools.processes import free_udp_port, program  # noqa: F401 -- re-exported for the tests
 from gcs_tools.vehicle_link import VehicleLink, helix_mission_items
@@ -115,7 +116,7 @@ class HilSession:
             return [m for t, m in self.messages[kind] if t >= since]
 
     def statustexts(self, since: float = 0.0) -> list[str]:
-        return [_text(m.text) for m in self.recorded("STATUSTEXT", since)]
+        return [decode_text(m.text) for m in self.recorded("STATUSTEXT", since)]
 
     def wait_statustext(self, fragment: str, timeout: float, since: float = 0.0) -> float | None:
         """Wall time at which a STATUSTEXT containing ``fragment`` arrived."""
@@ -123,7 +124,7 @@ class HilSession:
         while time.monotonic() < deadline:
             with self._lock:
                 for t, m in self.messages["STATUSTEXT"]:
-                    if t >= since and fragment in _text(m.text):
+                    if t >= since and fragment in decode_text(m.text):
                         return t
             time.sleep(0.02)
         return None
@@ -219,10 +220,6 @@ def helix_rms(record, last: float = 50.0) -> float:
     e = np.array([helix.sample(t).p for t in record.t]) - record.p_true
     tail = record.t >= record.t[-1] - last
     return float(np.sqrt(np.mean(np.sum(e[tail, :3] ** 2, axis=1))))
-
-
-def _text(raw) -> str:
-    return (raw.decode(errors="replace") if isinstance(raw, (bytes, bytearray)) else str(raw)).rstrip("\x00")
 
 
 def _env() -> dict:
