@@ -54,6 +54,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from uuv_core.config import KeyPathError, lookup_key, replace_key, split_key
 from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.param_encoding import decode, encode
@@ -72,7 +73,6 @@ _INT32_MIN, _INT32_MAX = -(2 ** 31), 2 ** 31 - 1
 CONTROLLER_CHOICES = CONTROLLERS
 
 _NAME = re.compile(r"^[\x21-\x7e]{1,16}$")  # printable ASCII, no spaces, 1..16 chars
-_KEY_PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,7 @@ class ParameterDefinition:
             if self.type != INT32 or self.min != 0 or self.max != len(self.choices) - 1:
                 raise ValueError(f"{self.name}: an enum needs type INT32 and range 0..{len(self.choices) - 1}")
         if self.key is not None:
-            _parse_key(self.key)
+            split_key(self.key)
 
     @property
     def is_integer(self) -> bool:
@@ -133,54 +133,13 @@ class ParameterDefinition:
         return self.coerce(value)
 
 
-def _parse_key(key: str) -> list[tuple[str, int | None]]:
-    parts = []
-    for part in key.split("."):
-        match = _KEY_PART.match(part)
-        if not match:
-            raise ValueError(f"config key {key!r}: bad component {part!r}")
-        parts.append((match.group(1), None if match.group(2) is None else int(match.group(2))))
-    return parts
-
-
-def _get_key(config: Mapping[str, Any], key: str) -> Any:
-    node: Any = config
-    for name, index in _parse_key(key):
-        if not isinstance(node, Mapping) or name not in node:
-            raise KeyError(key)
-        node = node[name]
-        if index is not None:
-            if not isinstance(node, list) or index >= len(node):
-                raise KeyError(key)
-            node = node[index]
-    return node
-
-
-def _set_key(config: dict[str, Any], key: str, value: Any) -> None:
-    parts = _parse_key(key)
-    node: Any = config
-    for i, (name, index) in enumerate(parts):
-        last = i == len(parts) - 1
-        if index is None:
-            if last:
-                node[name] = value
-            else:
-                node = node.setdefault(name, {})
-        else:
-            seq = node[name]
-            if last:
-                seq[index] = value
-            else:
-                node = seq[index]
-
-
 def apply_parameters(config: Mapping[str, Any], definitions: Iterable[ParameterDefinition],
                      values: Mapping[str, float | int]) -> dict[str, Any]:
     """A deep copy of ``config`` with each mapped parameter's value written to its key."""
     out = copy.deepcopy(dict(config))
     for d in definitions:
         if d.key is not None and d.name in values:
-            _set_key(out, d.key, d.config_value(values[d.name]))
+            out = replace_key(out, split_key(d.key), d.config_value(values[d.name]))
     return out
 
 
@@ -481,8 +440,8 @@ def autopilot_parameters(config: Mapping[str, Any]) -> list[ParameterDefinition]
         for spec in group.tunable():
             key = f"{group.section}.{spec.key}"
             try:
-                raw = _get_key(config, key)
-            except KeyError:
+                raw = lookup_key(config, split_key(key))
+            except KeyPathError:
                 continue
             if spec.choices is not None:
                 if raw not in spec.choices:

@@ -78,7 +78,7 @@ import numpy as np
 
 from autopilot.configuration import CONTROLLERS, AutopilotConfig
 from sim_vehicle.configuration import SimConfig
-from uuv_core.config import ConfigError, Section, resolve_config_path
+from uuv_core.config import ConfigError, KeyPathError, Section, lookup_key, resolve_config_path
 
 from .closed_loop import SCENARIOS
 
@@ -422,13 +422,13 @@ def _parse_spec(data: dict[str, Any], source: str) -> SweepSpec:
         program, _, rest = key.partition(".")
         if program not in PROGRAMS or not rest:
             raise error(where, f"must start with one of {', '.join(p + '.' for p in PROGRAMS)}, got {key!r}")
-        value: Any = base_sections[program].to_dict()
-        for depth, part in enumerate(rest.split(".")):
-            if not isinstance(value, dict) or part not in value:
-                known = ", ".join(sorted(value)) if isinstance(value, dict) else "no keys"
-                at = ".".join([program] + rest.split(".")[:depth]) or program
-                raise error(where, f"{key!r} is not a key of {base_sections[program].source} ({at} has {known})")
-            value = value[part]
+        parts = rest.split(".")
+        try:
+            value = lookup_key(base_sections[program].to_dict(), parts)
+        except KeyPathError as exc:
+            known = ", ".join(sorted(exc.node)) if isinstance(exc.node, dict) else "no keys"
+            at = ".".join([program] + parts[:exc.depth])
+            raise error(where, f"{key!r} is not a key of {base_sections[program].source} ({at} has {known})") from None
         if isinstance(value, dict):
             raise error(where, f"{key!r} is a table; sweep one of its keys ({', '.join(sorted(value))})")
         return value

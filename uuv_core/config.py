@@ -5,13 +5,19 @@ module loads such a file and gives typed, checked access to it.  A missing
 key, a value of the wrong type, a non-finite number or a value outside its
 allowed range is a :class:`ConfigError` whose message names the file and the
 dotted key, e.g. ``falcon.toml: vehicle.mass: must be > 0, got -60.0``.
+
+A dotted key (``"sliding_mode.K1"``, ``"fuzzy.v_m[2]"``) is walked through
+the nested tables by :func:`lookup_key` and :func:`replace_key`, the one
+walker every program's keys go through (``--set`` overrides, the MAVLink
+parameters' config keys, a sweep's swept keys).
 """
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -24,6 +30,78 @@ CONFIG_DIR = _INSTALLED if _INSTALLED.is_dir() else Path(__file__).resolve().par
 
 class ConfigError(ValueError):
     """A configuration value is missing or invalid; the message names it."""
+
+
+# -- dotted keys ----------------------------------------------------------
+#: one component of a dotted key: a table's key, or ``name[i]``, element i of the list ``name``
+_KEY_PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
+
+#: a component as :func:`lookup_key` takes it: a table's key, or (key, list index or None)
+KeyPart = str | tuple[str, int | None]
+
+
+def split_key(key: str) -> list[tuple[str, int | None]]:
+    """A dotted key's components: ``"fuzzy.v_m[2]"`` -> ``[("fuzzy", None),
+    ("v_m", 2)]``; a component that is not a key (or ``key[i]``) is a ValueError."""
+    parts = []
+    for part in key.split("."):
+        match = _KEY_PART.match(part)
+        if not match:
+            raise ValueError(f"config key {key!r}: bad component {part!r}")
+        parts.append((match.group(1), None if match.group(2) is None else int(match.group(2))))
+    return parts
+
+
+class KeyPathError(KeyError):
+    """A dotted key names nothing: its first ``depth`` components were found
+    and ``node``, what they name, is not a table or has no next component
+    (or no such list element)."""
+
+    def __init__(self, depth: int, node: Any):
+        super().__init__(depth)
+        self.depth = depth
+        self.node = node
+
+
+def _component(part: KeyPart) -> tuple[str, int | None]:
+    return part if isinstance(part, tuple) else (part, None)
+
+
+def lookup_key(data: Mapping[str, Any], parts: Sequence[KeyPart]) -> Any:
+    """The value the key's components (:func:`split_key`'s, or plain table
+    keys) name in the nested tables ``data``; :class:`KeyPathError` if none."""
+    node: Any = data
+    for depth, part in enumerate(parts):
+        name, index = _component(part)
+        if not isinstance(node, Mapping) or name not in node:
+            raise KeyPathError(depth, node)
+        node = node[name]
+        if index is not None:
+            if not isinstance(node, list) or not 0 <= index < len(node):
+                raise KeyPathError(depth, node)
+            node = node[index]
+    return node
+
+
+def replace_key(data: Mapping[str, Any], parts: Sequence[KeyPart], value: Any) -> Any:
+    """A copy of ``data`` with ``value`` where the key's components name one
+    (:class:`KeyPathError` if they name none): the tables and lists on the
+    path are copied, the rest is shared, ``data`` is left as it was."""
+    lookup_key(data, parts)
+    return _replaced(data, parts, value)
+
+
+def _replaced(node: Any, parts: Sequence[KeyPart], value: Any) -> Any:
+    if not parts:
+        return value
+    name, index = _component(parts[0])
+    out = dict(node)
+    if index is None:
+        out[name] = _replaced(node[name], parts[1:], value)
+    else:
+        out[name] = list(node[name])
+        out[name][index] = _replaced(node[name][index], parts[1:], value)
+    return out
 
 
 def resolve_config_path(name: str | Path, relative_to: Path | None = None) -> Path:
@@ -207,22 +285,19 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 def _override(data: dict[str, Any], source: str, prefix: str, text: str) -> dict[str, Any]:
     """``data`` with one override applied; the tables on the key's path are copied."""
     parts, value = parse_override(text)
-    root = dict(data)
-    table = root
-    for depth, part in enumerate(parts):
-        dotted = ".".join(([prefix] if prefix else []) + parts[:depth + 1])
-        if part not in table:
-            where = ".".join(([prefix] if prefix else []) + parts[:depth]) or "the file"
-            known = ", ".join(sorted(table)) or "nothing"
-            raise ConfigError(f"{source}: {dotted}: unknown key (--set {text}); {where} has {known}")
-        if depth == len(parts) - 1:
-            if isinstance(table[part], dict):
-                raise ConfigError(f"{source}: {dotted}: is a table; set one of its keys "
-                                  f"({', '.join(sorted(table[part]))})")
-            table[part] = value
-        else:
-            if not isinstance(table[part], dict):
-                raise ConfigError(f"{source}: {dotted}: is not a table, got {table[part]!r}")
-            table[part] = dict(table[part])
-            table = table[part]
-    return root
+
+    def dotted(depth: int) -> str:
+        return ".".join(([prefix] if prefix else []) + parts[:depth])
+
+    try:
+        old = lookup_key(data, parts)
+    except KeyPathError as exc:
+        if not isinstance(exc.node, Mapping):
+            raise ConfigError(f"{source}: {dotted(exc.depth)}: is not a table, got {exc.node!r}") from None
+        known = ", ".join(sorted(exc.node)) or "nothing"
+        raise ConfigError(f"{source}: {dotted(exc.depth + 1)}: unknown key (--set {text}); "
+                          f"{dotted(exc.depth) or 'the file'} has {known}") from None
+    if isinstance(old, dict):
+        raise ConfigError(f"{source}: {dotted(len(parts))}: is a table; set one of its keys "
+                          f"({', '.join(sorted(old))})")
+    return replace_key(data, parts, value)

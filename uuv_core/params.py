@@ -13,13 +13,10 @@ A key ``"v_m[2]"`` names one element of a list value ``v_m``.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from typing import Any
 
-from .config import ConfigError, Section
-
-_INDEXED = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\[(\d+)\]$")
+from .config import ConfigError, Section, split_key
 
 
 @dataclass(frozen=True)
@@ -38,15 +35,19 @@ class Param:
     min_open: bool = False
     max_open: bool = False
 
+    def __post_init__(self):
+        if len(split_key(self.key)) != 1:
+            raise ValueError(f"{self.key!r}: a spec's key is one key of its table (or one element, 'name[i]')")
+
     @property
     def base_key(self) -> str:
-        m = _INDEXED.match(self.key)
-        return m.group(1) if m else self.key
+        """The table's key (``v_m`` for ``v_m[2]``)."""
+        return split_key(self.key)[0][0]
 
     @property
     def index(self) -> int | None:
-        m = _INDEXED.match(self.key)
-        return int(m.group(2)) if m else None
+        """The list element the key names (2 for ``v_m[2]``), or None."""
+        return split_key(self.key)[0][1]
 
     def check(self, value: Any) -> str | None:
         """Why ``value`` is not allowed (None if it is)."""

@@ -2,7 +2,7 @@
 
 import pytest
 
-from uuv_core.config import CONFIG_DIR, ConfigError, Section
+from uuv_core.config import CONFIG_DIR, ConfigError, KeyPathError, Section, lookup_key, replace_key, split_key
 from uuv_core.falcon import FalconParameters
 
 
@@ -62,3 +62,36 @@ def test_choices_and_bounds():
         section.string("controller", choices=("fbstt", "bstt", "mpc"))
     with pytest.raises(ConfigError, match=r"n: must be >= 20, got 3"):
         section.integer("n", ge=20)
+
+
+# -- the dotted-key walker ------------------------------------------------------
+def test_split_key():
+    assert split_key("sliding_mode.K1") == [("sliding_mode", None), ("K1", None)]
+    assert split_key("fuzzy.v_m[2]") == [("fuzzy", None), ("v_m", 2)]
+    for bad in ("fuzzy..v_m", "fuzzy.v_m[x]", "fuzzy.2a", ""):
+        with pytest.raises(ValueError, match="bad component"):
+            split_key(bad)
+
+
+def test_lookup_key_says_how_far_it_got():
+    data = {"a": {"b": 1.0, "v": [1, {"w": 2}]}}
+    assert lookup_key(data, ["a", "b"]) == 1.0
+    assert lookup_key(data, split_key("a.v[1].w")) == 2
+    assert lookup_key(data, []) is data
+    for parts, depth, node in ((["a", "c"], 1, data["a"]), (["x"], 0, data), (["a", "b", "c"], 2, 1.0),
+                               (split_key("a.v[2]"), 1, [1, {"w": 2}]), (split_key("a.b[0]"), 1, 1.0)):
+        with pytest.raises(KeyPathError) as info:
+            lookup_key(data, parts)
+        assert (info.value.depth, info.value.node) == (depth, node), parts
+        assert isinstance(info.value, KeyError)
+
+
+def test_replace_key_copies_the_path_only():
+    data = {"a": {"b": 1.0, "v": [1, 2]}, "other": {"x": 1}}
+    out = replace_key(data, ["a", "b"], 5.0)
+    assert out == {"a": {"b": 5.0, "v": [1, 2]}, "other": {"x": 1}}
+    assert data["a"]["b"] == 1.0 and out["other"] is data["other"]
+    out = replace_key(data, split_key("a.v[1]"), 7)
+    assert out["a"]["v"] == [1, 7] and data["a"]["v"] == [1, 2]
+    with pytest.raises(KeyPathError):
+        replace_key(data, ["a", "c"], 1.0)

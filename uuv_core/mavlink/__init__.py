@@ -6,7 +6,8 @@
 - :mod:`.mission`: the mission item (MISSION_ITEM_INT) and the mission
   protocol's timeouts;
 - :mod:`.hil`: the simulator link's flags and encodings (the freewheel mark);
-- :mod:`.protocol`: identities, ports, message ids and rates both ends use.
+- :mod:`.protocol`: identities, ports, message ids and rates both ends use;
+- :mod:`.fields`: reading a received message's fields (char[] text, finite numbers).
 
 Nothing here knows the vehicle's dynamics or control; the autopilot, the
 simulator and the ground station import it, never each other.
