@@ -65,15 +65,6 @@ class FuzzyVelocity:
             raise section.error("saturation", f"must be > dead_zone = {dead}, got {sat}")
         return cls(np.array(g["v_m"]), dead, sat)
 
-    @staticmethod
-    def membership(e: np.ndarray) -> np.ndarray:
-        """Eq. (11)."""
-        return e / (np.abs(e) + 1.0)
-
-    def inference(self, e: np.ndarray) -> np.ndarray:
-        """Eq. (12): the inference output M_f."""
-        return np.asarray(self.shape(e)[0]) / self.v_m
-
     def shape(self, e) -> tuple[list[float], list[float]]:
         """(v_e, d v_e / d e) of eq. (13) for the error vector e, as plain lists.
 

@@ -184,10 +184,6 @@ class SlidingModeController:
                 break
         return math.copysign(y ** q, b)
 
-    def _solve_switching(self, b) -> np.ndarray:
-        """The root of each axis' switching equation (see _switching_root)."""
-        return np.array([self._switching_root(a, float(b_j)) for a, b_j in zip(self._alpha, b)])
-
     def force(self, v: np.ndarray, v_c: np.ndarray, v_c_dot: np.ndarray) -> SlidingModeTerms:
         """Eq. (17), (21), (24) solved for this step's demanded generalised force."""
         lam = self.settings.lam

@@ -53,13 +53,6 @@ class GaussMarkov:
     def constant(self) -> bool:
         return self.noise == 0.0
 
-    @property
-    def stationary_std(self) -> float:
-        """noise / sqrt(2 mu): the spread of the unbounded process."""
-        if self.mu == 0.0:
-            return math.inf if self.noise > 0.0 else 0.0
-        return self.noise / math.sqrt(2.0 * self.mu)
-
     def step_std(self, h: float) -> float:
         """Standard deviation of the noise added over one step h."""
         if self.mu == 0.0:

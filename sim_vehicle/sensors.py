@@ -292,11 +292,6 @@ class Sensor(ABC):
         self._next_index = 0
         self._next_time = 0.0
 
-    @property
-    def next_time(self) -> float:
-        """The nominal time k / f of the next sample (k the integer index)."""
-        return self._next_time
-
     def due(self, t: float) -> bool:
         return t + self._tolerance >= self._next_time
 
@@ -480,11 +475,6 @@ class SensorSuite:
     @property
     def rates(self) -> dict[str, float]:
         return {kind: s.rate_hz for kind, s in self.sensors.items()}
-
-    @property
-    def depth_sensor(self) -> DepthSensor | None:
-        sensor = self.sensors.get("depth")
-        return sensor if isinstance(sensor, DepthSensor) else None
 
     def sample(self, t: float, p_true: np.ndarray, v_true: np.ndarray,
                v_dot_true: np.ndarray | None = None) -> list[Measurement]:

@@ -117,11 +117,6 @@ class SimulatedFalcon:
             return self.v.copy()
         return relative_velocity(float(self.p[3]), self.v, self.current.velocity_ned)
 
-    @property
-    def T_bar_produced(self) -> np.ndarray:
-        """The normalised thrust the thrusters produce now: eta_i T_i."""
-        return self.thrusters.efficiency * self.T_bar_thrust
-
     def step(self, T_bar_demand: np.ndarray, duration: float) -> None:
         """Advance the physics by ``duration`` seconds with the demand held."""
         self.T_bar_applied = saturate(T_bar_demand)

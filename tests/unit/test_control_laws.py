@@ -20,17 +20,17 @@ error_vectors = st.tuples(errors, errors, errors, st.floats(-math.pi, math.pi)).
 
 # -- eq. (11)-(13) --------------------------------------------------------
 def test_fuzzy_rule_boundaries():
-    fuzzy = FuzzyVelocity(np.ones(4))
+    fuzzy = FuzzyVelocity(np.ones(4))  # v_m = 1: v_e is M_f
     # |mu| = |e| / (|e| + 1): 0.01 at e = 1/99, 0.99 at e = 99
     e_dead = 1 / 99
-    assert fuzzy.inference(np.array([e_dead * 0.999] * 4))[0] == 0.0
-    assert fuzzy.inference(np.array([-e_dead * 0.999] * 4))[0] == 0.0
+    assert fuzzy(np.array([e_dead * 0.999] * 4))[0] == 0.0
+    assert fuzzy(np.array([-e_dead * 0.999] * 4))[0] == 0.0
     just_in = e_dead * 1.001
-    assert fuzzy.inference(np.array([just_in] * 4))[0] == pytest.approx(just_in / (just_in + 1))
-    assert fuzzy.inference(np.array([98.9] * 4))[0] == pytest.approx(98.9 / 99.9)
-    assert fuzzy.inference(np.array([99.0] * 4))[0] == 1.0
-    assert fuzzy.inference(np.array([-150.0] * 4))[0] == -1.0
-    assert fuzzy.inference(np.zeros(4))[0] == 0.0
+    assert fuzzy(np.array([just_in] * 4))[0] == pytest.approx(just_in / (just_in + 1))
+    assert fuzzy(np.array([98.9] * 4))[0] == pytest.approx(98.9 / 99.9)
+    assert fuzzy(np.array([99.0] * 4))[0] == 1.0
+    assert fuzzy(np.array([-150.0] * 4))[0] == -1.0
+    assert fuzzy(np.zeros(4))[0] == 0.0
 
 
 @given(error_vectors)
@@ -41,7 +41,6 @@ def test_fuzzy_output_is_bounded_and_has_the_error_sign(e):
     assert np.all(np.abs(v_e) <= V_M + 1e-15)
     assert np.all(e * v_e >= 0.0)
     assert np.all(dv_e >= 0.0)
-    np.testing.assert_array_equal(v_e, fuzzy.inference(e) * V_M)
 
 
 @given(st.floats(0.02, 50.0), st.sampled_from([-1.0, 1.0]))
@@ -54,11 +53,11 @@ def test_fuzzy_derivative_matches_finite_difference(magnitude, sign):
 
 
 @given(error_vectors)
-def test_fuzzy_inference_matches_a_vectorised_reading_of_eq12(e):
-    """An independent, numpy-vectorised transcription of eq. (11)-(12)."""
+def test_fuzzy_output_matches_a_vectorised_reading_of_eq11_13(e):
+    """An independent, numpy-vectorised transcription of eq. (11)-(13)."""
     mu = e / (np.abs(e) + 1.0)
     expected = np.where(np.abs(mu) <= 0.01, 0.0, np.where(np.abs(mu) >= 0.99, np.sign(e), mu))
-    np.testing.assert_allclose(FuzzyVelocity(V_M).inference(e), expected, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(FuzzyVelocity(V_M)(e), expected * V_M, rtol=1e-12, atol=1e-15)
 
 
 def test_fuzzy_rejects_bad_parameters():
@@ -130,7 +129,7 @@ SMC = SlidingModeSettings(lam=0.8, K1=50.0, K2=50.0, r=0.5, Gamma=1.0, tau_est_l
 @settings(max_examples=200)
 def test_switching_equation_root(b, r):
     smc = SlidingModeController(Falcon(FalconParameters.load()), SlidingModeSettings(0.3, 50.0, 50.0, r, 1.0, 0.2), 0.02)
-    s = smc._solve_switching(np.full(4, b))
+    s = np.array([smc._switching_root(alpha, b) for alpha in smc._alpha])
     residual = smc._alpha * s + 50.0 * np.abs(s) ** r * np.sign(s) - b
     assert np.all(np.abs(residual) <= 1e-9 * (1 + abs(b)))
 

@@ -111,7 +111,7 @@ def test_the_reader_cuts_frames_as_pymavlinks_stream_parser_does():
                 del data[at]
         data = bytes(data)
         expected, expected_bad = _stream_parse(data)
-        got = reader._parse(data, ("127.0.0.1", 1))
+        got = list(reader._messages(data, ("127.0.0.1", 1)))
         bad = bool(got) and got[-1].get_type() == "BAD_DATA"
         good = got[:-1] if bad else got
         assert [bytes(m.get_msgbuf()) for m in good] == [bytes(m.get_msgbuf()) for m in expected], trial

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from uuv_core.config import ConfigError, Section
-from sim_vehicle.sensors import (KINDS, GaussianNoise, Measurement, NoNoise, SensorSuite,
+from sim_vehicle.sensors import (KINDS, DepthSensor, GaussianNoise, Measurement, NoNoise, SensorSuite,
                                  UniformNoise)
 from uuv_core.underwater import pressure_hpa_to_depth
 
@@ -152,8 +152,8 @@ def test_unwrapped_true_heading_is_wrapped():
 
 
 def test_pressure_consistent_with_depth():
-    d = suite().depth_sensor
-    assert d is not None
+    d = suite().sensors["depth"]
+    assert isinstance(d, DepthSensor)
     assert d.pressure_hpa(0.0) == pytest.approx(1013.25)
     assert d.pressure_hpa(10.0) == pytest.approx((101325.0 + 1025.0 * 9.81 * 10.0) / 100.0)
     assert pressure_hpa_to_depth(d.pressure_hpa(37.2)) == pytest.approx(37.2)

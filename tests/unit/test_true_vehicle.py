@@ -79,7 +79,8 @@ def test_thruster_efficiency_scales_the_force(params):
     B, T_m = params.thrusters.B, params.thrusters.T_m
     expected = B[:, 0] * T_m[0] * 0.8 - B[:, 4] * T_m[4] * 0.5
     np.testing.assert_allclose(vehicle.tau_applied, expected, rtol=1e-12)
-    np.testing.assert_allclose(vehicle.T_bar_produced, [0.8, 0.0, 0.0, 0.0, -0.5], rtol=1e-12)
+    np.testing.assert_allclose(vehicle.thrusters.efficiency * vehicle.T_bar_thrust, [0.8, 0.0, 0.0, 0.0, -0.5],
+                               rtol=1e-12)  # eta_i T_i
     np.testing.assert_array_equal(vehicle.T_bar_applied, T)  # the command is unchanged
 
     all_08 = SimConfig.load(overrides=["true_vehicle.thruster_efficiency=[0.8, 0.8, 0.8, 0.8, 0.8]"])

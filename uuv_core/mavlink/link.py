@@ -131,10 +131,6 @@ class DatagramReader:
             return iter([mavlink.MAVLink_bad_data(bytearray(), f"socket error: {exc}")])
         return self._messages(data, address)
 
-    def _parse(self, data: bytes, address) -> list:
-        """The datagram's messages, all decoded (:meth:`_messages`)."""
-        return list(self._messages(data, address))
-
     def _messages(self, data: bytes, address):
         """The datagram's valid messages, each with ``_hil_from``, as they are
         decoded; then one BAD_DATA if anything in it was bad."""
