@@ -57,6 +57,11 @@ MISSION_RESULT_NAMES = {v: k for k, v in vars(mavlink).items() if k.startswith("
 #: the shortest passphrase `signing keygen --passphrase` takes
 MIN_PASSPHRASE = 12
 
+#: the flight modes `uuv-gcs mode NAME` takes (uuv_core.mavlink.modes.Mode), and
+#: the other names Mode.from_name reads for them (PX4's, ArduSub's, "depth")
+MODE_NAMES = ", ".join(m.label for m in Mode)
+MODE_ALIASES = "stabilize, altctl, alt_hold, depth, posctl, poshold, loiter, auto, rtl, return, guided"
+
 
 class Stop(Exception):
     """Ctrl-C or SIGTERM: finish cleanly."""
@@ -153,8 +158,11 @@ def build_parser() -> argparse.ArgumentParser:
     goto.add_argument("--local", action="store_true", help="LAT LON are north and east (m) from the site's origin")
     goto.add_argument("--yaw", type=float, metavar="DEG", help="heading to hold there (default: keep)")
     goto.add_argument("--speed", type=float, metavar="M/S", help="speed on the way (default: the vehicle's MIS_SPEED)")
-    mode = sub.add_parser("mode", help="set the flight mode")
-    mode.add_argument("name", help="manual, hold, mission or surface")
+    mode = sub.add_parser("mode", help="set the flight mode",
+                          description="Set the flight mode (MAV_CMD_DO_SET_MODE with PX4's numbers). Offboard is "
+                                      "taken only while SET_POSITION_TARGET_* setpoints arrive at more than 2 Hz; "
+                                      "a refusal is printed with the vehicle's reason.")
+    mode.add_argument("name", help=f"{MODE_NAMES}; also (PX4's, ArduSub's and other names) {MODE_ALIASES}")
 
     param = sub.add_parser("param", help="parameters: list, get, set")
     psub = param.add_subparsers(dest="param_command", required=True)
@@ -379,8 +387,10 @@ def cmd_simple(args) -> int:
         else:
             mode = Mode.from_name(args.name)
             if mode is None:
-                print(f"uuv-gcs: unknown mode {args.name!r}; choose manual, hold, mission or surface", file=sys.stderr)
+                print(f"uuv-gcs: unknown mode {args.name!r}; choose {MODE_NAMES} (or {MODE_ALIASES})",
+                      file=sys.stderr)
                 return 2
+            link.drain_type("STATUSTEXT")  # the reason printed for a refusal is one said after the request
             result = link.set_mode(mode)
         return _answered(link, args.command, result)
 

@@ -85,6 +85,30 @@ def test_params_and_commands_from_the_command_line(vehicle):
     assert bad.returncode == 2 and "unknown mode" in bad.stderr
 
 
+def test_mode_names_the_new_modes_and_sets_position(vehicle):
+    """`uuv-gcs mode position` sets PX4's POSCTL (HEARTBEAT custom_mode
+    0x00030000); `mode offboard` with no setpoint stream is refused with the
+    vehicle's reason; the help names every mode."""
+    from uuv_core.mavlink.modes import Mode
+
+    session, port = vehicle
+    usage = " ".join(gcs("mode", "--help").stdout.split())
+    assert all(m.label in usage for m in Mode) and "poshold" in usage and "alt_hold" in usage
+    start = time.monotonic()
+    assert gcs("mode", "position", port=port).stdout == "mode: MAV_RESULT_ACCEPTED\n"
+    deadline = time.monotonic() + 5.0  # the HEARTBEAT the vehicle sends at once on a mode change
+    beats = []
+    while time.monotonic() < deadline and not (beats and beats[-1].custom_mode == 0x00030000):
+        time.sleep(0.05)
+        beats = session.recorded("HEARTBEAT", since=start)
+    refused = gcs("mode", "offboard", port=port, check=False)
+    gcs("mode", "hold", port=port)
+    assert beats and beats[-1].custom_mode == 0x00030000, [hex(b.custom_mode) for b in beats]
+    assert refused.returncode == 1
+    assert refused.stdout == ("mode: MAV_RESULT_TEMPORARILY_REJECTED\n"
+                              "  vehicle says: offboard: no setpoint stream above 2 Hz\n"), refused.stdout
+
+
 def test_goto_flies_to_a_local_point_and_holds(vehicle):
     """`uuv-gcs goto N E DEPTH --local --yaw DEG` (DO_REPOSITION as COMMAND_INT):
     the vehicle goes there and holds, judged on the simulator's truth."""

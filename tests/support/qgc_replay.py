@@ -26,6 +26,41 @@ its source (mavlink/qgroundcontrol, PX4 firmware plugin):
   ``FirmwarePlugin::_setFlightModeAndValidate``: SET_MODE with the last
   HEARTBEAT's base_mode plus CUSTOM_MODE_ENABLED, confirmed only by a
   HEARTBEAT showing the mode, polled 13 x 100 ms per try, 3 tries.
+* :meth:`QgcReplay.select_flight_mode` -- the Fly view's flight-mode menu
+  (``FlightModeIndicator.qml``: ``activeVehicle.flightMode = modelData``),
+  which is ``Vehicle::setFlightMode`` once: ``PX4FirmwarePlugin::setFlightMode``
+  gives base_mode CUSTOM_MODE_ENABLED and the whole custom_mode (main << 16 |
+  sub << 24) of the name; ``Vehicle::setFlightMode`` keeps the rest of the
+  last HEARTBEAT's base_mode (SAFETY_ARMED when armed) and, since the PX4
+  plugin does not override ``MAV_CMD_DO_SET_MODE_is_supported()`` (false),
+  sends SET_MODE, not COMMAND_LONG DO_SET_MODE.  No retry, no timeout: the
+  menu shows the new mode when a HEARTBEAT carries it (``_handleHeartbeat``
+  -> ``flightModeChanged``).  PX4 turns a SET_MODE into
+  VEHICLE_CMD_DO_SET_MODE with ``from_external`` (mavlink_receiver.cpp
+  ``handle_message_set_mode``), so it answers with COMMAND_ACK(DO_SET_MODE);
+  QGroundControl has no command pending for it and only logs it.
+  :data:`PX4_MENU_MODES` is the menu ``PX4FirmwarePlugin::flightModes`` shows
+  a vehicle that is neither fixed wing nor multirotor (a submarine): every
+  mode with canBeSet.
+* :meth:`QgcReplay.joystick` -- an enabled, calibrated joystick
+  (:class:`QgcJoystick`): ``Joystick::run`` polls every 2 ms
+  (``min(1000 / _maxAxisFrequencyHz 200, 1000 / _maxButtonFrequencyHz 50) / 2``,
+  integer ms) and ``Joystick::_handleAxis`` sends once more than
+  ``1000 / _axisFrequencyHz`` = 40 ms (integer) have elapsed, with
+  ``_axisFrequencyHz`` = ``_defaultAxisFrequencyHz`` = 25 Hz (Joystick.cc;
+  the "Message frequency" setting): about 24 MANUAL_CONTROL a second
+  (every 41-43 ms), whatever the sticks do, armed or not.  The sticks are
+  the calibrated axes ``_adjustRange`` returns, each in [-1, 1] (pitch
+  forward, roll right, yaw right, throttle up positive: the default
+  gamepad calibration reverses SDL's axes 1 and 3); with the default
+  settings (no exponential, accumulator or circle correction,
+  ThrottleModeDownZero) the throttle becomes ``(throttle + 1) / 2`` in
+  [0, 1] (:func:`manual_control_axes`), and
+  ``Vehicle::sendJoystickDataThreadSafe`` sends MANUAL_CONTROL(target =
+  the vehicle's id, x = pitch * 1000, y = roll * 1000, z = thrust * 1000,
+  r = yaw * 1000, each ``static_cast<int16_t>`` of a float product,
+  buttons = the pressed bits (none), buttons2 = 0, enabled_extensions = 0:
+  the gimbal and aux axes are NaN with manual-control extensions off).
 * :meth:`QgcReplay.arm_and_validate` -- ``FirmwarePlugin::_armVehicleAndValidate``:
   COMPONENT_ARM_DISARM(1, params 2-7 = 0) once, then 10 x 100 ms for an
   armed HEARTBEAT.
@@ -43,6 +78,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from uuv_core.mavlink.link import mavlink, mavutil
 
 #: QGroundControl's own identity on the wire (MAVLinkProtocol defaults)
@@ -58,6 +95,16 @@ PX4_MODES = {
     0x08040000: "Follow Me", 0x09040000: "Precision Land",
 }
 PX4_MODE_VALUES = {name: value for value, name in PX4_MODES.items()}
+#: the flight-mode menu of the PX4 plugin for a submarine (PX4FirmwarePlugin's
+#: list, canBeSet true, in its order; fixed-wing and multirotor filters off)
+PX4_MENU_MODES = ("Manual", "Stabilized", "Acro", "Rattitude", "Altitude", "Offboard", "Position", "Hold",
+                  "Mission", "Return", "Precision Land")
+
+#: Joystick.cc: _defaultAxisFrequencyHz (the "Message frequency" setting's
+#: default), _maxAxisFrequencyHz, _maxButtonFrequencyHz
+JOYSTICK_AXIS_FREQUENCY_HZ = 25.0
+JOYSTICK_MAX_AXIS_FREQUENCY_HZ = 200.0
+JOYSTICK_MAX_BUTTON_FREQUENCY_HZ = 50.0
 
 #: message ids QGroundControl requests at connect that pymavlink's dialect lacks
 COMPONENT_INFORMATION = 395
@@ -107,6 +154,89 @@ def firmware_version(flight_sw_version: int) -> tuple[int, int, int, int]:
     return (v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, v & 0xFF
 
 
+def manual_control_axes(roll: float, pitch: float, yaw: float, throttle: float,
+                        throttle_mode: str = "down_zero") -> tuple[int, int, int, int]:
+    """(x, y, z, r) of the MANUAL_CONTROL QGroundControl sends for calibrated
+    sticks, each in [-1, 1] (``Joystick::_adjustRange``'s output: pitch
+    forward, roll right, yaw right, throttle up positive).
+
+    ``Joystick::_handleAxis`` with the default settings: ThrottleModeDownZero
+    (``throttle_mode`` "down_zero") maps the throttle to ``(throttle + 1) / 2``;
+    ThrottleModeCenterZero ("center_zero", offered for PX4: the plugin keeps
+    ``supportsThrottleModeCenterZero`` true) clips it to [0, 1], since the PX4
+    plugin supports no negative thrust but on rovers.  Then
+    ``Vehicle::sendJoystickDataThreadSafe``: each value times 1000 in float
+    arithmetic, ``static_cast<int16_t>`` (truncation toward zero); x is the
+    pitch, y the roll, z the thrust, r the yaw."""
+    f32 = np.float32
+    sticks = [min(max(f32(v), f32(-1.0)), f32(1.0)) for v in (roll, pitch, yaw, throttle)]
+    roll_, pitch_, yaw_, throttle_ = sticks
+    if throttle_mode == "down_zero":
+        thrust = (throttle_ + f32(1.0)) / f32(2.0)
+    elif throttle_mode == "center_zero":
+        thrust = max(f32(0.0), throttle_)
+    else:
+        raise ValueError(f"throttle_mode {throttle_mode!r}: down_zero or center_zero")
+    scale = f32(1000.0)
+    return tuple(int(f32(v) * scale) for v in (pitch_, roll_, thrust, yaw_))
+
+
+class QgcJoystick:
+    """An enabled, calibrated joystick in QGroundControl: ``Joystick::run``'s
+    thread, polling every 2 ms and sending MANUAL_CONTROL through
+    ``Vehicle::sendJoystickDataThreadSafe`` whenever more than ``1000 /
+    rate_hz`` whole ms have passed since the last (``_handleAxis``).
+    :meth:`set` moves the sticks; :attr:`sent` is every MANUAL_CONTROL sent,
+    with its wall time."""
+
+    def __init__(self, qgc: "QgcReplay", rate_hz: float = JOYSTICK_AXIS_FREQUENCY_HZ,
+                 throttle_mode: str = "down_zero"):
+        self.qgc = qgc
+        self.rate_hz = rate_hz
+        self.throttle_mode = throttle_mode
+        #: Joystick::_handleAxis: ``static_cast<int>(1000.0f / _axisFrequencyHz)``
+        self.axis_delay_ms = int(1000.0 / rate_hz)
+        #: Joystick::run: ``qMin(int(1000 / 200), int(1000 / 50)) / 2`` ms
+        self.sleep_ms = min(int(1000.0 / JOYSTICK_MAX_AXIS_FREQUENCY_HZ),
+                            int(1000.0 / JOYSTICK_MAX_BUTTON_FREQUENCY_HZ)) // 2
+        self.sent: list[tuple[float, object]] = []
+        self._axes = manual_control_axes(0.0, 0.0, 0.0, 0.0, throttle_mode)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="qgc-joystick")
+        self._thread.start()
+
+    def set(self, roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0, throttle: float = 0.0) -> None:
+        """Hold the sticks here (calibrated, each in [-1, 1]; all 0: centred,
+        which with ThrottleModeDownZero is thrust 0.5, z = 500)."""
+        axes = manual_control_axes(roll, pitch, yaw, throttle, self.throttle_mode)
+        with self._lock:
+            self._axes = axes
+
+    def _run(self) -> None:
+        axis_time = time.monotonic()  # _axisTime.start() in run()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if int((now - axis_time) * 1000.0) > self.axis_delay_ms:  # QElapsedTimer::elapsed(), whole ms
+                axis_time = now
+                with self._lock:
+                    x, y, z, r = self._axes
+                msg = mavlink.MAVLink_manual_control_message(self.qgc.target_system, x, y, z, r, 0, 0, 0)
+                self.qgc.send(msg)
+                self.sent.append((now, msg))
+            self._stop.wait(self.sleep_ms / 1000.0)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+    def __enter__(self) -> "QgcJoystick":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 @dataclass
 class Parameter:
     name: str
@@ -151,6 +281,7 @@ class QgcReplay:
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._peer = threading.Event()
+        self._joysticks: list[QgcJoystick] = []
         self._threads = [threading.Thread(target=self._receive, daemon=True, name="qgc-rx"),
                          threading.Thread(target=self._heartbeat, daemon=True, name="qgc-hb")]
         for thread in self._threads:
@@ -180,6 +311,8 @@ class QgcReplay:
             self.conn.mav.send(msg)
 
     def close(self) -> None:
+        for joystick in self._joysticks:
+            joystick.close()
         self._stop.set()
         for thread in self._threads:
             thread.join(2.0)
@@ -373,17 +506,38 @@ class QgcReplay:
         return None, requested
 
     # -- flying ----------------------------------------------------------------
+    def _send_set_mode(self, name: str) -> float:
+        """``Vehicle::setFlightMode`` for the PX4 plugin: SET_MODE(target the
+        vehicle, base_mode = the last HEARTBEAT's without CUSTOM_MODE_ENABLED,
+        then with it, custom_mode of the name); the wall time it was sent."""
+        base = self.heartbeat().base_mode & ~mavlink.MAV_MODE_FLAG_DECODE_POSITION_CUSTOM_MODE
+        sent = time.monotonic()
+        self.send(mavlink.MAVLink_set_mode_message(self.target_system, base | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                   PX4_MODE_VALUES[name]))
+        return sent
+
+    def select_flight_mode(self, name: str, timeout: float = 3.0):
+        """The flight-mode menu: one SET_MODE (``Vehicle::setFlightMode``);
+        the first HEARTBEAT after it that shows ``name`` (what makes the menu
+        show it), None if none did within ``timeout`` s (QGroundControl sets
+        no timeout: the menu simply keeps showing the old mode)."""
+        assert name in PX4_MENU_MODES, f"{name!r} is not in the PX4 plugin's menu"
+        sent = self._send_set_mode(name)
+        return self.wait("HEARTBEAT", lambda m: flight_mode(m) == name, timeout, since=sent)
+
+    def joystick(self, rate_hz: float = JOYSTICK_AXIS_FREQUENCY_HZ, throttle_mode: str = "down_zero") -> QgcJoystick:
+        """Enable a calibrated joystick: MANUAL_CONTROL from now on, sticks centred (:class:`QgcJoystick`)."""
+        joystick = QgcJoystick(self, rate_hz, throttle_mode)
+        self._joysticks.append(joystick)
+        return joystick
+
     def set_flight_mode(self, name: str) -> int:
         """``_setFlightModeAndValidate``: the try (1-3) whose HEARTBEAT showed
         the mode, 0 if it was already set, -1 if no try succeeded."""
         if flight_mode(self.heartbeat()) == name:
             return 0
         for attempt in range(1, 4):
-            base = self.heartbeat().base_mode & ~mavlink.MAV_MODE_FLAG_DECODE_POSITION_CUSTOM_MODE
-            sent = time.monotonic()
-            self.send(mavlink.MAVLink_set_mode_message(self.target_system,
-                                                       base | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                                       PX4_MODE_VALUES[name]))
+            sent = self._send_set_mode(name)
             for _ in range(13):
                 time.sleep(0.1)
                 if self.messages("HEARTBEAT", since=sent) and flight_mode(self.heartbeat()) == name:
