@@ -3,7 +3,10 @@
 https://mavlink.io/en/services/mission.html.  Messages come in through
 :meth:`MissionServer.handle`, replies go out through ``send(msg)``, and
 :meth:`MissionServer.tick` (call it at 20 Hz or more) runs the timeouts on
-the injected clock ``now()``.
+the injected clock ``now()``.  The server keeps the mission, dispatches the
+messages and judges a complete upload; an upload's items and re-requests are
+:mod:`autopilot.mission_upload`'s, the download sessions
+:mod:`autopilot.mission_download`'s.
 
 Upload (GCS -> vehicle), mission_type MISSION
     MISSION_COUNT -> MISSION_REQUEST_INT seq 0..n-1, each answered by
@@ -109,7 +112,7 @@ MAV_MISSION_UNSUPPORTED_FRAME (frame).
 from __future__ import annotations
 
 import math
-from dataclasses import astuple, dataclass
+from dataclasses import astuple
 from typing import Any, Callable, Sequence
 
 from uuv_core.geodesy import valid_latitude_e7, valid_longitude_e7
@@ -118,7 +121,9 @@ from uuv_core.mavlink.mission import (ALL, DEFAULT_MAX_ITEMS, DEFAULT_TIMEOUT, D
                                       ITEM_TIMEOUT, MAX_ALTITUDE, MAX_RETRIES, MAX_SPEED, MISSION, RALLY,
                                       WAYPOINT_FRAMES, MissionItem)
 
+from .mission_download import DownloadSessions
 from .mission_items import SKIPPED
+from .mission_upload import UploadReceiver
 
 __all__ = ["MissionServer", "check_item"]
 
@@ -194,29 +199,15 @@ def check_item(item: MissionItem) -> tuple[int, str] | None:
     return _M.MAV_MISSION_UNSUPPORTED, f"{where}: command {command} not supported"
 
 
-@dataclass
-class _Upload:
-    partner: tuple[int, int]
-    count: int
-    items: list
-    expected: int = 0
-    deadline: float = 0.0
-    retries: int = 0
-    legacy: bool = False  # the GCS answered with MISSION_ITEM
-
-
-@dataclass
-class _Download:
-    items: tuple
-    deadline: float
-
-
 def _partner(msg) -> tuple[int, int]:
     return int(msg.get_srcSystem()), int(msg.get_srcComponent())
 
 
 class MissionServer:
-    """The mission protocol's vehicle side (see the module docstring).
+    """The mission protocol's vehicle side (see the module docstring): the
+    stored mission and its current item, the message dispatch, the verdict on
+    a complete upload; the transfers are :class:`UploadReceiver` (one upload at
+    a time) and :class:`DownloadSessions` (one download per GCS).
 
     Parameters
     ----------
@@ -258,17 +249,13 @@ class MissionServer:
         self.max_items = max_items
         self.on_error = on_error
         self.on_set_current = on_set_current
-        self.item_timeout = item_timeout
-        self.timeout = timeout
-        self.retries = retries
         self._items: tuple[MissionItem, ...] = ()
         self.current = 0
-        self._upload: _Upload | None = None
-        self._downloads: dict[tuple[int, int], _Download] = {}
-        # (partner, seq, result, until): how the last upload ended; a repeat of
-        # item `seq` (any item if seq is None: the upload was cancelled) from
-        # `partner` before `until` gets MISSION_ACK `result` again (its ACK was lost)
-        self._last_result: tuple[tuple[int, int], int | None, int, float] | None = None
+        # idle download sessions, and the end of an upload repeated to its GCS, last this long
+        idle_limit = timeout * (retries + 1)
+        self.uploads = UploadReceiver(send, self._ack, now, self._error, check_item, item_timeout, retries,
+                                      idle_limit)
+        self.downloads = DownloadSessions(send, self._ack, now, idle_limit)
 
     # -- state ----------------------------------------------------------------
     @property
@@ -283,11 +270,11 @@ class MissionServer:
     @property
     def busy(self) -> bool:
         """An upload is in progress."""
-        return self._upload is not None
+        return self.uploads.partner is not None
 
     @property
     def uploading_from(self) -> tuple[int, int] | None:
-        return None if self._upload is None else self._upload.partner
+        return self.uploads.partner
 
     # -- helpers for the autopilot ------------------------------------------
     def send_current(self, seq: int | None = None, mission_state: int | None = None, mission_mode: int = 0) -> None:
@@ -340,22 +327,9 @@ class MissionServer:
     def _ack(self, partner: tuple[int, int], result: int, mission_type: int = MISSION) -> None:
         self._send(_M.MAVLink_mission_ack_message(partner[0], partner[1], result, mission_type))
 
-    def _request(self, up: _Upload) -> None:
-        self._send(_M.MAVLink_mission_request_int_message(
-            up.partner[0], up.partner[1], up.expected, MISSION))
-        up.deadline = self._now() + self.item_timeout
-
     def _addressed_to_us(self, msg) -> bool:
         return (msg.target_system in (0, self.system_id)
                 and msg.target_component in (0, self.component_id))
-
-    def _end_upload(self, result: int | None, seq: int | None) -> None:
-        """The upload is over; its end (MISSION_ACK ``result``) is repeated to a
-        repeat of item ``seq`` (of any item: None) for a while."""
-        up = self._upload
-        self._upload = None
-        if up is not None and result is not None:
-            self._last_result = (up.partner, seq, result, self._now() + self._idle_limit())
 
     # -- message dispatch ---------------------------------------------------
     _HANDLED = ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
@@ -387,15 +361,6 @@ class MissionServer:
             self._on_clear(partner, mtype)
         return True
 
-    def _denied(self, partner: tuple[int, int]) -> bool:
-        """Another GCS is uploading: answer DENIED."""
-        if self._upload is not None and self._upload.partner != partner:
-            self._ack(partner, _M.MAV_MISSION_DENIED)
-            self._error(f"mission upload from {self._upload.partner[0]}/{self._upload.partner[1]} in progress: "
-                        f"request from {partner[0]}/{partner[1]} denied")
-            return True
-        return False
-
     # -- upload -------------------------------------------------------------------
     def _on_count(self, partner, count: int, mtype: int) -> None:
         if mtype in (FENCE, RALLY):
@@ -408,10 +373,10 @@ class MissionServer:
         if mtype != MISSION:
             self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
             return
-        if self._denied(partner):
+        if self.uploads.refuses(partner):
             return
-        self._upload = None  # a new MISSION_COUNT from the uploading GCS restarts
-        self._downloads.pop(partner, None)
+        self.uploads.cancel()  # a new MISSION_COUNT from the uploading GCS restarts
+        self.downloads.end(partner)
         if count > self.max_items:
             self._ack(partner, _M.MAV_MISSION_NO_SPACE)
             self._error(f"mission of {count} items refused: at most {self.max_items} fit")
@@ -419,56 +384,15 @@ class MissionServer:
         if count == 0:
             self._finish(partner, [], -1)
             return
-        self._last_result = None
-        self._upload = _Upload(partner, count, [None] * count)
-        self._request(self._upload)
+        self.uploads.start(partner, count)
 
     def _on_item(self, partner, msg, mtype: int) -> None:
         if mtype != MISSION:
             self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
             return
-        up = self._upload
-        seq = int(msg.seq)
-        if up is None or up.partner != partner:
-            if self._denied(partner):
-                return
-            last = self._last_result
-            if (last is not None and last[0] == partner and self._now() <= last[3]
-                    and (last[1] is None or seq == last[1])):
-                self._ack(partner, last[2])  # how the upload ended, again: that ACK was lost
-                return
-            # no upload waits for this item (an earlier item of a finished
-            # upload, answering a late request, or none at all): say so, the
-            # GCS starts over (silence would leave it resending the item)
-            self._ack(partner, _M.MAV_MISSION_ERROR)
-            return
-        if seq != up.expected:
-            if seq > up.expected:
-                self._request(up)  # skipped ahead: drop it, ask for the expected one again
-            return  # seq < expected: a late duplicate; the request for `expected` is outstanding
-        try:
-            item = MissionItem.from_message(msg)
-        except ValueError as exc:
-            self._abort(up, exc.args[1], f"mission item {seq}: {exc.args[0]}")
-            return
-        problem = check_item(item)
-        if problem is not None:
-            self._abort(up, *problem)
-            return
-        up.items[seq] = item
-        up.legacy = up.legacy or msg.get_type() == "MISSION_ITEM"
-        up.expected += 1
-        up.retries = 0
-        if up.expected < up.count:
-            self._request(up)
-        else:
-            self._upload = None
-            self._finish(partner, up.items, seq)
-
-    def _abort(self, up: _Upload, result: int, reason: str) -> None:
-        self._ack(up.partner, result)
-        self._end_upload(result, up.expected)
-        self._error(reason)
+        complete = self.uploads.item(partner, msg)
+        if complete is not None:
+            self._finish(partner, complete.items, complete.count - 1)
 
     def _judge(self, items: list) -> tuple[int, str]:
         """on_upload's verdict as (MAV_MISSION_RESULT, reason)."""
@@ -492,7 +416,7 @@ class MissionServer:
             self._error(reason or f"mission refused (MAV_MISSION_RESULT {result})")
         self._ack(partner, result)
         if seq >= 0:
-            self._last_result = (partner, seq, result, self._now() + self._idle_limit())
+            self.uploads.ended(partner, seq, result)
 
     # -- download -----------------------------------------------------------------
     def _on_request_list(self, partner, mtype: int) -> None:
@@ -502,41 +426,23 @@ class MissionServer:
         if mtype != MISSION:
             self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
             return
-        if self._upload is not None and self._upload.partner == partner:
-            self._upload = None  # the GCS moved on to another operation
-        self._downloads[partner] = _Download(self._items, self._now() + self._idle_limit())
-        self._send(_M.MAVLink_mission_count_message(partner[0], partner[1], len(self._items), MISSION))
+        self.uploads.cancel(partner)  # the GCS moved on to another operation
+        self.downloads.start(partner, self._items)
 
     def _on_request(self, partner, seq: int, mtype: int, legacy: bool) -> None:
         if mtype != MISSION:
             result = _M.MAV_MISSION_INVALID_SEQUENCE if mtype in (FENCE, RALLY) else _M.MAV_MISSION_UNSUPPORTED
             self._ack(partner, result, mtype)
             return
-        session = self._downloads.get(partner)
-        if session is None:  # no MISSION_REQUEST_LIST first (or it expired): serve the current mission
-            session = self._downloads[partner] = _Download(self._items, 0.0)
-        session.deadline = self._now() + self._idle_limit()
-        if not 0 <= seq < len(session.items):
-            self._ack(partner, _M.MAV_MISSION_INVALID_SEQUENCE)
-            return
-        item = session.items[seq]
-        current = seq == self.current
-        if legacy:
-            self._send(item.to_float_message(partner[0], partner[1], current))
-        else:
-            self._send(item.to_int_message(partner[0], partner[1], current))
+        self.downloads.serve(partner, seq, self._items, self.current, legacy)
 
     def _on_ack(self, partner, mtype: int) -> None:
         if mtype != MISSION:
             return
-        self._downloads.pop(partner, None)
-        if self._upload is not None and self._upload.partner == partner:
-            up = self._upload
-            self._upload = None  # the GCS cancelled its upload
+        self.downloads.end(partner)
+        up = self.uploads.cancel(partner)
+        if up is not None:  # the GCS cancelled its upload
             self._error(f"mission upload cancelled by {partner[0]}/{partner[1]} at item {up.expected}")
-
-    def _idle_limit(self) -> float:
-        return self.timeout * (self.retries + 1)
 
     # -- clear ----------------------------------------------------------------------
     def _on_clear(self, partner, mtype: int) -> None:
@@ -546,9 +452,9 @@ class MissionServer:
         if mtype not in (MISSION, ALL):
             self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
             return
-        if self._denied(partner):
+        if self.uploads.refuses(partner):
             return
-        self._upload = None
+        self.uploads.cancel()
         result, reason = self._judge([])
         if result == _M.MAV_MISSION_ACCEPTED:
             self._items = ()
@@ -562,17 +468,5 @@ class MissionServer:
         """Run the timeouts: re-request a missing item, give up after the retries,
         drop idle download sessions."""
         t = self._now()
-        up = self._upload
-        if up is not None and t >= up.deadline:
-            if up.retries < self.retries:
-                up.retries += 1
-                self._request(up)
-            else:
-                self._ack(up.partner, _M.MAV_MISSION_OPERATION_CANCELLED)
-                self._end_upload(_M.MAV_MISSION_OPERATION_CANCELLED, None)
-                self._error(f"mission upload from {up.partner[0]}/{up.partner[1]} timed out waiting for "
-                            f"item {up.expected} of {up.count} ({self.retries} re-requests)")
-        for partner in [p for p, s in self._downloads.items() if t >= s.deadline]:
-            del self._downloads[partner]
-        if self._last_result is not None and t > self._last_result[3]:
-            self._last_result = None
+        self.uploads.tick(t)
+        self.downloads.tick(t)
