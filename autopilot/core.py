@@ -217,8 +217,13 @@ class AutopilotCore:
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self.commands.handle(msg)
         elif kind == "SET_MODE":
+            # answered as PX4 answers it: as MAV_CMD_DO_SET_MODE, with the reason of a refusal
             if msg.target_system in (0, self.system_id):
-                self.commander.set_mode_request(msg.base_mode, msg.custom_mode)
+                result, reason = self.commander.set_mode_request(msg.base_mode, msg.custom_mode)
+                self.outbox.to_gcs(mavlink.MAVLink_command_ack_message(
+                    mavlink.MAV_CMD_DO_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+                if reason:
+                    self.outbox.status(mavlink.MAV_SEVERITY_WARNING, reason)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.outbox.to_gcs(mavlink.MAVLink_timesync_message(int(self.state.sim_time * 1e9), msg.ts1))

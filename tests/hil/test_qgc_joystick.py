@@ -220,14 +220,10 @@ def test_menu_sets_each_mode_as_the_heartbeat_confirms_and_offboard_only_with_se
     assert len(sent) > 20
     assert {(m.target, m.x, m.y, m.z, m.r, m.buttons, m.buttons2, m.enabled_extensions) for m in sent} == \
         {(1, 0, 0, 500, 0, 0, 0, 0)}
-    assert speech == [], f"QGC would show: {speech}"
+    # what QGroundControl shows and speaks: the refused Offboard's reason, nothing else
+    assert speech == [(M.MAV_SEVERITY_WARNING, "offboard: no setpoint stream above 2 Hz")], speech
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "autopilot: a refused SET_MODE is dropped silently (autopilot/core.py handle_gcs discards "
-    "Commander.set_mode_request's result and reason): no COMMAND_ACK and no STATUSTEXT, so QGroundControl's "
-    "operator sees the menu stay on Position with no reason; PX4 answers SET_MODE as DO_SET_MODE "
-    "(COMMAND_ACK TEMPORARILY_REJECTED) and says 'Switching to Offboard is currently not available' (CRITICAL)"))
 def test_offboard_refused_from_the_menu_is_answered_as_px4_answers_it(vehicle):
     """The menu's SET_MODE Offboard with no setpoint stream: PX4 acknowledges
     it as MAV_CMD_DO_SET_MODE with TEMPORARILY_REJECTED (QGroundControl has no

@@ -770,10 +770,18 @@ def test_other_messages_change_only_what_they_may(bench):
         if kind == "SET_MODE":
             new = Mode.from_custom(sent.custom_mode) if sent.target_system in (0, US[0]) and sent.base_mode & 1 \
                 else None
+            ours = sent.target_system in (0, US[0])
+            result = (D if not (ours and sent.base_mode & 1 and Mode.from_custom(sent.custom_mode)) else
+                      F if new is Mode.MISSION and not has_mission else
+                      T if new is Mode.OFFBOARD and mode is not Mode.OFFBOARD else A)
             if new is Mode.MISSION and not has_mission or new is Mode.OFFBOARD:
                 new = None  # no mission; no setpoint stream
             seen[f"SET_MODE {'taken' if new else 'ignored'}"] += 1
-            assert [m for m in replies if m.get_type() == "COMMAND_ACK"] == []
+            # answered as PX4 answers it, as MAV_CMD_DO_SET_MODE, to its sender; not ours: not answered
+            acks = [m for m in replies if m.get_type() == "COMMAND_ACK"]
+            assert [(a.command, a.result) for a in acks] == ([(M.MAV_CMD_DO_SET_MODE, result)] if ours else [])
+            warnings = [m for m in replies if m.get_type() == "STATUSTEXT" and m.severity == M.MAV_SEVERITY_WARNING]
+            assert len(warnings) == (1 if ours and result != A else 0)  # a refusal says why
             if new is None or new is mode:
                 assert post == pre
             else:  # the new mode, with its own reference and controller
