@@ -61,6 +61,7 @@ from autopilot.reference import Reference
 from autopilot.sim_link import SimLink
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT
 from autopilot.trajectory_controller import ControlOutput
+from gcs_tools.param_client import param_value
 from gcs_tools.vehicle_link import GCS_COMPONENT_ID, GCS_SYSTEM_ID, helix_mission_items
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
@@ -502,7 +503,7 @@ def _served(link, timeout: float = 3.0) -> tuple[bool, bool]:
     ts, tc = link.target_system, link.target_component
     link.drain()
     link.send(mavlink.MAVLink_param_request_read_message(ts, tc, b"SMC_K1", -1))
-    value = link.wait(lambda m: m.get_type() == "PARAM_VALUE" and link._param(m).name == "SMC_K1", timeout)
+    value = link.wait(lambda m: m.get_type() == "PARAM_VALUE" and param_value(m).name == "SMC_K1", timeout)
     link.drain()
     link.send(mavlink.MAVLink_command_long_message(ts, tc, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                                    mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
