@@ -147,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     from .configuration import SimConfig
     from uuv_core.signing import Signing, SigningSettings, describe
 
-    from .hil import HilSimulator, UdpLink
+    from .hil import HilSimulator
+    from .hil_link import UdpLink
 
     try:
         overrides = [] if args.current is None else [f"current.speed={args.current[0]!r}",

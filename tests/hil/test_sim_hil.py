@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from sim_vehicle.configuration import HilSettings, SimConfig
-from sim_vehicle.hil import HilSimulator, Mode, pwm_to_thrust
+from sim_vehicle.hil import HilSimulator, Mode
+from sim_vehicle.hil_commands import pwm_to_thrust
 from uuv_core.mavlink.hil import FREEWHEEL as FREEWHEEL_BIT
 from uuv_core.config import ConfigError, Section
 from uuv_core.geodesy import Origin
@@ -742,7 +743,7 @@ def test_the_simulator_polls_before_sleeping_only_in_lockstep(monkeypatch, realt
     wrapped to count the polls (timeout 0) against the sleeps."""
     import select as select_module
 
-    import sim_vehicle.hil as hil
+    from sim_vehicle.hil_link import UdpLink
 
     counts = {"polls": 0, "sleeps": 0}
     original = select_module.select
@@ -755,7 +756,7 @@ def test_the_simulator_polls_before_sleeping_only_in_lockstep(monkeypatch, realt
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]
     probe.close()
-    link = hil.UdpLink("127.0.0.1", port, 1, 25, spin_wait=0.002)
+    link = UdpLink("127.0.0.1", port, 1, 25, spin_wait=0.002)
     try:
         sim = HilSimulator(SimConfig.load(), link, realtime=realtime, say=lambda line: None)
         monkeypatch.setattr(select_module, "select", select)
