@@ -1,9 +1,11 @@
-"""The house rules, read from the code: which package may import which, and
-nothing refers outside the repository."""
+"""The house rules, read from the code: which package may import which,
+nothing refers outside the repository, and no class is over
+:data:`MAX_CLASS_LINES` lines."""
 from __future__ import annotations
 
 import ast
 import subprocess
+import warnings
 from pathlib import Path
 
 import pytest
@@ -59,3 +61,50 @@ def test_nothing_refers_outside_the_repository():
             if needle in text:
                 hits.append(f"{name}: {needle}")
     assert hits == []
+
+
+#: the longest a class may be (its ``class`` line to its last, docstring and blank lines included)
+MAX_CLASS_LINES = 300
+#: classes still over it while their owners split them: (file, class) -> who removes the entry, and when
+OVER_THE_LIMIT = {
+    ("autopilot/estimator.py", "FalconEKF"):
+        "the owner of autopilot/estimator.py, when the EKF is split (issue 23, 'Once each')",
+    ("uuv_core/falcon.py", "Falcon"):
+        "the owner of uuv_core/falcon.py, when the model is split (issue 23, 'Once each')",
+    ("gcs_tools/mcap_log.py", "McapLogger"):
+        "the owner of gcs_tools/mcap_log.py, when the logger is split (issue 23, 'Once each')",
+}
+
+
+def class_lengths(path: Path) -> dict[str, int]:
+    """Lines of every class in ``path`` (nested ones too), by name."""
+    return {node.name: node.end_lineno - node.lineno + 1
+            for node in ast.walk(ast.parse(path.read_text(), str(path))) if isinstance(node, ast.ClassDef)}
+
+
+def long_classes() -> dict[tuple[str, str], int]:
+    return {(str(f.relative_to(ROOT)), name): length
+            for package in PACKAGES for f in sorted((ROOT / package).rglob("*.py"))
+            for name, length in class_lengths(f).items() if length > MAX_CLASS_LINES}
+
+
+def test_no_class_is_over_300_lines():
+    over = {key: length for key, length in long_classes().items() if key not in OVER_THE_LIMIT}
+    assert over == {}, f"split these into cohesive pieces (at most {MAX_CLASS_LINES} lines each): {over}"
+
+
+def test_every_class_over_the_limit_still_is():
+    """An entry of OVER_THE_LIMIT goes with the split that makes it needless:
+    one that is no longer needed is said (a warning, so that a split landing
+    before its entry is removed fails nobody's run)."""
+    stale = {key: who for key, who in OVER_THE_LIMIT.items() if key not in long_classes()}
+    if stale:
+        warnings.warn(f"no longer over {MAX_CLASS_LINES} lines: remove these entries of OVER_THE_LIMIT "
+                      f"(tests/unit/test_layout.py): {stale}", stacklevel=1)
+
+
+def test_the_class_rule_sees_a_long_class(tmp_path):
+    long = tmp_path / "x.py"
+    long.write_text("class Short:\n    pass\n\n\nclass Long:\n" + "    x = 1\n" * 300
+                    + "\n    class Inner:\n        pass\n")
+    assert class_lengths(long) == {"Short": 2, "Long": 304, "Inner": 2}
