@@ -267,15 +267,6 @@ class MissionServer:
     def count(self) -> int:
         return len(self._items)
 
-    @property
-    def busy(self) -> bool:
-        """An upload is in progress."""
-        return self.uploads.partner is not None
-
-    @property
-    def uploading_from(self) -> tuple[int, int] | None:
-        return self.uploads.partner
-
     # -- helpers for the autopilot ------------------------------------------
     def send_current(self, seq: int | None = None, mission_state: int | None = None, mission_mode: int = 0) -> None:
         """MISSION_CURRENT (seq defaults to :attr:`current`; total is the item

@@ -197,7 +197,7 @@ def test_too_many_items_no_space():
     v.give(count_msg(10_000))
     (ack,) = v.take()
     assert ack.type == M.MAV_MISSION_NO_SPACE and v.server.items == before and DEFAULT_MAX_ITEMS < 10_000
-    assert not v.server.busy and len(v.uploads) == 1 and "10000" in v.errors[0]
+    assert v.server.uploads.partner is None and len(v.uploads) == 1 and "10000" in v.errors[0]
 
 
 def test_ten_thousand_items_accepted_when_they_fit():
@@ -231,7 +231,7 @@ def test_bad_waypoint_refused_with_reason(bad, result):
     fields = items[3].__dict__ | bad
     items[3] = MissionItem(**fields)
     ack = upload(v, items)
-    assert ack.type == result and v.server.items == before and not v.server.busy
+    assert ack.type == result and v.server.items == before and v.server.uploads.partner is None
     assert len(v.uploads) == 1 and "mission item 3" in v.errors[-1]
     v.advance(10.0)
     assert v.take() == []  # aborted: no more requests
@@ -342,13 +342,13 @@ def test_an_earlier_item_after_the_upload_is_answered_with_an_error():
     assert _answer(v, item_msg(items[2])) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
     assert _answer(v, item_msg(items[0])) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
     assert _answer(v, item_msg(items[3])) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED)]  # the final one: its ACK
-    assert len(v.uploads) == 1 and same(v.server.items, items) and not v.server.busy
+    assert len(v.uploads) == 1 and same(v.server.items, items) and v.server.uploads.partner is None
 
 
 def test_an_item_without_any_upload_is_an_error():
     v = Vehicle()
     assert _answer(v, item_msg(square(2)[1])) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
-    assert v.uploads == [] and not v.server.busy and v.server.items == ()
+    assert v.uploads == [] and v.server.uploads.partner is None and v.server.items == ()
     # another GCS's items are its own business: only the partner's upload end is repeated
     upload(v, square(2))
     assert _answer(v, item_msg(square(2)[1])) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED)]
@@ -384,10 +384,10 @@ def test_cancellation_on_timeout_is_repeated_then_error():
         v.advance(ITEM_TIMEOUT)
     out = v.take()
     assert [m.get_type() for m in out] == ["MISSION_REQUEST_INT"] * MAX_RETRIES + ["MISSION_ACK"]
-    assert out[-1].type == M.MAV_MISSION_OPERATION_CANCELLED and not v.server.busy  # (lost, say)
+    assert out[-1].type == M.MAV_MISSION_OPERATION_CANCELLED and v.server.uploads.partner is None  # (lost, say)
     assert _answer(v, item_msg(items[1])) == [("MISSION_ACK", M.MAV_MISSION_OPERATION_CANCELLED)]
     assert _answer(v, item_msg(items[2])) == [("MISSION_ACK", M.MAV_MISSION_OPERATION_CANCELLED)]
-    assert not v.server.busy and v.uploads == []
+    assert v.server.uploads.partner is None and v.uploads == []
     v.advance(DEFAULT_TIMEOUT * (MAX_RETRIES + 1) + 0.5)
     assert _answer(v, item_msg(items[2])) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
     # and a new MISSION_COUNT starts a fresh upload
@@ -415,11 +415,11 @@ def test_wrong_target_ignored():
         assert not v.give(count_msg(3, target))
         assert not v.give(M.MAVLink_mission_clear_all_message(target[0], target[1], 0))
         assert not v.give(M.MAVLink_mission_request_list_message(target[0], target[1], 0))
-    assert v.take() == [] and not v.server.busy
+    assert v.take() == [] and v.server.uploads.partner is None
     v.give(count_msg(3, (0, 0)))  # broadcast is ours
     assert v.take()[0].get_type() == "MISSION_REQUEST_INT"
     assert not v.give(item_msg(square(3)[0], target=(9, 9)))
-    assert v.take() == [] and v.server.busy
+    assert v.take() == [] and v.server.uploads.partner is not None
     assert not v.give(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
 
 
@@ -437,7 +437,7 @@ def test_one_upload_at_a_time():
     assert v.take()[0].type == M.MAV_MISSION_DENIED
     v.give(item_msg(items[1]), OTHER)
     assert v.take()[0].type == M.MAV_MISSION_DENIED
-    assert v.server.uploading_from == GCS
+    assert v.server.uploads.partner == GCS
     # the other GCS may still download (the old, empty mission)
     assert download(v, OTHER) == []
     # a new MISSION_COUNT from the uploading GCS restarts its transfer
@@ -470,7 +470,7 @@ def test_gcs_cancels_upload_with_ack():
     v.give(count_msg(3))
     v.take()
     v.give(M.MAVLink_mission_ack_message(1, 1, M.MAV_MISSION_OPERATION_CANCELLED, 0))
-    assert not v.server.busy and v.server.count == 2 and v.take() == []
+    assert v.server.uploads.partner is None and v.server.count == 2 and v.take() == []
     v.advance(5.0)
     assert v.take() == []
 
@@ -494,7 +494,7 @@ def test_lost_item_is_re_requested_then_upload_gives_up():
     v.advance(ITEM_TIMEOUT)  # the retries are used up: cancel, back to idle
     (ack,) = v.take()
     assert ack.get_type() == "MISSION_ACK" and ack.type == M.MAV_MISSION_OPERATION_CANCELLED
-    assert not v.server.busy and v.server.items == before and "timed out" in v.errors[-1]
+    assert v.server.uploads.partner is None and v.server.items == before and "timed out" in v.errors[-1]
     v.advance(10.0)
     assert v.take() == []
 
@@ -543,7 +543,7 @@ def test_fence_and_rally(mtype):
     assert (v.take()[0].type) == M.MAV_MISSION_ACCEPTED
     v.give(count_msg(4, mtype=mtype))
     ack = v.take()[0]
-    assert (ack.type, ack.mission_type) == (M.MAV_MISSION_UNSUPPORTED, mtype) and not v.server.busy
+    assert (ack.type, ack.mission_type) == (M.MAV_MISSION_UNSUPPORTED, mtype) and v.server.uploads.partner is None
     v.give(M.MAVLink_mission_clear_all_message(1, 1, mtype))
     assert v.take()[0].type == M.MAV_MISSION_ACCEPTED
     assert v.server.count == 6  # the mission is untouched
@@ -671,7 +671,7 @@ def test_upload_property(case, max_items, script):
         assert same([MissionItem.from_message(m) for m in download(v)], items)
     else:
         assert same(v.server.items, previous) and len(v.uploads) == 1 and v.errors
-    assert not v.server.busy
+    assert v.server.uploads.partner is None
 
 
 # -- mission -> trajectory ----------------------------------------------------------------

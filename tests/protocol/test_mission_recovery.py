@@ -253,7 +253,8 @@ class VehicleTimesOut(Script):
         self.timeouts = 0
 
     def to_vehicle(self, v, msg):
-        if key(msg) == ("MISSION_ITEM_INT", self.seq) and self.timeouts < self.times and v.server.busy:
+        if (key(msg) == ("MISSION_ITEM_INT", self.seq) and self.timeouts < self.times
+                and v.server.uploads.partner is not None):
             self.timeouts += 1
             self.cut = True
             v.advance(ITEM_TIMEOUT, MAX_RETRIES + 1)  # 20 re-requests, then the cancellation
