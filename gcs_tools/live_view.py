@@ -6,17 +6,19 @@
 the MCAP log has, so the shipped layout (configs/foxglove_layout.json)
 works on a running flight as on a log:
 
-* ``/mavlink/{sysid}/{compid}/{TYPE}``: every MAVLink message as JSON with the
-  log's JSON Schema (:func:`gcs_tools.mcap_log.mavlink_record`,
-  :func:`gcs_tools.mcap_log.mavlink_json_schema`);
+* ``/mavlink/{sysid}/{compid}/{TYPE}``: every MAVLink message as protobuf
+  with the log's descriptor (:mod:`uuv_core.mavlink.protobuf`: the same bytes
+  and schema as the log's channel);
 * ``/scene/...``: the 3-D scene of :class:`gcs_tools.foxglove_scene.SceneBuilder`,
   the same builder the logger runs;
-* ``/tf``: ``world`` (ENU) -> ``ned``, once a second (the log's constant
-  transform), and ``ned`` -> ``base_link`` from the truth
-  (HIL_STATE_QUATERNION, with an origin), as the log has them;
-* ``/log``: STATUSTEXT as ``foxglove.Log``.
+* ``/vehicle/pose_truth``, ``/vehicle/pose_estimate``, ``/vehicle/pose_reference``,
+  ``/tf`` and ``/log``: the derived channels of
+  :class:`gcs_tools.foxglove_derived.DerivedBuilder`, the same builder the
+  logger runs (``world`` -> ``ned`` once a second, ``ned`` -> ``base_link``
+  from the truth with an origin, STATUSTEXT as ``foxglove.Log``).
 
-Every message's log time is its receive time (wall clock, ns), as in the
+All but the MAVLink channels are foxglove-sdk messages (its protobuf and
+schemas), as in the log.  Every message's log time is its receive time (wall clock, ns), as in the
 log.  The server binds to loopback unless told otherwise: the telemetry of
 a vehicle is not for the whole network by default.
 
@@ -26,30 +28,27 @@ person, and Foxglove's panels, need 10-50 Hz, while a flood at 25x the
 real-time rates fills the server's per-client backlog until it drops what
 waited longest (the scene's paths among it).  The scene builder still sees
 every message, so the paths gain every sample.  What is not a stream of
-state is never thinned: STATUSTEXT (and ``/log``), the answers and events of
-the parameter, command and mission protocols (:func:`_event`: a
-PARAM_VALUE burst is a parameter list, each one needed), and the paths
-(their own period).  The MCAP log keeps everything.
+state is never thinned: STATUSTEXT (and ``/log``), ``world`` -> ``ned``
+(once a second), the answers and events of the parameter, command and
+mission protocols (:func:`_event`: a PARAM_VALUE burst is a parameter list,
+each one needed), and the paths (their own period).  The MCAP log keeps everything.
 """
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
 from typing import Callable
 
 import foxglove
-from foxglove.channels import FrameTransformChannel, LogChannel, SceneUpdateChannel
-from foxglove.messages import FrameTransform, Log, LogLevel, Quaternion, Timestamp, Vector3
+from foxglove.channels import FrameTransformChannel, LogChannel, PoseInFrameChannel, SceneUpdateChannel
+from foxglove.messages import FrameTransform, Log, PoseInFrame
 
 from uuv_core.geodesy import Origin
+from uuv_core.mavlink.protobuf import MESSAGE_ENCODING, SCHEMA_ENCODING, is_mavlink_class, message_type
 
-from .foxglove_scene import FRAME_NED, TOPIC_SCENE_PATHS, SceneBuilder
-from .mcap_log import (
-    FRAME_BASE_LINK, FRAME_WORLD, SEVERITY_TO_FOXGLOVE_LEVEL, TOPIC_LOG, TOPIC_TF, mavlink_json_schema,
-    mavlink_record,
-)
+from .foxglove_derived import DerivedBuilder
+from .foxglove_scene import TOPIC_SCENE_PATHS, SceneBuilder
 
 __all__ = ["LiveView", "DEFAULT_HOST", "DEFAULT_PORT", "DEFAULT_MAX_RATE", "run_view"]
 
@@ -58,11 +57,8 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 #: messages a second of wall time per channel (module docstring)
 DEFAULT_MAX_RATE = 50.0
-#: the rotation of ``ned`` in ``world`` (ENU): 180 deg about (1, 1, 0)/sqrt(2), as in the log
-_NED_IN_WORLD = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)
-_WORLD_TF_PERIOD_NS = 1_000_000_000
-_LEVELS = {int(level.value): level for level in (LogLevel.Unknown, LogLevel.Debug, LogLevel.Info, LogLevel.Warning,
-                                                   LogLevel.Error, LogLevel.Fatal)}
+#: the SDK's typed channel of each derived message class
+_SDK_CHANNELS = {PoseInFrame: PoseInFrameChannel, FrameTransform: FrameTransformChannel, Log: LogChannel}
 
 
 #: the answers and events among the messages a vehicle sends (and MISSION_*): never thinned
@@ -75,17 +71,6 @@ MIN_RATE = 1e-3
 def _event(msgname: str) -> bool:
     """A message that is an event or a protocol answer, not a stream of state: never thinned."""
     return msgname in _EVENTS or msgname.startswith("MISSION_")
-
-
-def _stamp(ns: int) -> Timestamp:
-    sec, nsec = divmod(max(int(ns), 0), 1_000_000_000)
-    return Timestamp(sec, nsec)
-
-
-def _text(raw) -> str:
-    if isinstance(raw, (bytes, bytearray)):
-        raw = bytes(raw).decode("utf-8", errors="replace")
-    return str(raw).rstrip("\x00")
 
 
 class LiveView:
@@ -115,6 +100,7 @@ class LiveView:
         self.thinned = 0
         self.origin = origin
         self.scene = scene if scene is not None else SceneBuilder(origin)
+        self.derived = DerivedBuilder(origin)
         self.context = foxglove.Context()
         self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
         self.host = host
@@ -122,7 +108,6 @@ class LiveView:
         self.count = 0
         self.skipped = 0
         self._channels: dict[object, object] = {}
-        self._last_world_tf_ns: int | None = None
 
     @property
     def url(self) -> str:
@@ -149,19 +134,17 @@ class LiveView:
 
     def __call__(self, msg, receive_time_ns: int | None = None) -> None:
         now = time.time_ns() if receive_time_ns is None else int(receive_time_ns)
-        try:
-            record, _ = mavlink_record(msg)
-        except ValueError:  # BAD_DATA, an unknown message
+        cls = type(msg)
+        if not is_mavlink_class(cls):  # BAD_DATA, an unknown message
             self.skipped += 1
             return
-        cls = type(msg)
-        topic = f"/mavlink/{record['_sysid']}/{record['_compid']}/{cls.msgname}"
-        channel = self._channel(topic, lambda: foxglove.Channel(
-            topic, message_encoding="json", context=self.context,
-            schema=foxglove.Schema(name=f"mavlink.{cls.msgname}", encoding="jsonschema",
-                                   data=json.dumps(mavlink_json_schema(cls)).encode())))
+        mtype = message_type(cls)
+        topic = f"/mavlink/{msg.get_srcSystem()}/{msg.get_srcComponent()}/{cls.msgname}"
         if _event(cls.msgname) or self._due(topic, now):
-            channel.log(json.dumps(record, separators=(",", ":"), allow_nan=False).encode(), log_time=now)
+            channel = self._channel(topic, lambda: foxglove.Channel(
+                topic, message_encoding=MESSAGE_ENCODING, context=self.context,
+                schema=foxglove.Schema(name=mtype.name, encoding=SCHEMA_ENCODING, data=mtype.descriptor)))
+            channel.log(mtype.encode(msg)[0], log_time=now)
             self.count += 1
         else:
             self.thinned += 1
@@ -169,29 +152,11 @@ class LiveView:
             if scene_topic == TOPIC_SCENE_PATHS or self._due(scene_topic, now):
                 self._channel(scene_topic, lambda: SceneUpdateChannel(scene_topic, context=self.context)).log(
                     scene_msg, log_time=now)
-        self._transforms(msg, now)
-        if cls.msgname == "STATUSTEXT":
-            level = _LEVELS[SEVERITY_TO_FOXGLOVE_LEVEL.get(int(msg.severity), 0)]
-            self._channel(TOPIC_LOG, lambda: LogChannel(TOPIC_LOG, context=self.context)).log(
-                Log(timestamp=_stamp(now), level=level, message=_text(msg.text),
-                    name=f"mavlink/{record['_sysid']}/{record['_compid']}"), log_time=now)
-
-    def _transforms(self, msg, now: int) -> None:
-        tf = self._channel(TOPIC_TF, lambda: FrameTransformChannel(TOPIC_TF, context=self.context))
-        if self._last_world_tf_ns is None or now - self._last_world_tf_ns >= _WORLD_TF_PERIOD_NS:
-            self._last_world_tf_ns = now
-            tf.log(FrameTransform(timestamp=_stamp(now), parent_frame_id=FRAME_WORLD, child_frame_id=FRAME_NED,
-                                  translation=Vector3(x=0.0, y=0.0, z=0.0),
-                                  rotation=Quaternion(x=_NED_IN_WORLD[0], y=_NED_IN_WORLD[1], z=_NED_IN_WORLD[2],
-                                                      w=_NED_IN_WORLD[3])), log_time=now)
-        if msg.get_type() == "HIL_STATE_QUATERNION" and self.origin is not None \
-                and self._due(f"{TOPIC_TF} {FRAME_BASE_LINK}", now):
-            n, e, d = self.origin.to_local(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-            qw, qx, qy, qz = (float(c) for c in msg.attitude_quaternion)
-            if all(math.isfinite(v) for v in (n, e, d, qw, qx, qy, qz)):
-                tf.log(FrameTransform(timestamp=_stamp(now), parent_frame_id=FRAME_NED,
-                                      child_frame_id=FRAME_BASE_LINK, translation=Vector3(x=n, y=e, z=d),
-                                      rotation=Quaternion(x=qx, y=qy, z=qz, w=qw)), log_time=now)
+        for derived_topic, derived_msg, stream in self.derived.update(msg, now):
+            if stream is None or self._due(stream, now):
+                make = _SDK_CHANNELS[type(derived_msg)]
+                self._channel(derived_topic, lambda: make(derived_topic, context=self.context)).log(
+                    derived_msg, log_time=now)
 
     def close(self) -> None:
         """Stop the server (idempotent)."""

@@ -1,63 +1,33 @@
-"""MAVLink telemetry logged to MCAP that Foxglove opens (docs/architecture.md).
+"""MAVLink telemetry logged to MCAP that Foxglove opens (docs/architecture.md, docs/foxglove.md).
 
 Writing: :class:`McapLogger`
 ----------------------------
 Every MAVLink message given to :meth:`McapLogger.write` goes on a channel per
-source and type, topic ``/mavlink/{sysid}/{compid}/{TYPE}``, as JSON
-(message encoding ``json``) with a JSON Schema (schema encoding
-``jsonschema``, schema name ``mavlink.{TYPE}``) derived from the pymavlink
-definition of the message (:func:`mavlink_json_schema`): integers with the
-range of their C type, ``char[N]`` as strings, arrays with their fixed length,
-and the field descriptions, units and enums of the dialect's XML where
-pymavlink ships it.  A record keeps the message's fields plus ``_seq`` (the
-MAVLink sequence number), ``_sysid``, ``_compid`` and, for the types that
-have a time field, ``_vehicle_time_us`` (``time_usec``, ``time_boot_ms`` *
-1000 or ``usec``, the first the message has; absent for the other types).
-
-**JSON has no NaN**, and Foxglove's JSON Schema parser takes one ``"type"``
-string per field (``["number", "null"]`` makes it refuse the channel), so a
-non-finite float (NaN, +-inf) is written as:
-
-* ``null`` inside a float array: the array's schema is ``"items":
-  {"type": "number"}`` for Foxglove and ``"prefixItems"`` of ``{"type":
-  ["number", "null"]}`` for each of its fixed N elements for a validator;
-* an absent key for a scalar float field (``{"type": "number"}``, not in
-  ``"required"``).
-
-The reader's :meth:`LogContents.mavlink` turns both back into NaN, so the
-sign of an infinity is the only thing lost.
+source and type, topic ``/mavlink/{sysid}/{compid}/{TYPE}``, as **protobuf**
+(message and schema encoding ``protobuf``, schema name ``mavlink.{TYPE}``)
+with a descriptor generated at run time from the pymavlink class of the
+message by :mod:`uuv_core.mavlink.protobuf` (the vehicle's own log can take
+the same): the message's fields with their C types' widths, ``char[N]`` as
+``string``, ``uint8_t[N]`` as ``bytes``, other arrays as packed ``repeated``
+fields, the XML's descriptions, units and enums as the descriptor's comments,
+plus ``_seq``, ``_sysid`` and ``_compid``.  Floats keep their IEEE bits:
+NaN and +-inf are written and read back as they came.  A SETUP_SIGNING's key is
+written as zeros.
 
 MCAP ``log_time`` is the receive time (wall clock, ns since the Unix epoch);
-``publish_time`` is the vehicle time (ns) when the message carries one, else
-the receive time; the MCAP ``sequence`` is the channel's message counter.
+``publish_time`` is the vehicle time (ns) when the message carries one
+(``time_usec``, ``time_boot_ms`` * 1000 or ``usec``, the first the message
+has), else the receive time; the MCAP ``sequence`` is the channel's message
+counter.
 
-Derived channels, in Foxglove's well-known JSON schemas, so the 3D, plot and
-log panels work without set-up (their ``timestamp`` is the receive time, the
-playback clock; ``publish_time`` the vehicle time):
-
-===========================  ========================  ==========================================
-topic                        schema                    from
-===========================  ========================  ==========================================
-``/vehicle/pose_truth``      foxglove.PoseInFrame      HIL_STATE_QUATERNION (lat/lon/alt -> NED by
-                                                       the origin; needs ``origin``)
-``/vehicle/pose_estimate``   foxglove.PoseInFrame      ODOMETRY x, y, z, q (frame MAV_FRAME_LOCAL_NED,
-                                                       all finite)
-``/vehicle/pose_reference``  foxglove.PoseInFrame      POSITION_TARGET_LOCAL_NED x, y, z, yaw
-                                                       (identity orientation if yaw is ignored)
-``/log``                     foxglove.Log              STATUSTEXT (MAV_SEVERITY -> foxglove level)
-``/tf``                      foxglove.FrameTransform   ``world`` (ENU, z up) -> ``ned`` (constant,
-                                                       repeated every second) and ``ned`` ->
-                                                       ``base_link`` (the truth pose)
-===========================  ========================  ==========================================
-
-All poses are in frame ``ned`` (local NED metres from the origin; quaternions
-body FRD -> NED as MAVLink gives them, reordered to x, y, z, w).
-
-With ``scene=`` (a :class:`gcs_tools.foxglove_scene.SceneBuilder`) the log
-also has the 3-D scene, ``/scene/...`` channels of ``foxglove.SceneUpdate``
-in frame ``ned`` (see that module): these are protobuf (message encoding
-``protobuf``, the schema the foxglove-sdk class gives), the only channels
-that are not JSON; :meth:`LogContents.messages` reads the JSON channels.
+The derived channels (:mod:`gcs_tools.foxglove_derived`: ``/vehicle/pose_truth``,
+``/vehicle/pose_estimate``, ``/vehicle/pose_reference`` as
+``foxglove.PoseInFrame``, ``/tf`` as ``foxglove.FrameTransform``, ``/log`` as
+``foxglove.Log``) and, with ``scene=`` (a
+:class:`gcs_tools.foxglove_scene.SceneBuilder`), the 3-D scene's
+``/scene/...`` channels (``foxglove.SceneUpdate``) are foxglove-sdk
+messages, encoded by the SDK as protobuf with the SDK's schemas: the same
+types the live view serves.
 
 Durability: chunks are small (``chunk_size``) and the chunk in progress is
 forced out -- mcap's ``Writer.flush()``, which finalizes the open chunk and
@@ -79,406 +49,71 @@ Reading: :func:`read_log`
 Opens a complete file through its summary, and recovers a file that a killed
 logger left (truncated anywhere, no summary or footer) by streaming its
 records and stopping cleanly at the first incomplete or corrupt one: every
-message of every complete chunk (CRC-checked) is kept.
-:meth:`LogContents.mavlink` yields :class:`LoggedMessage` objects that read
-like pymavlink messages, so :func:`gcs_tools.flight_record.record_from_messages`
-runs on a log.
+message of every complete chunk (CRC-checked) is kept.  The records are
+parsed here (the MCAP format's few record layouts), and a message is sliced
+out of its chunk only when it is asked for.
+:meth:`LogContents.messages` decodes every channel it can: protobuf by the
+channel's own descriptor (:class:`uuv_core.mavlink.protobuf.DescriptorSet`),
+JSON by ``json``.  :meth:`LogContents.mavlink` yields :class:`LoggedMessage`
+objects that read like pymavlink messages, so
+:func:`gcs_tools.flight_record.record_from_messages` runs on a log; it reads
+the protobuf logs and the JSON logs written before them
+(:mod:`gcs_tools.mcap_json`: NaN and +-inf there were ``null`` or absent, read
+back as NaN).
 """
 from __future__ import annotations
 
 import atexit
 import collections
-import functools
 import io
 import json
-import math
 import os
 import re
+import struct
 import threading
 import time
-import xml.etree.ElementTree as ET
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Schema
 from mcap.writer import CompressionType, Writer
 
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.protobuf import TIME_FIELDS, T_BYTES, DescriptorSet, MessageType, is_mavlink_class, message_type
+
+from .foxglove_derived import (
+    FRAME_BASE_LINK, FRAME_NED, FRAME_WORLD, SEVERITY_TO_FOXGLOVE_LEVEL, TOPIC_LOG, TOPIC_POSE_ESTIMATE,
+    TOPIC_POSE_REFERENCE, TOPIC_POSE_TRUTH, TOPIC_TF, DerivedBuilder,
+)
+from .mcap_json import json_decoder, json_fields
 
 __all__ = [
-    "McapLogger", "read_log", "LogContents", "ChannelInfo", "LoggedMessage", "mavlink_json_schema", "mavlink_record",
-    "FOXGLOVE_SCHEMAS", "SEVERITY_TO_FOXGLOVE_LEVEL", "TOPIC_POSE_TRUTH", "TOPIC_POSE_ESTIMATE",
-    "TOPIC_POSE_REFERENCE", "TOPIC_LOG", "TOPIC_TF", "FRAME_NED", "FRAME_WORLD", "FRAME_BASE_LINK",
+    "McapLogger", "read_log", "LogContents", "ChannelInfo", "LoggedMessage", "SEVERITY_TO_FOXGLOVE_LEVEL",
+    "TOPIC_POSE_TRUTH", "TOPIC_POSE_ESTIMATE", "TOPIC_POSE_REFERENCE", "TOPIC_LOG", "TOPIC_TF", "FRAME_NED",
+    "FRAME_WORLD", "FRAME_BASE_LINK", "MAVLINK_ENCODING",
 ]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 PROFILE = ""
 LIBRARY = "falcon-uuv-hil gcs_tools.mcap_log"
-
-TOPIC_POSE_TRUTH = "/vehicle/pose_truth"
-TOPIC_POSE_ESTIMATE = "/vehicle/pose_estimate"
-TOPIC_POSE_REFERENCE = "/vehicle/pose_reference"
-TOPIC_LOG = "/log"
-TOPIC_TF = "/tf"
-FRAME_WORLD = "world"
-FRAME_NED = "ned"
-FRAME_BASE_LINK = "base_link"
-
-#: the rotation of ``ned`` in ``world`` (ENU): 180 deg about (1, 1, 0)/sqrt(2)
-_NED_IN_WORLD = {"x": math.sqrt(0.5), "y": math.sqrt(0.5), "z": 0.0, "w": 0.0}
-_WORLD_TF_PERIOD_NS = 1_000_000_000
-
-# ----------------------------------------------------------------------------------------------
-# JSON Schemas
-# ----------------------------------------------------------------------------------------------
-
-_INT_RANGES = {
-    "int8_t": (-2**7, 2**7 - 1), "uint8_t": (0, 2**8 - 1),
-    "int16_t": (-2**15, 2**15 - 1), "uint16_t": (0, 2**16 - 1),
-    "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1),
-    "int64_t": (-2**63, 2**63 - 1), "uint64_t": (0, 2**64 - 1),
-}
-_FLOAT_TYPES = {"float", "double"}
-_BYTE = {"uint8_t": (0, 255)}
-
-# field kinds, for the encoder
-_K_PLAIN, _K_FLOAT, _K_FLOATS, _K_STRING, _K_INTS = range(5)
-
-_META_SCHEMA = {
-    "_seq": {"type": "integer", "minimum": 0, "maximum": 255, "description": "MAVLink packet sequence number"},
-    "_sysid": {"type": "integer", "minimum": 0, "maximum": 255, "description": "MAVLink source system id"},
-    "_compid": {"type": "integer", "minimum": 0, "maximum": 255, "description": "MAVLink source component id"},
-}
-_VEHICLE_TIME_SCHEMA = {"type": "integer", "minimum": 0,
-                        "description": "the message's own time (time_usec, time_boot_ms * 1000 or usec), us"}
-_TIME_FIELDS = (("time_usec", 1), ("time_boot_ms", 1000), ("usec", 1))
-
-
-def _base_type(ctype: str) -> str:
-    """'uint8_t_mavlink_version' -> 'uint8_t' (the generator's special case)."""
-    match = re.match(r"(u?int(8|16|32|64)_t|float|double|char)", ctype)
-    if not match:
-        raise ValueError(f"unknown MAVLink field type {ctype!r}")
-    return match.group(1)
-
-
-@functools.lru_cache(maxsize=4)
-def _xml_definitions(xml_path: str) -> dict[str, tuple[str, dict[str, dict[str, str]]]]:
-    """{MESSAGE: (description, {field: {text, units, enum, display}})} from a
-    dialect's XML and its includes; empty when the XML is not there."""
-    out: dict[str, tuple[str, dict[str, dict[str, str]]]] = {}
-    seen: set[str] = set()
-
-    def load(path: Path) -> None:
-        if str(path) in seen or not path.is_file():
-            return
-        seen.add(str(path))
-        try:
-            root = ET.parse(path).getroot()
-        except ET.ParseError:
-            return
-        for inc in root.findall("include"):
-            if inc.text:
-                load(path.parent / inc.text.strip())
-        for msg in root.iter("message"):
-            fields = {}
-            for f in msg.findall("field"):
-                info = {"text": " ".join((f.text or "").split())}
-                for key in ("units", "enum", "display"):
-                    if f.get(key):
-                        info[key] = f.get(key)
-                fields[f.get("name")] = info
-            desc = msg.find("description")
-            out[msg.get("name")] = (" ".join((desc.text or "").split()) if desc is not None else "", fields)
-
-    load(Path(xml_path))
-    return out
-
-
-def _message_docs(cls) -> tuple[str, dict[str, dict[str, str]]]:
-    module = __import__(cls.__module__, fromlist=["_"])
-    source = getattr(module, "__file__", None)
-    docs = _xml_definitions(str(Path(source).with_suffix(".xml"))) if source else {}
-    if cls.msgname in docs:
-        return docs[cls.msgname]
-    return " ".join((cls.__doc__ or "").split()), {}
-
-
-def _is_mavlink_class(cls) -> bool:
-    own = vars(cls)
-    return "fieldtypes" in own and "msgname" in own and "ordered_fieldnames" in own
-
-
-def _field_layout(cls) -> list[tuple[str, str, int]]:
-    """(name, C base type, array length or 0) in ``fieldnames`` order.
-
-    pymavlink lists ``fieldtypes`` in ``fieldnames`` (XML) order but
-    ``array_lengths`` in ``ordered_fieldnames`` (wire) order."""
-    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
-    return [(name, _base_type(ctype), int(lengths.get(name, 0)))
-            for name, ctype in zip(cls.fieldnames, cls.fieldtypes)]
-
-
-@functools.lru_cache(maxsize=None)
-def mavlink_json_schema(cls) -> dict:
-    """The JSON Schema of the JSON records :class:`McapLogger` writes for a
-    pymavlink message class (see the module docstring)."""
-    msg_doc, field_docs = _message_docs(cls)
-    units = dict(getattr(cls, "fieldunits_by_name", {}) or {})
-    enums = dict(getattr(cls, "fieldenums_by_name", {}) or {})
-    displays = dict(getattr(cls, "fielddisplays_by_name", {}) or {})
-    properties: dict[str, Any] = {}
-    optional = set()
-    for name, ctype, length in _field_layout(cls):
-        if ctype == "char":
-            prop: dict[str, Any] = {"type": "string", "maxLength": max(length, 1)}
-        elif ctype in _FLOAT_TYPES:
-            if length:
-                prop = {"type": "array", "items": {"type": "number"},
-                        "prefixItems": [{"type": ["number", "null"]} for _ in range(length)],
-                        "minItems": length, "maxItems": length}
-            else:
-                prop = {"type": "number"}
-                optional.add(name)
-        else:
-            lo, hi = _INT_RANGES[ctype]
-            item = {"type": "integer", "minimum": lo, "maximum": hi}
-            prop = {"type": "array", "items": item, "minItems": length, "maxItems": length} if length else item
-        doc = field_docs.get(name, {})
-        parts = [doc.get("text", "")]
-        unit = units.get(name) or doc.get("units")
-        if unit:
-            parts.append(f"Units: {unit}.")
-        enum = enums.get(name) or doc.get("enum")
-        if enum:
-            parts.append(f"Enum: {enum}.")
-        display = displays.get(name) or doc.get("display")
-        if display:
-            parts.append(f"Display: {display}.")
-        if ctype in _FLOAT_TYPES:
-            nan = "a NaN or +-inf element is null" if length else "absent when NaN or +-inf"
-            parts.append(f"C type {ctype}{f'[{length}]' if length else ''}; {nan}.")
-        else:
-            parts.append(f"C type {ctype}{f'[{length}]' if length else ''}.")
-        prop["description"] = " ".join(p for p in parts if p)
-        properties[name] = prop
-    properties.update(json.loads(json.dumps(_META_SCHEMA)))
-    if any(n in cls.fieldnames for n, _ in _TIME_FIELDS):
-        properties["_vehicle_time_us"] = dict(_VEHICLE_TIME_SCHEMA)
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": f"mavlink.{cls.msgname}",
-        "description": f"MAVLink {cls.msgname} (id {cls.id}). {msg_doc}".strip(),
-        "type": "object",
-        "properties": properties,
-        "required": [name for name in properties if name not in optional],
-        "additionalProperties": False,
-    }
-
-
-def _time_schema(description: str) -> dict:
-    return {"type": "object", "title": "time", "description": description,
-            "properties": {"sec": {"type": "integer", "minimum": 0},
-                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
-            "required": ["sec", "nsec"]}
-
-
-def _vector3_schema(description: str) -> dict:
-    return {"title": "foxglove.Vector3", "description": description, "type": "object",
-            "properties": {k: {"type": "number", "description": f"{k} coordinate length"} for k in "xyz"},
-            "required": list("xyz")}
-
-
-def _quaternion_schema(description: str) -> dict:
-    return {"title": "foxglove.Quaternion", "description": description, "type": "object",
-            "properties": {k: {"type": "number", "description": f"{k} value"} for k in "xyzw"},
-            "required": list("xyzw")}
-
-
-def _foxglove_schemas() -> dict[str, dict]:
-    pose = {"title": "foxglove.Pose", "description": "Pose in 3D space", "type": "object",
-            "properties": {"position": _vector3_schema("Point denoting position in 3D space"),
-                           "orientation": _quaternion_schema("Quaternion denoting orientation in 3D space")},
-            "required": ["position", "orientation"]}
-    levels = [("UNKNOWN", 0), ("DEBUG", 1), ("INFO", 2), ("WARNING", 3), ("ERROR", 4), ("FATAL", 5)]
-    return {
-        "foxglove.PoseInFrame": {
-            "title": "foxglove.PoseInFrame",
-            "description": "A timestamped pose for an object or reference frame in 3D space",
-            "type": "object",
-            "properties": {"timestamp": _time_schema("Timestamp of pose"),
-                           "frame_id": {"type": "string",
-                                        "description": "Frame of reference for pose position and orientation"},
-                           "pose": pose},
-            "required": ["timestamp", "frame_id", "pose"],
-        },
-        "foxglove.Log": {
-            "title": "foxglove.Log", "description": "A log message", "type": "object",
-            "properties": {
-                "timestamp": _time_schema("Timestamp of log message"),
-                "level": {"title": "foxglove.LogLevel", "description": "Log level",
-                          "oneOf": [{"title": name, "const": value} for name, value in levels]},
-                "message": {"type": "string", "description": "Log message"},
-                "name": {"type": "string", "description": "Process or node name"},
-                "file": {"type": "string", "description": "Filename"},
-                "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
-            },
-            "required": ["timestamp", "level", "message", "name", "file", "line"],
-        },
-        "foxglove.FrameTransform": {
-            "title": "foxglove.FrameTransform",
-            "description": "A transform between two reference frames in 3D space",
-            "type": "object",
-            "properties": {
-                "timestamp": _time_schema("Timestamp of transform"),
-                "parent_frame_id": {"type": "string", "description": "Name of the parent frame"},
-                "child_frame_id": {"type": "string", "description": "Name of the child frame"},
-                "translation": _vector3_schema("Translation component of the transform"),
-                "rotation": _quaternion_schema("Rotation component of the transform"),
-            },
-            "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
-        },
-    }
-
-
-#: the Foxglove well-known JSON schemas of the derived channels, by schema name
-FOXGLOVE_SCHEMAS: dict[str, dict] = _foxglove_schemas()
-
-_DERIVED_TOPICS = {
-    TOPIC_POSE_TRUTH: "foxglove.PoseInFrame",
-    TOPIC_POSE_ESTIMATE: "foxglove.PoseInFrame",
-    TOPIC_POSE_REFERENCE: "foxglove.PoseInFrame",
-    TOPIC_LOG: "foxglove.Log",
-    TOPIC_TF: "foxglove.FrameTransform",
-}
-
-#: MAV_SEVERITY -> foxglove.LogLevel (EMERGENCY/ALERT/CRITICAL are FATAL, NOTICE is INFO)
-SEVERITY_TO_FOXGLOVE_LEVEL = {
-    mavlink.MAV_SEVERITY_EMERGENCY: 5, mavlink.MAV_SEVERITY_ALERT: 5, mavlink.MAV_SEVERITY_CRITICAL: 5,
-    mavlink.MAV_SEVERITY_ERROR: 4, mavlink.MAV_SEVERITY_WARNING: 3, mavlink.MAV_SEVERITY_NOTICE: 2,
-    mavlink.MAV_SEVERITY_INFO: 2, mavlink.MAV_SEVERITY_DEBUG: 1,
-}
-
-# ----------------------------------------------------------------------------------------------
-# Encoding
-# ----------------------------------------------------------------------------------------------
-
-
-def _text(raw) -> str:
-    if isinstance(raw, (bytes, bytearray)):
-        raw = bytes(raw).decode("utf-8", errors="replace")
-    return str(raw).rstrip("\x00")
-
-
-class _TypeSpec:
-    """How :class:`McapLogger` encodes one message class."""
-
-    def __init__(self, cls):
-        self.kinds = _kinds(cls)
-        names = set(cls.fieldnames)
-        self.time_field = next(((n, scale) for n, scale in _TIME_FIELDS if n in names), None)
-        schema = mavlink_json_schema(cls)
-        self.schema = (schema["title"], "jsonschema", _dumps(schema))
-
-
-def _kinds(cls) -> list[tuple[str, int, int]]:
-    """(name, kind, length) per field; a char field's length is its maxLength."""
-    out = []
-    for name, ctype, length in _field_layout(cls):
-        if ctype == "char":
-            out.append((name, _K_STRING, max(length, 1)))
-        elif ctype in _FLOAT_TYPES:
-            out.append((name, _K_FLOATS if length else _K_FLOAT, length))
-        else:
-            out.append((name, _K_INTS if length else _K_PLAIN, length))
-    return out
-
-
-@functools.lru_cache(maxsize=None)
-def _type_spec(cls) -> _TypeSpec:
-    return _TypeSpec(cls)
-
-
-def mavlink_record(msg) -> tuple[dict, int | None]:
-    """The JSON record :class:`McapLogger` writes for a pymavlink message
-    (its fields, ``_seq``, ``_sysid``, ``_compid`` and ``_vehicle_time_us``
-    where the type has a time field; see the module docstring) and the
-    vehicle time in us (None without a time field).  Its schema is
-    :func:`mavlink_json_schema` of the message's class."""
-    cls = type(msg)
-    if not _is_mavlink_class(cls):
-        raise ValueError(f"not a MAVLink message: {msg!r}")
-    spec = _type_spec(cls)
-    rec = _encode_fields(msg, spec.kinds)
-    if cls is mavlink.MAVLink_setup_signing_message:
-        # a signing key is never written to a log (the MAVLink spec's key
-        # management rules): the message is kept, its secret zeroed
-        rec["secret_key"] = [0] * 32
-    vehicle_us = None
-    rec["_seq"] = int(msg.get_seq())
-    rec["_sysid"] = int(msg.get_srcSystem())
-    rec["_compid"] = int(msg.get_srcComponent())
-    if spec.time_field is not None:
-        name, scale = spec.time_field
-        vehicle_us = rec["_vehicle_time_us"] = int(getattr(msg, name)) * scale
-    return rec, vehicle_us
-
-
-def _encode_fields(msg, kinds) -> dict:
-    rec = {}
-    isfinite = math.isfinite
-    for name, kind, length in kinds:
-        v = getattr(msg, name)
-        if kind == _K_PLAIN:
-            rec[name] = int(v)
-        elif kind == _K_FLOAT:
-            if isfinite(v):  # else absent (see the module docstring)
-                rec[name] = float(v)
-        elif kind == _K_FLOATS:
-            rec[name] = [float(x) if isfinite(x) else None for x in v]
-        elif kind == _K_STRING:
-            rec[name] = _text(v)[:length]  # as the wire would truncate a longer str
-        else:
-            rec[name] = [int(x) for x in v]
-    return rec
-
-
-def _stamp(ns: int) -> dict:
-    sec, nsec = divmod(max(int(ns), 0), 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
-
-
-def _pose(frame: str, stamp: dict, x: float, y: float, z: float, q_wxyz) -> dict | None:
-    qw, qx, qy, qz = (float(c) for c in q_wxyz)
-    values = (x, y, z, qw, qx, qy, qz)
-    if not all(math.isfinite(v) for v in values):
-        return None
-    return {"timestamp": stamp, "frame_id": frame,
-            "pose": {"position": {"x": float(x), "y": float(y), "z": float(z)},
-                     "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}}
-
-
-_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)  # NaN never reaches it: null
-
-
-def _dumps(obj) -> bytes:
-    return _ENCODER.encode(obj).encode()
+#: the message (and schema) encoding of the MAVLink channels written
+MAVLINK_ENCODING = "protobuf"
 
 
 @dataclass
 class _Item:
     """One received message, encoded by :meth:`McapLogger.write`, for the writer thread."""
 
-    cls: type
+    mtype: MessageType
     key: tuple  # (sysid, compid, TYPE)
     receive_ns: int
     publish_ns: int
     data: bytes
-    derived: list  # [(topic, json bytes)]
+    derived: list  # [(topic, protobuf bytes)]
     queued_at: float  # time.monotonic() at write()
 
 
@@ -494,7 +129,7 @@ class McapLogger:
         chunking to ``chunk_size`` alone.
     :param compression: ``"zstd"``, ``"lz4"`` or ``"none"``.
     :param fsync: fsync the file after each forced flush (and on close).
-    :param derived: write the Foxglove channels (``/vehicle/...``, ``/log``, ``/tf``).
+    :param derived: write the derived Foxglove channels (``/vehicle/...``, ``/log``, ``/tf``).
     :param scene: a :class:`gcs_tools.foxglove_scene.SceneBuilder` whose
         scene messages are written too (``/scene/...``); None: no scene.
     :param metadata: extra ``str -> str`` for the file's ``falcon_uuv`` metadata record.
@@ -519,9 +154,9 @@ class McapLogger:
         self.origin = origin
         self.flush_interval = float(flush_interval) if flush_interval else None
         self._fsync = fsync
-        self._derived = derived
+        self._builder = DerivedBuilder(origin) if derived else None
         self._scene = scene
-        self._scene_schemas: dict[str, tuple[str, str, bytes]] = {}  # scene topic -> (name, encoding, data)
+        self._sdk_schemas: dict[str, tuple[str, str, bytes]] = {}  # derived/scene topic -> (name, encoding, data)
         self._max_backlog = int(max_backlog)
         self._idle_sleep = min(0.01, self.flush_interval / 10) if self.flush_interval else 0.01
         self._lock = threading.RLock()  # the mcap Writer and the file
@@ -533,8 +168,8 @@ class McapLogger:
         self._flush_requests = 0
         self._flushes = 0
         self._pending_since: float | None = None  # queued_at of the oldest message in the open chunk
-        self._specs: dict[type, _TypeSpec] = {}
-        self._schema_ids: dict[object, int] = {}  # message class or Foxglove schema name -> id
+        self._types: dict[type, MessageType] = {}
+        self._schema_ids: dict[object, int] = {}  # MAVLink schema name or ("sdk", Foxglove schema name) -> id
         self._channels: dict[object, int] = {}  # (sysid, compid, TYPE) or derived topic -> id
         self._topics: dict[int, str] = {}
         self._counts: dict[int, int] = {}
@@ -542,14 +177,13 @@ class McapLogger:
         self._derived_messages = 0
         self._skipped = 0
         self._after_close = 0
-        self._last_world_tf_ns: int | None = None
         self._file = open(self.path, "wb")
         try:
             self._writer = Writer(self._file, chunk_size=int(chunk_size),
                                   compression=self._compression(compression))
             self._writer.start(profile=PROFILE, library=LIBRARY)
             info = {"dialect": mavlink.__name__.rsplit(".", 1)[-1], "wire_protocol": mavlink.WIRE_PROTOCOL_VERSION,
-                    "nan_encoding": "scalar absent, array element null", "frame": FRAME_NED}
+                    "mavlink_encoding": f"{MAVLINK_ENCODING} (uuv_core.mavlink.protobuf)", "frame": FRAME_NED}
             if origin is not None:
                 info.update(origin_latitude=repr(origin.latitude), origin_longitude=repr(origin.longitude),
                             origin_altitude=repr(origin.altitude))
@@ -586,79 +220,39 @@ class McapLogger:
             self._after_close += 1
             return False
         cls = type(msg)
-        spec = self._specs.get(cls)
-        if spec is None:
-            if not _is_mavlink_class(cls):
+        mtype = self._types.get(cls)
+        if mtype is None:
+            if not is_mavlink_class(cls):
                 self._skipped += 1
                 return False
-            spec = self._specs.setdefault(cls, _type_spec(cls))
+            mtype = self._types.setdefault(cls, message_type(cls))
         receive_ns = int(receive_time_ns)
-        sysid, compid = int(msg.get_srcSystem()), int(msg.get_srcComponent())
-        rec, vehicle_us = mavlink_record(msg)
+        data, vehicle_us = mtype.encode(msg)
         publish_ns = vehicle_us * 1000 if vehicle_us is not None and vehicle_us >= 0 else receive_ns
         publish_ns = min(publish_ns, 2**64 - 1)
-        derived = self._derive(cls.msgname, msg, sysid, compid, receive_ns) if self._derived else []
+        derived = []
+        if self._builder is not None:
+            for topic, message, _ in self._builder.update(msg, receive_ns):
+                derived.append((topic, self._sdk_encode(topic, message)))
         if self._scene is not None:
-            for topic, scene_msg in self._scene.update(msg, receive_ns):
-                if topic not in self._scene_schemas:
-                    schema = type(scene_msg).get_schema()
-                    self._scene_schemas[topic] = (schema.name, schema.encoding, bytes(schema.data))
-                derived.append((topic, scene_msg.encode()))
+            for topic, message in self._scene.update(msg, receive_ns):
+                derived.append((topic, self._sdk_encode(topic, message)))
         if len(self._queue) >= self._max_backlog:
             while len(self._queue) >= self._max_backlog and not self._closing and self._thread.is_alive():
                 time.sleep(0.001)
         if self._closing:
             self._after_close += 1
             return False
-        self._queue.append(_Item(cls, (sysid, compid, cls.msgname), receive_ns, publish_ns, _dumps(rec),
-                                 derived, time.monotonic()))
+        self._queue.append(_Item(mtype, (int(msg.get_srcSystem()), int(msg.get_srcComponent()), cls.msgname),
+                                 receive_ns, publish_ns, data, derived, time.monotonic()))
         return True
 
-    def _derive(self, kind: str, msg, sysid: int, compid: int, receive_ns: int) -> list:
-        """The derived (topic, JSON) of one message, in Foxglove's schemas."""
-        out: list[tuple[str, bytes]] = []
-
-        def pose_out(topic: str, pose: dict | None) -> None:
-            if pose is None:
-                return
-            last = self._last_world_tf_ns
-            if last is None or receive_ns - last >= _WORLD_TF_PERIOD_NS:
-                self._last_world_tf_ns = receive_ns
-                out.append((TOPIC_TF, _dumps({
-                    "timestamp": pose["timestamp"], "parent_frame_id": FRAME_WORLD, "child_frame_id": FRAME_NED,
-                    "translation": {"x": 0.0, "y": 0.0, "z": 0.0}, "rotation": _NED_IN_WORLD})))
-            out.append((topic, _dumps(pose)))
-
-        if kind == "HIL_STATE_QUATERNION":
-            if self.origin is None:
-                return out
-            n, e, d = self.origin.to_local(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-            pose = _pose(FRAME_NED, _stamp(receive_ns), n, e, d, msg.attitude_quaternion)
-            pose_out(TOPIC_POSE_TRUTH, pose)
-            if pose is not None:
-                out.append((TOPIC_TF, _dumps({
-                    "timestamp": pose["timestamp"], "parent_frame_id": FRAME_NED,
-                    "child_frame_id": FRAME_BASE_LINK, "translation": pose["pose"]["position"],
-                    "rotation": pose["pose"]["orientation"]})))
-        elif kind == "ODOMETRY":
-            if int(msg.frame_id) == mavlink.MAV_FRAME_LOCAL_NED:
-                pose_out(TOPIC_POSE_ESTIMATE, _pose(FRAME_NED, _stamp(receive_ns), msg.x, msg.y, msg.z, msg.q))
-        elif kind == "POSITION_TARGET_LOCAL_NED":
-            mask = int(msg.type_mask)
-            ignored = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-                       | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-            if int(msg.coordinate_frame) == mavlink.MAV_FRAME_LOCAL_NED and not mask & ignored:
-                yaw = float(msg.yaw)
-                if mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE or not math.isfinite(yaw):
-                    q = (1.0, 0.0, 0.0, 0.0)
-                else:
-                    q = (math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))
-                pose_out(TOPIC_POSE_REFERENCE, _pose(FRAME_NED, _stamp(receive_ns), msg.x, msg.y, msg.z, q))
-        elif kind == "STATUSTEXT":
-            out.append((TOPIC_LOG, _dumps({
-                "timestamp": _stamp(receive_ns), "level": SEVERITY_TO_FOXGLOVE_LEVEL.get(int(msg.severity), 0),
-                "message": _text(msg.text), "name": f"mavlink/{sysid}/{compid}", "file": "", "line": 0})))
-        return out
+    def _sdk_encode(self, topic: str, message) -> bytes:
+        """A foxglove-sdk message's protobuf bytes; its schema noted for the topic."""
+        if topic not in self._sdk_schemas:
+            schema = type(message).get_schema()
+            self._sdk_schemas[topic] = (schema.name, schema.encoding, bytes(schema.data))
+        return message.encode()
 
     # -- the writer thread ---------------------------------------------------------------------
 
@@ -687,35 +281,31 @@ class McapLogger:
     def _add_item(self, item: _Item) -> None:
         channel_id = self._channels.get(item.key)
         if channel_id is None:
-            schema_id = self._schema_ids.get(item.cls)
+            mtype = item.mtype
+            schema_id = self._schema_ids.get(mtype.name)
             if schema_id is None:
-                schema_id = self._writer.register_schema(*self._specs[item.cls].schema)
-                self._schema_ids[item.cls] = schema_id
+                schema_id = self._writer.register_schema(mtype.name, MAVLINK_ENCODING, mtype.descriptor)
+                self._schema_ids[mtype.name] = schema_id
             sysid, compid, kind = item.key
-            channel_id = self._register_channel(item.key, f"/mavlink/{sysid}/{compid}/{kind}", schema_id)
+            channel_id = self._register_channel(item.key, f"/mavlink/{sysid}/{compid}/{kind}", schema_id,
+                                                MAVLINK_ENCODING)
         self._add(channel_id, item.receive_ns, item.publish_ns, item.data)
         self._mavlink_messages += 1
         for topic, data in item.derived:
             channel_id = self._channels.get(topic)
             if channel_id is None:
-                scene_schema = self._scene_schemas.get(topic)
-                if scene_schema is not None:  # a foxglove-sdk message: its own schema and encoding
-                    name, key = scene_schema[0], ("sdk", scene_schema[0])
-                    schema, encoding = scene_schema, scene_schema[1]
-                else:
-                    name = key = _DERIVED_TOPICS[topic]
-                    schema, encoding = (name, "jsonschema", _dumps(FOXGLOVE_SCHEMAS[name])), "json"
-                schema_id = self._schema_ids.get(key)
+                name, encoding, schema_data = self._sdk_schemas[topic]
+                schema_id = self._schema_ids.get(("sdk", name))
                 if schema_id is None:
-                    schema_id = self._writer.register_schema(*schema)
-                    self._schema_ids[key] = schema_id
+                    schema_id = self._writer.register_schema(name, encoding, schema_data)
+                    self._schema_ids[("sdk", name)] = schema_id
                 channel_id = self._register_channel(topic, topic, schema_id, encoding)
             self._add(channel_id, item.receive_ns, item.publish_ns, data)
             self._derived_messages += 1
         if self._pending_since is None or item.queued_at < self._pending_since:
             self._pending_since = item.queued_at
 
-    def _register_channel(self, key, topic: str, schema_id: int, message_encoding: str = "json") -> int:
+    def _register_channel(self, key, topic: str, schema_id: int, message_encoding: str) -> int:
         channel_id = self._writer.register_channel(topic, message_encoding, schema_id)
         self._channels[key] = channel_id
         self._topics[channel_id] = topic
@@ -848,21 +438,23 @@ class ChannelInfo:
     message_encoding: str
     count: int
     channel_id: int
+    schema_encoding: str = ""  #: ``protobuf``, ``jsonschema`` (the JSON logs) or '' without a schema
+    schema_data: bytes = b""  #: the schema as written (a FileDescriptorSet for protobuf)
 
 
 class LoggedMessage:
     """A logged MAVLink message that reads like a pymavlink one: ``get_type()``,
     ``get_srcSystem()``, ``get_srcComponent()``, ``get_seq()``,
-    ``get_fieldnames()``, ``to_dict()`` and the fields as attributes (arrays as
-    lists, char fields as str, non-finite floats as NaN).  Also
-    ``log_time_ns``, ``publish_time_ns``, ``vehicle_time_us`` and pymavlink's
-    ``_timestamp`` (receive time, s)."""
+    ``get_fieldnames()``, ``to_dict()`` and the fields as attributes (arrays,
+    ``uint8_t[N]`` among them, as lists of numbers, char fields as str).
+    Also ``log_time_ns``, ``publish_time_ns``, ``vehicle_time_us`` and
+    pymavlink's ``_timestamp`` (receive time, s)."""
 
     def __init__(self, kind: str, fields: dict, sysid: int, compid: int, seq: int, log_time_ns: int,
-                 publish_time_ns: int, vehicle_time_us: int | None):
+                 publish_time_ns: int, vehicle_time_us: int | None, names: tuple[str, ...] | None = None):
         self.__dict__.update(fields)
         self._mav_type = kind
-        self._mav_fields = tuple(fields)
+        self._mav_fields = tuple(fields) if names is None else names
         self._mav_src = (sysid, compid)
         self._mav_seq = seq
         self.log_time_ns = log_time_ns
@@ -899,23 +491,82 @@ class LoggedMessage:
 
 
 _MAVLINK_TOPIC = re.compile(r"^/mavlink/(\d+)/(\d+)/([A-Z0-9_]+)$")
-_META = ("_seq", "_sysid", "_compid", "_vehicle_time_us")
+
+# the MCAP records (https://mcap.dev/spec), the opcodes read here
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_METADATA = 1, 2, 3, 4, 5, 6, 12
+_OP_LAST = 15  # DATA_END: the last opcode the format defines
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQI")
+_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 
 
-def _decoder(schema: dict | None) -> tuple[list[str], set[str], set[str]]:
-    """From a channel's schema: (field names in order, float scalars -- absent
-    when non-finite --, float arrays -- null elements for non-finite)."""
-    names, scalars, arrays = [], set(), set()
-    for name, prop in ((schema or {}).get("properties") or {}).items():
-        if name.startswith("_"):
-            continue
-        names.append(name)
-        kind = prop.get("type")
-        if kind == "number" or (isinstance(kind, list) and "number" in kind):
-            scalars.add(name)
-        elif kind == "array" and (prop.get("items") or {}).get("type") == "number":
-            arrays.add(name)
-    return names, scalars, arrays
+class _Corrupt(ValueError):
+    """A record that is incomplete or not what the format allows."""
+
+
+def _string(buf, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    if pos + n > len(buf):
+        raise _Corrupt("a string runs past its record")
+    return bytes(buf[pos:pos + n]).decode(), pos + n
+
+
+def _string_map(buf, pos: int) -> tuple[dict[str, str], int]:
+    (size,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    end = pos + size
+    if end > len(buf):
+        raise _Corrupt("a map runs past its record")
+    out = {}
+    while pos < end:
+        key, pos = _string(buf, pos)
+        value, pos = _string(buf, pos)
+        out[key] = value
+    return out, pos
+
+
+def _schema_record(buf) -> Schema:
+    (schema_id,) = _U16.unpack_from(buf, 0)
+    name, pos = _string(buf, 2)
+    encoding, pos = _string(buf, pos)
+    (n,) = _U32.unpack_from(buf, pos)
+    if pos + 4 + n > len(buf):
+        raise _Corrupt("schema data runs past its record")
+    return Schema(id=schema_id, name=name, encoding=encoding, data=bytes(buf[pos + 4:pos + 4 + n]))
+
+
+def _channel_record(buf) -> Channel:
+    channel_id, schema_id = struct.unpack_from("<HH", buf, 0)
+    topic, pos = _string(buf, 4)
+    encoding, pos = _string(buf, pos)
+    metadata, _ = _string_map(buf, pos)
+    return Channel(id=channel_id, topic=topic, message_encoding=encoding, metadata=metadata, schema_id=schema_id)
+
+
+def _chunk_records(buf) -> bytes:
+    """A chunk record's records, decompressed and CRC-checked."""
+    _, _, size, crc = _CHUNK_HEAD.unpack_from(buf, 0)
+    compression, pos = _string(buf, _CHUNK_HEAD.size)
+    (n,) = _U64.unpack_from(buf, pos)
+    pos += 8
+    if pos + n > len(buf):
+        raise _Corrupt("chunk data runs past its record")
+    data = buf[pos:pos + n]
+    if compression == "zstd":
+        import zstandard
+        data = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    elif compression == "lz4":
+        import lz4.frame
+        data = lz4.frame.decompress(data)
+    elif compression:
+        raise _Corrupt(f"unknown chunk compression {compression!r}")
+    if len(data) != size:
+        raise _Corrupt(f"chunk of {len(data)} bytes, its record says {size}")
+    if crc and zlib.crc32(data) != crc:
+        raise _Corrupt("chunk CRC mismatch")
+    return data
 
 
 @dataclass
@@ -931,54 +582,142 @@ class _ScanState:
     messages: int = 0
 
 
-def _scan(path: Path, state: _ScanState) -> Iterator[tuple[Channel, Message]]:
+def _records(f, size: int) -> Iterator[tuple[int, int, bytes | None]]:
+    """(offset, opcode, content) of the file's top-level records after the
+    magic, up to the footer; content None for the records skipped here.
+    Raises _Corrupt at the first incomplete or unknown one, or at the end
+    of a file without a footer."""
+    pos = len(MCAP_MAGIC)
+    f.seek(pos)
+    while pos < size:
+        if size - pos < _RECORD_HEAD.size:
+            raise _Corrupt(f"at byte {pos}: the file ends inside a record header")
+        opcode, length = _RECORD_HEAD.unpack(f.read(_RECORD_HEAD.size))
+        if not 1 <= opcode <= _OP_LAST:
+            raise _Corrupt(f"at byte {pos}: no MCAP record has opcode {opcode:#x}")
+        end = pos + _RECORD_HEAD.size + length
+        if end > size:
+            raise _Corrupt(f"at byte {pos}: the file ends inside a record (opcode {opcode:#x}, {length} bytes)")
+        if opcode in (_OP_CHUNK, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_METADATA, _OP_FOOTER):
+            content = f.read(length)
+        else:
+            f.seek(length, io.SEEK_CUR)
+            content = None
+        yield pos, opcode, content
+        pos = end
+        if opcode == _OP_FOOTER:
+            return
+    raise _Corrupt(f"at byte {pos}: the file ends without its footer (a logger killed or still writing)")
+
+
+def _scan(path: Path, state: _ScanState, select: Callable[[Channel, Schema | None], Any] | None = None
+          ) -> Iterator[tuple[Channel, Any, int, int, bytes]]:
     """Stream the file's records; stop cleanly at the first incomplete or
-    corrupt one (recording why in ``state.stop_reason``)."""
+    corrupt one (recording why in ``state.stop_reason``; a chunk counts
+    whole or not at all).  Every message is counted in ``state``; those of
+    the channels that ``select(channel, schema)`` gives something for are
+    yielded as (channel, that, log_time, publish_time, data)."""
+    chosen: dict[int, Any] = {}
+    schemas, channels, counts = state.schemas, state.channels, state.counts
+
+    def pick(channel_id: int):
+        channel = channels[channel_id]
+        value = chosen[channel_id] = select(channel, schemas.get(channel.schema_id)) if select else None
+        return value
+
     with open(path, "rb") as f:
+        f.seek(0, io.SEEK_END)
+        size = f.tell()
+        f.seek(0)
         head = f.read(len(MCAP_MAGIC))
         if head != MCAP_MAGIC[:len(head)]:
             raise ValueError(f"{path}: not an MCAP file")
         if len(head) < len(MCAP_MAGIC):
             state.stop_reason = "file ends inside the magic"
             return
-        f.seek(0)
-        records = StreamReader(f, emit_chunks=True).records
+        records = _records(f, size)
         while True:
             try:
-                record = next(records)
+                pos, opcode, content = next(records)
             except StopIteration:
                 return
-            except Exception as exc:  # EndOfFile, a short or garbled record, a bad length...
-                state.stop_reason = f"at byte {f.tell()}: {type(exc).__name__}: {exc}"
+            except (_Corrupt, struct.error, OSError) as exc:
+                state.stop_reason = str(exc)
                 return
-            if isinstance(record, Chunk):
-                try:
-                    inner = breakup_chunk(record, validate_crc=True)
-                except Exception as exc:  # truncated, corrupt or undecompressable chunk
-                    state.stop_reason = f"at byte {f.tell()}: chunk dropped: {type(exc).__name__}: {exc}"
-                    return
-            else:
-                inner = (record,)
-            for rec in inner:
-                if isinstance(rec, Message):
-                    channel = state.channels.get(rec.channel_id)
-                    if channel is None:
-                        continue
-                    state.counts[rec.channel_id] = state.counts.get(rec.channel_id, 0) + 1
-                    state.messages += 1
-                    if state.first_ns is None or rec.log_time < state.first_ns:
-                        state.first_ns = rec.log_time
-                    if state.last_ns is None or rec.log_time > state.last_ns:
-                        state.last_ns = rec.log_time
-                    yield channel, rec
-                elif isinstance(rec, Schema):
-                    state.schemas.setdefault(rec.id, rec)
-                elif isinstance(rec, Channel):
-                    state.channels.setdefault(rec.id, rec)
-                elif isinstance(rec, Metadata):
-                    state.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, Footer):
-                    state.footer = True
+            try:
+                if opcode == _OP_CHUNK:
+                    out, counted = _read_chunk(_chunk_records(content), state, chosen, select is not None, pick)
+                elif opcode == _OP_MESSAGE:  # a message outside any chunk
+                    out, counted = _read_chunk(_RECORD_HEAD.pack(opcode, len(content)) + content, state, chosen,
+                                               select is not None, pick)
+                else:
+                    out, counted = (), ()
+                    if opcode == _OP_SCHEMA:
+                        schema = _schema_record(content)
+                        schemas.setdefault(schema.id, schema)
+                    elif opcode == _OP_CHANNEL:
+                        channel = _channel_record(content)
+                        channels.setdefault(channel.id, channel)
+                    elif opcode == _OP_METADATA:
+                        name, p = _string(content, 0)
+                        state.metadata[name], _ = _string_map(content, p)
+                    elif opcode == _OP_FOOTER:
+                        state.footer = True
+            except Exception as exc:  # a truncated, corrupt or undecompressable chunk or record
+                state.stop_reason = f"at byte {pos}: record dropped: {type(exc).__name__}: {exc}"
+                return
+            for channel_id, n, first, last in counted:
+                counts[channel_id] = counts.get(channel_id, 0) + n
+                state.messages += n
+                if state.first_ns is None or first < state.first_ns:
+                    state.first_ns = first
+                if state.last_ns is None or last > state.last_ns:
+                    state.last_ns = last
+            yield from out
+
+
+def _read_chunk(data: bytes, state: _ScanState, chosen: dict, selecting: bool, pick):
+    """The records of a chunk: (the messages to yield, per channel (id,
+    count, first and last log time)); its schemas and channels are
+    registered with ``state`` as they come (a chunk that fails after them
+    loses only its messages)."""
+    out = []
+    counted: dict[int, list] = {}
+    pos, end = 0, len(data)
+    head, message_head = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+    channels = state.channels
+    while pos < end:
+        opcode, length = head(data, pos)
+        body = pos + 9
+        nxt = body + length
+        if nxt > end:
+            raise _Corrupt("a record runs past its chunk")
+        if opcode == _OP_MESSAGE:
+            if length < 22:
+                raise _Corrupt("a message record too short")
+            channel_id, _, log_time, publish_time = message_head(data, body)
+            if channel_id in channels:
+                entry = counted.get(channel_id)
+                if entry is None:
+                    counted[channel_id] = [1, log_time, log_time]
+                else:
+                    entry[0] += 1
+                    if log_time < entry[1]:
+                        entry[1] = log_time
+                    elif log_time > entry[2]:
+                        entry[2] = log_time
+                if selecting:
+                    what = chosen[channel_id] if channel_id in chosen else pick(channel_id)
+                    if what is not None:
+                        out.append((channels[channel_id], what, log_time, publish_time, data[body + 22:nxt]))
+        elif opcode == _OP_SCHEMA:
+            schema = _schema_record(data[body:nxt])
+            state.schemas.setdefault(schema.id, schema)
+        elif opcode == _OP_CHANNEL:
+            channel = _channel_record(data[body:nxt])
+            channels.setdefault(channel.id, channel)
+        pos = nxt
+    return out, [(cid, n, first, last) for cid, (n, first, last) in counted.items()]
 
 
 def _parse_schema(schema: Schema | None) -> dict | None:
@@ -988,6 +727,15 @@ def _parse_schema(schema: Schema | None) -> dict | None:
         return json.loads(schema.data)
     except ValueError:
         return None
+
+
+def _channel_info(channel: Channel, schema: Schema | None, count: int) -> ChannelInfo:
+    return ChannelInfo(channel.topic, schema.name if schema else "", _parse_schema(schema), channel.message_encoding,
+                       int(count), channel.id, schema.encoding if schema else "", bytes(schema.data) if schema else b"")
+
+
+def _json_decode(data: bytes):
+    return json.loads(data)
 
 
 class LogContents:
@@ -1030,10 +778,8 @@ class LogContents:
             self.complete = True
             stats = summary.statistics
             for channel in summary.channels.values():
-                schema = summary.schemas.get(channel.schema_id)
-                self.channels[channel.topic] = ChannelInfo(
-                    channel.topic, schema.name if schema else "", _parse_schema(schema), channel.message_encoding,
-                    int(stats.channel_message_counts.get(channel.id, 0)), channel.id)
+                self.channels[channel.topic] = _channel_info(channel, summary.schemas.get(channel.schema_id),
+                                                             stats.channel_message_counts.get(channel.id, 0))
             self.message_count = int(stats.message_count)
             if self.message_count:
                 self.start_ns, self.recovered_until_ns = int(stats.message_start_time), int(stats.message_end_time)
@@ -1046,49 +792,43 @@ class LogContents:
         self.stop_reason = state.stop_reason
         self.metadata = state.metadata
         for channel_id, channel in state.channels.items():
-            schema = state.schemas.get(channel.schema_id)
-            self.channels[channel.topic] = ChannelInfo(
-                channel.topic, schema.name if schema else "", _parse_schema(schema), channel.message_encoding,
-                state.counts.get(channel_id, 0), channel_id)
+            self.channels[channel.topic] = _channel_info(channel, state.schemas.get(channel.schema_id),
+                                                         state.counts.get(channel_id, 0))
         self.message_count = state.messages
         self.start_ns, self.recovered_until_ns = state.first_ns, state.last_ns
         return self
 
     def messages(self, topics: Iterable[str] | str | None = None) -> Iterator[tuple[str, int, int, dict]]:
-        """(topic, log_time_ns, publish_time_ns, decoded JSON) of the JSON
-        channels in file order (the order received), from every readable
-        chunk (the protobuf scene channels are for Foxglove and mcap's readers)."""
+        """(topic, log_time_ns, publish_time_ns, decoded message) of every
+        channel (of ``topics`` if given) in file order (the order received),
+        from every readable chunk: protobuf as a dict by the channel's
+        descriptor (:meth:`uuv_core.mavlink.protobuf.DescriptorSet.decoder`:
+        every field, proto3's defaults where omitted), JSON as parsed.
+        Channels of another encoding are left out."""
         wanted = {topics} if isinstance(topics, str) else (set(topics) if topics is not None else None)
-        for channel, message in _scan(self.path, _ScanState()):
-            if (wanted is not None and channel.topic not in wanted) or channel.message_encoding != "json":
-                continue
-            yield channel.topic, message.log_time, message.publish_time, json.loads(message.data)
+        pools: dict[int, DescriptorSet] = {}
+
+        def select(channel: Channel, schema: Schema | None):
+            if wanted is not None and channel.topic not in wanted:
+                return None
+            return _payload_decoder(channel, schema, pools)
+
+        for channel, decode, log_time, publish_time, data in _scan(self.path, _ScanState(), select):
+            yield channel.topic, log_time, publish_time, decode(data)
 
     def mavlink(self, types: Iterable[str] | str | None = None) -> Iterator[LoggedMessage]:
         """The logged MAVLink messages (of ``types`` if given) as
         :class:`LoggedMessage` objects, in the order received."""
         wanted = {types} if isinstance(types, str) else (set(types) if types is not None else None)
-        decoders: dict[str, tuple] = {}
-        for topic, info in self.channels.items():
-            match = _MAVLINK_TOPIC.match(topic)
-            if match and (wanted is None or match.group(3) in wanted):
-                decoders[topic] = (match.group(3),) + _decoder(info.schema)
-        if not decoders:
-            return
-        nan = math.nan
-        for topic, log_ns, publish_ns, rec in self.messages(decoders):
-            kind, names, scalars, arrays = decoders[topic]
-            fields = {}
-            for name in names or [k for k in rec if not k.startswith("_")]:
-                value = rec.get(name)
-                if value is None:
-                    value = nan if name in scalars else value
-                elif name in arrays and None in value:
-                    value = [nan if x is None else x for x in value]
-                fields[name] = value
-            meta = [rec.get(k) for k in _META]
-            yield LoggedMessage(kind, fields, int(meta[1] or 0), int(meta[2] or 0), int(meta[0] or 0), log_ns,
-                                publish_ns, meta[3])
+
+        def select(channel: Channel, schema: Schema | None):
+            match = _MAVLINK_TOPIC.match(channel.topic)
+            if not match or (wanted is not None and match.group(3) not in wanted):
+                return None
+            return _mavlink_reader(match.group(3), channel, schema)
+
+        for _, read, log_time, publish_time, data in _scan(self.path, _ScanState(), select):
+            yield read(data, log_time, publish_time)
 
     def origin(self) -> Origin | None:
         """The origin the logger was given, from the file's metadata."""
@@ -1102,6 +842,60 @@ class LogContents:
     def __repr__(self) -> str:
         return (f"LogContents({str(self.path)!r}, complete={self.complete}, channels={len(self.channels)}, "
                 f"messages={self.message_count})")
+
+
+def _payload_decoder(channel: Channel, schema: Schema | None, pools: dict[int, DescriptorSet]):
+    """bytes -> decoded message for the channel, or None (not decodable here)."""
+    if channel.message_encoding == "json":
+        return _json_decode
+    if channel.message_encoding == "protobuf" and schema is not None and schema.encoding == "protobuf":
+        pool = pools.get(schema.id)
+        if pool is None:
+            try:
+                pool = pools[schema.id] = DescriptorSet(schema.data)
+            except (ValueError, IndexError, UnicodeDecodeError):
+                return None
+        try:
+            return pool.decoder(schema.name)
+        except KeyError:
+            return None
+    return None
+
+
+def _mavlink_reader(kind: str, channel: Channel, schema: Schema | None):
+    """(bytes, log time, publish time) -> LoggedMessage for a MAVLink channel, or None."""
+    if channel.message_encoding == "protobuf":
+        decode = _payload_decoder(channel, schema, {})
+        if decode is None:
+            return None
+        fields = DescriptorSet(schema.data).messages[schema.name.lstrip(".")]
+        names = [f.name for f in fields if not f.name.startswith("_")]
+        blobs = [f.name for f in fields if f.type == T_BYTES]  # uint8_t[N]: a list of ints, as pymavlink has them
+        time_name, scale = next(((n, s) for n, s in TIME_FIELDS if n in names), (None, 1))
+
+        meta = [f.name for f in fields if f.name.startswith("_")]
+        names = tuple(names)
+
+        def read(data: bytes, log_time: int, publish_time: int) -> LoggedMessage:
+            values = decode(data)  # a new dict: its fields become the message's
+            sysid, compid, seq = values["_sysid"], values["_compid"], values["_seq"]
+            for name in meta:
+                del values[name]
+            for name in blobs:
+                values[name] = list(values[name])
+            return LoggedMessage(kind, values, sysid, compid, seq, log_time, publish_time,
+                                 values[time_name] * scale if time_name is not None else None, names)
+        return read
+    if channel.message_encoding == "json":
+        names, scalars, arrays = json_decoder(_parse_schema(schema))
+
+        def read_json(data: bytes, log_time: int, publish_time: int) -> LoggedMessage:
+            rec = json.loads(data)
+            return LoggedMessage(kind, json_fields(rec, names, scalars, arrays), int(rec.get("_sysid") or 0),
+                                 int(rec.get("_compid") or 0), int(rec.get("_seq") or 0), log_time, publish_time,
+                                 rec.get("_vehicle_time_us"))
+        return read_json
+    return None
 
 
 def _read_metadata(path: Path) -> dict[str, dict[str, str]]:

@@ -6,9 +6,9 @@ import signal
 import subprocess
 import time
 
-import jsonschema
 import pytest
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from autopilot.configuration import AutopilotConfig
 from studies.closed_loop import HelixMission, fly_in_process
@@ -74,10 +74,10 @@ def test_report_states_the_flights_figures(demo):
     assert f"{summary['max_thrust_demand']['T1']:.4f}" in tables and "Link statistics" in tables
 
 
-def test_log_is_complete_and_every_message_matches_its_schema(demo):
+def test_log_is_complete_and_every_message_decodes_by_its_schema(demo):
     out, _, _ = demo
     with open(out / "demo.mcap", "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         assert summary is not None and summary.statistics.message_count > 10000
         schemas = summary.schemas
@@ -88,12 +88,10 @@ def test_log_is_complete_and_every_message_matches_its_schema(demo):
                 "/log"} <= topics
         assert any("pose" in t for t in topics)
         assert {"/scene/vehicle", "/scene/truth", "/scene/paths"} <= topics  # the 3-D scene (protobuf)
-        validators = {sid: jsonschema.Draft202012Validator(json.loads(s.data)) for sid, s in schemas.items()
-                      if s.encoding == "jsonschema"}
-        count = 0
-        for schema, channel, message in reader.iter_messages():
-            if channel.message_encoding == "json":
-                validators[schema.id].validate(json.loads(message.data))
+        assert all(s.encoding == "protobuf" for s in schemas.values())
+        count = 0  # protobuf's own decoder (mcap-protobuf-support) reads every message by its channel's schema
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            assert decoded.DESCRIPTOR.full_name == schema.name and channel.message_encoding == "protobuf"
             count += 1
         assert count == summary.statistics.message_count
 

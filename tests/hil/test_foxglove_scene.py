@@ -2,7 +2,8 @@
 
 uuv-sim and uuv-autopilot fly the start of the paper's helix while the real
 `uuv-gcs log` records it; the log is read back with mcap's reader and the
-protobuf decoder (mcap-protobuf-support), as Foxglove reads it, and the
+protobuf decoder (mcap-protobuf-support; every channel is protobuf), as
+Foxglove reads it, and the
 scene is checked against the logged MAVLink messages: the box's size,
 position and orientation (the quaternion of the logged roll, pitch and
 heading), the paths point for point, the timestamps.  The current arrow is
@@ -88,12 +89,13 @@ def flight(tmp_path_factory):
     with open(path, "rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages(log_time_order=False):
-            if channel.message_encoding == "json":
-                decoded = json.loads(message.data)
-            else:
-                if channel.id not in decoders:
-                    decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
-                decoded = decoders[channel.id](message.data)
+            assert channel.message_encoding == "protobuf"
+            if channel.id not in decoders:
+                decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+            decoded = decoders[channel.id](message.data)
+            if channel.topic.startswith("/mavlink/"):  # the MAVLink fields by name, arrays as lists
+                decoded = {f.name: list(getattr(decoded, f.name)) if f.is_repeated else getattr(decoded, f.name)
+                           for f in decoded.DESCRIPTOR.fields}
             records.append((channel.topic, message.log_time, decoded))
     return path, records, session.origin
 
@@ -126,11 +128,15 @@ def test_the_log_reads_back_with_the_scene_channels_in_foxglove_schemas(flight):
     counts = {c.topic: n for c, n in ((summary.channels[i], n)
                                       for i, n in summary.statistics.channel_message_counts.items())}
     assert counts[TOPIC_SCENE_VEHICLE] > 50 and counts[TOPIC_SCENE_PATHS] >= 5
-    # the gcs reader still reads the JSON channels, and only those
+    # the gcs reader reads every channel, the scene's too, by the file's own descriptors
     log = read_log(path)
     assert log.complete
-    topics = {topic for topic, *_ in log.messages()}
-    assert "/mavlink/1/1/LOCAL_POSITION_NED" in topics and not any(t.startswith("/scene/") for t in topics)
+    decoded = {}
+    for topic, _, _, message in log.messages():
+        decoded.setdefault(topic, message)
+    assert {"/mavlink/1/1/LOCAL_POSITION_NED", TOPIC_SCENE_VEHICLE, TOPIC_SCENE_PATHS} <= set(decoded)
+    (entity,) = decoded[TOPIC_SCENE_VEHICLE]["entities"]
+    assert entity["id"] == ENTITY_VEHICLE and entity["cubes"][0]["size"] == dict(zip("xyz", FALCON_BOX))
 
 
 @pytest.mark.hil

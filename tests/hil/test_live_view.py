@@ -5,9 +5,10 @@ for the autopilot's telemetry on loopback UDP and serves it with
 foxglove-sdk's WebSocket server.  A websocket client (the `websockets`
 package) connects as Foxglove does, with the SDK's subprotocol
 ``foxglove.sdk.v1``, reads serverInfo and the advertised channels,
-subscribes to the scene and to the CTRL array, and decodes the binary
-message frames: the scene's protobuf with the advertised schema, the
-MAVLink JSON against the logged message's fields.
+subscribes to the scene, the derived channels and the CTRL array, and
+decodes the binary message frames with protobuf's own decoder from the
+advertised schemas: the scene and ``/tf`` as the foxglove-sdk's types, the
+MAVLink channels by the descriptors generated from pymavlink (the log's).
 """
 from __future__ import annotations
 
@@ -27,7 +28,11 @@ from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
 from websockets.sync.client import connect
 
+from foxglove.messages import FrameTransform, PoseInFrame
+
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT
+from uuv_core.mavlink.link import mavlink
+from uuv_core.mavlink.protobuf import message_type
 from gcs_tools.foxglove_scene import ENTITY_VEHICLE, FRAME_NED, TOPIC_SCENE_PATHS, TOPIC_SCENE_VEHICLE
 
 from tests.support.hil_harness import HilSession, _env, free_udp_port, program
@@ -156,8 +161,6 @@ class Client:
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
     def decode(self, channel: dict, payload: bytes):
-        if channel["encoding"] == "json":
-            return json.loads(payload)
         assert channel["encoding"] == "protobuf" and channel["schemaEncoding"] == "protobuf"
         decoder = self._decoders.get(channel["id"])
         if decoder is None:  # protobuf schemas are advertised base64-encoded (a FileDescriptorSet)
@@ -190,14 +193,21 @@ def test_a_client_subscribes_to_the_scene_and_decodes_it(live):
     with _open(port) as ws:
         assert ws.subprotocol == SUBPROTOCOL
         client = Client(ws)
-        client.wait_channels([TOPIC_SCENE_VEHICLE, TOPIC_SCENE_PATHS, CTRL, "/tf"])
+        client.wait_channels([TOPIC_SCENE_VEHICLE, TOPIC_SCENE_PATHS, CTRL, "/tf", "/vehicle/pose_truth"])
         assert client.server_info is not None and client.server_info["name"] == "uuv-gcs"
         vehicle = client.channels[TOPIC_SCENE_VEHICLE]
         assert (vehicle["encoding"], vehicle["schemaName"]) == ("protobuf", "foxglove.SceneUpdate")
-        assert client.channels[CTRL]["schemaName"] == "mavlink.DEBUG_FLOAT_ARRAY"
-        assert client.channels[CTRL]["schemaEncoding"] == "jsonschema"
-        client.subscribe([TOPIC_SCENE_VEHICLE, TOPIC_SCENE_PATHS, CTRL])
-        got = client.collect({TOPIC_SCENE_VEHICLE: 20, TOPIC_SCENE_PATHS: 2, CTRL: 20})
+        ctrl = client.channels[CTRL]
+        assert (ctrl["encoding"], ctrl["schemaName"], ctrl["schemaEncoding"]) == (
+            "protobuf", "mavlink.DEBUG_FLOAT_ARRAY", "protobuf")
+        # the log's descriptor, byte for byte
+        assert base64.b64decode(ctrl["schema"]) == message_type(mavlink.MAVLink_debug_float_array_message).descriptor
+        for topic, sdk in (("/tf", FrameTransform), ("/vehicle/pose_truth", PoseInFrame)):
+            channel = client.channels[topic]
+            assert (channel["encoding"], channel["schemaName"]) == ("protobuf", sdk.get_schema().name)
+            assert base64.b64decode(channel["schema"]) == bytes(sdk.get_schema().data)
+        client.subscribe([TOPIC_SCENE_VEHICLE, TOPIC_SCENE_PATHS, CTRL, "/tf"])
+        got = client.collect({TOPIC_SCENE_VEHICLE: 20, TOPIC_SCENE_PATHS: 2, CTRL: 20, "/tf": 20})
     now = time.time_ns()
     for log_time, update in got[TOPIC_SCENE_VEHICLE]:
         (entity,) = update.entities
@@ -217,12 +227,19 @@ def test_a_client_subscribes_to_the_scene_and_decodes_it(live):
     # 20 ms grid, n messages span more than n - 2 periods
     times = [log_time for log_time, _ in got[CTRL]]
     assert times[-1] - times[0] > (len(times) - 2) * 20_000_000, np.diff(times)
-    # the MAVLink channels are the log's JSON records
+    # the MAVLink channels are the log's protobuf records (NaN where the autopilot sends it)
     for _, record in got[CTRL]:
-        assert record["name"] == "CTRL" and len(record["data"]) == 58
-        assert record["_sysid"] == 1 and record["_compid"] == 1
-    armed = [r for _, r in got[CTRL] if r["data"][CTRL_LAYOUT["mission_time"].start] is not None]
+        assert record.name == "CTRL" and len(record.data) == 58
+        assert record._sysid == 1 and record._compid == 1
+    armed = [r for _, r in got[CTRL] if math.isfinite(r.data[CTRL_LAYOUT["mission_time"].start])]
     assert armed, "no CTRL array of the mission arrived"
+    # /tf: world -> ned, and ned -> base_link from the truth, stamped with the log time
+    frames = {(tf.parent_frame_id, tf.child_frame_id) for _, tf in got["/tf"]}
+    assert ("ned", "base_link") in frames and frames <= {("world", "ned"), ("ned", "base_link")}
+    for log_time, tf in got["/tf"]:
+        assert tf.timestamp.seconds * 10**9 + tf.timestamp.nanos == log_time
+        q = tf.rotation
+        assert math.isclose(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0, rel_tol=1e-6)
 
 
 def test_the_server_listens_on_loopback_only(live):

@@ -1,11 +1,13 @@
 """gcs_tools.mcap_log: MAVLink to MCAP that Foxglove opens, and back.
 
 A realistic telemetry stream (two source systems, a dozen message types,
-NaNs where the autopilot sends them) is packed and parsed through pymavlink
-as a ground station receives it, logged, and read back with mcap's own
-readers and with :func:`read_log`: channels and schemas, JSON Schema
-validation of every message, value round trips, recovery after SIGKILL, the
-clean close on SIGTERM/SIGINT, and the logging throughput.
+NaNs and infinities where the autopilot sends them) is packed and parsed
+through pymavlink as a ground station receives it, logged, and read back
+with mcap's own readers, protobuf's own decoder (``mcap-protobuf-support``,
+``google.protobuf``) and :func:`read_log`: channels and schemas, every field
+of every message against what was received, the Foxglove channels as the
+SDK's types, recovery after SIGKILL, the clean close on SIGTERM/SIGINT, the
+JSON logs written before protobuf, and the logging throughput.
 
 Run as a script (``python tests/hil/test_mcap_log.py child|signal PATH``) it is
 the logging process the crash and signal tests start.
@@ -17,6 +19,7 @@ import math
 import os
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -30,52 +33,31 @@ REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:  # run as a script by the subprocess tests
     sys.path.insert(0, str(REPO))
 
-import jsonschema  # noqa: E402
+from foxglove.messages import FrameTransform, Log, PoseInFrame  # noqa: E402
+from google.protobuf import descriptor_pb2  # noqa: E402
 from hypothesis import given, settings, strategies as st, HealthCheck  # noqa: E402
 from mcap.reader import NonSeekingReader, make_reader  # noqa: E402
 from mcap.records import Chunk, Message  # noqa: E402
 from mcap.stream_reader import StreamReader, breakup_chunk  # noqa: E402
+from mcap.writer import CompressionType, Writer  # noqa: E402
+from mcap_protobuf.decoder import DecoderFactory  # noqa: E402
 
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT  # noqa: E402
+from uuv_core.mavlink.protobuf import DescriptorSet, message_type  # noqa: E402
 from gcs_tools.flight_record import record_from_messages  # noqa: E402
-from gcs_tools.mcap_log import (  # noqa: E402
-    FOXGLOVE_SCHEMAS, McapLogger, mavlink_json_schema, read_log,
-)
+from gcs_tools.mcap_json import dumps, mavlink_json_schema, mavlink_record  # noqa: E402
+from gcs_tools.mcap_log import McapLogger, read_log  # noqa: E402
 from uuv_core.geodesy import Origin  # noqa: E402
 from uuv_core.mavlink.link import mavlink  # noqa: E402
 
 ORIGIN = Origin(43.1, 5.9, 2.0)
 NAN = math.nan
+INF = math.inf
 STEP_S = 0.02  # 50 Hz control steps
 AP, SIM = (1, 1), (2, 1)  # the autopilot, and a second system (a second vehicle's autopilot)
-
-# ----------------------------------------------------------------------------------------------
-# Foxglove's published JSON schemas (foxglove-sdk schemas/jsonschema), the parts a message must
-# satisfy: written out here independently of the module's own copies.
-# ----------------------------------------------------------------------------------------------
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
-                                          "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}}
-_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": ["x", "y", "z"]}
-_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": ["x", "y", "z", "w"]}
-PUBLISHED = {
-    "foxglove.PoseInFrame": {
-        "type": "object",
-        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
-                       "pose": {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT},
-                                "required": ["position", "orientation"]}},
-        "required": ["timestamp", "frame_id", "pose"]},
-    "foxglove.Log": {
-        "type": "object",
-        "properties": {"timestamp": _TIME, "level": {"oneOf": [{"const": i} for i in range(6)]},
-                       "message": {"type": "string"}, "name": {"type": "string"}, "file": {"type": "string"},
-                       "line": {"type": "integer", "minimum": 0}},
-        "required": ["timestamp", "level", "message", "name", "file", "line"]},
-    "foxglove.FrameTransform": {
-        "type": "object",
-        "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"},
-                       "child_frame_id": {"type": "string"}, "translation": _VEC3, "rotation": _QUAT},
-        "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"]},
-}
+#: the derived channels and the foxglove-sdk class whose schema each carries
+DERIVED = {"/vehicle/pose_truth": PoseInFrame, "/vehicle/pose_estimate": PoseInFrame,
+           "/vehicle/pose_reference": PoseInFrame, "/log": Log, "/tf": FrameTransform}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -166,7 +148,7 @@ def step_messages(k: int) -> list:
     if 6 <= k < 10:
         out.append((AP, m.MAVLink_mission_item_int_message(
             255, 190, k - 6, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m.MAV_CMD_NAV_WAYPOINT, int(k == 6), 1,
-            0.0, 0.5, 0.0, NAN, lat, lon, -z, m.MAV_MISSION_TYPE_MISSION)))
+            0.0, 0.5, 0.0, -INF if k == 7 else NAN, lat, lon, -z, m.MAV_MISSION_TYPE_MISSION)))
     return out
 
 
@@ -177,33 +159,42 @@ def stream(steps: int, start: int = 0):
         yield [links[source](msg) for source, msg in step_messages(k)]
 
 
-def foxglove_parse(schema: dict, path: str = "") -> None:
-    """The rules of Foxglove's JSON Schema parser (@foxglove/mcap-support
-    parseJsonSchema, which builds the topic's datatypes and refuses the channel
-    otherwise): an object root; per property one ``"type"`` string, or a
-    ``oneOf`` of numeric ``const`` (an enum); array items likewise."""
-    simple = ("boolean", "string", "number", "integer")
-    assert schema.get("type") == "object", path
-    for name, prop in schema["properties"].items():
-        where = f"{path}.{name}"
-        if isinstance(prop.get("oneOf"), list):
-            assert all(isinstance(a.get("const"), (int, float)) for a in prop["oneOf"]), where
-        elif prop.get("type") == "object":
-            foxglove_parse(prop, where)
-        elif prop.get("type") == "array":
-            item = prop["items"]
-            if item.get("type") == "object":
-                foxglove_parse(item, where)
-            else:
-                assert item.get("type") in simple, where
-        else:
-            assert prop.get("type") in simple and prop.get("contentEncoding") is None, where
+def same(a, b) -> bool:
+    """Equal, NaN equal to NaN (at any depth), floats exactly."""
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    return type(a) is type(b) and a == b
 
 
-def validator(schema: dict):
-    cls = jsonschema.validators.validator_for(schema, default=jsonschema.Draft202012Validator)
-    cls.check_schema(schema)
-    return cls(schema)
+def f32(value: float) -> float:
+    """The float32 the wire carries, NaN and +-inf kept."""
+    return struct.unpack("<f", struct.pack("<f", value))[0]
+
+
+def pb_dict(msg) -> dict:
+    """A google.protobuf message as the dict :class:`DescriptorSet` gives:
+    every field, nested messages as dicts (None when unset), enums as ints."""
+    out = {}
+    for f in msg.DESCRIPTOR.fields:
+        value = getattr(msg, f.name)
+        if f.is_repeated:
+            value = [pb_dict(v) if f.type == f.TYPE_MESSAGE else v for v in value]
+        elif f.type == f.TYPE_MESSAGE:
+            value = pb_dict(value) if msg.HasField(f.name) else None
+        out[f.name] = value
+    return out
+
+
+def decoded_by_protobuf(path: Path):
+    """(schema, channel, message, google.protobuf object) of every message, by mcap-protobuf-support."""
+    with open(path, "rb") as f:
+        for schema, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]) \
+                .iter_decoded_messages(log_time_order=False):
+            yield schema, channel, message, decoded
 
 
 # ----------------------------------------------------------------------------------------------
@@ -226,7 +217,7 @@ def logged(tmp_path_factory):
     return path, sent, stats
 
 
-def test_mcap_reader_opens_it_and_the_summary_lists_every_channel_with_a_schema(logged):
+def test_mcap_reader_opens_it_and_the_summary_lists_every_channel_with_its_protobuf_schema(logged):
     path, sent, stats = logged
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -235,10 +226,13 @@ def test_mcap_reader_opens_it_and_the_summary_lists_every_channel_with_a_schema(
         topics = {}
         for channel in summary.channels.values():
             schema = summary.schemas[channel.schema_id]
-            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            assert channel.message_encoding == "protobuf" and schema.encoding == "protobuf"
             topics[channel.topic] = schema.name
-            assert json.loads(schema.data)["title"] == schema.name
-            foxglove_parse(json.loads(schema.data), channel.topic)  # Foxglove can decode the channel
+            if channel.topic.startswith("/mavlink/"):  # the descriptor generated from the pymavlink class
+                cls = mavlink.mavlink_map[getattr(mavlink, "MAVLINK_MSG_ID_" + channel.topic.rsplit("/", 1)[1])]
+                assert schema.data == message_type(cls).descriptor
+            else:  # the foxglove-sdk's own schema, byte for byte
+                assert schema.data == bytes(DERIVED[channel.topic].get_schema().data)
         assert summary.statistics.message_count == stats["messages"]
         assert len(summary.chunk_indexes) > 5  # small chunks
         counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
@@ -268,79 +262,87 @@ def test_mcap_reader_opens_it_and_the_summary_lists_every_channel_with_a_schema(
     assert streamed == stats["messages"]
 
 
-def test_every_message_validates_against_its_channel_schema_and_foxglove_ones_against_the_published(logged):
-    path, _, stats = logged
-    validators, published, checked = {}, {}, 0
-    with open(path, "rb") as f:
-        for schema, channel, message in make_reader(f).iter_messages():
-            if channel.id not in validators:
-                validators[channel.id] = validator(json.loads(schema.data))
-                if schema.name in PUBLISHED:
-                    published[channel.id] = validator(PUBLISHED[schema.name])
-            record = json.loads(message.data)
-            validators[channel.id].validate(record)
-            if channel.id in published:
-                published[channel.id].validate(record)
-            checked += 1
+def test_protobufs_own_decoder_reads_every_message_as_received(logged):
+    """mcap-protobuf-support (google.protobuf, from the file's descriptors)
+    decodes every message; the MAVLink fields are the received ones, floats
+    as the wire's float32 with NaN and +-inf kept; the module's own reader
+    gives the same dict for every message, the Foxglove channels' too."""
+    path, sent, stats = logged
+    positions, pools, checked, fields = {}, {}, 0, 0
+    by_topic = {}
+    for rx, _, receive_ns in sent:
+        by_topic.setdefault(f"/mavlink/{rx.get_srcSystem()}/{rx.get_srcComponent()}/{rx.get_type()}", []).append(rx)
+    for schema, channel, message, decoded in decoded_by_protobuf(path):
+        pool = pools.get(schema.id) or pools.setdefault(schema.id, DescriptorSet(schema.data))
+        assert same(pool.decoder(schema.name)(message.data), pb_dict(decoded)), channel.topic
+        checked += 1
+        if not channel.topic.startswith("/mavlink/"):
+            continue
+        i = positions.get(channel.topic, 0)
+        positions[channel.topic] = i + 1
+        rx = by_topic[channel.topic][i]
+        assert (decoded._seq, decoded._sysid, decoded._compid) == (
+            rx.get_seq(), rx.get_srcSystem(), rx.get_srcComponent())
+        for name, ctype in zip(rx.fieldnames, rx.fieldtypes):
+            got, wire = getattr(decoded, name), getattr(rx, name)
+            if ctype == "char":
+                assert got == wire
+            elif ctype == "uint8_t" and isinstance(wire, list):  # uint8_t[N]: bytes
+                assert isinstance(got, bytes) and list(got) == wire
+            elif ctype in ("float", "double"):
+                assert same(list(got) if isinstance(wire, list) else got, wire), name  # NaN and +-inf kept
+            else:
+                assert (list(got) if isinstance(wire, list) else got) == wire, name
+            fields += 1
     assert checked == stats["messages"]
-    assert len(published) == 5
-    for name, schema in PUBLISHED.items():  # the module's copies keep what the published ones require
-        assert set(schema["required"]) <= set(FOXGLOVE_SCHEMAS[name]["required"])
-        assert FOXGLOVE_SCHEMAS[name]["title"] == name
-    # the schemas are strict: a NaN, a wrong type, an out-of-range int or a missing field fails
-    schema = mavlink_json_schema(mavlink.MAVLink_global_position_int_message)
-    good = {name: 0 for name in mavlink.MAVLink_global_position_int_message.fieldnames}
-    good.update(_seq=0, _sysid=1, _compid=1, _vehicle_time_us=0)
-    jsonschema.validate(good, schema)
-    for bad in ({"hdg": 65536}, {"lat": 2**31}, {"vx": 1.5}, {"_seq": 256}):
-        with pytest.raises(jsonschema.ValidationError):
-            jsonschema.validate({**good, **bad}, schema)
-    with pytest.raises(jsonschema.ValidationError):
-        jsonschema.validate({k: v for k, v in good.items() if k != "lat"}, schema)
-    # a non-finite float: an absent scalar or a null array element, nothing else
-    att = mavlink_json_schema(mavlink.MAVLink_attitude_message)
-    record = {"time_boot_ms": 1, "roll": 0.5, "_seq": 0, "_sysid": 1, "_compid": 1, "_vehicle_time_us": 1000}
-    jsonschema.validate(record, att)
-    with pytest.raises(jsonschema.ValidationError):
-        jsonschema.validate({**record, "pitch": None}, att)
-    dfa = mavlink_json_schema(mavlink.MAVLink_debug_float_array_message)
-    record = {"time_usec": 0, "name": "CTRL", "array_id": 1, "data": [None] * 57 + [1.5], "_seq": 0,
-              "_sysid": 1, "_compid": 1, "_vehicle_time_us": 0}
-    jsonschema.validate(record, dfa)
-    for bad in ([None] * 57, [None] * 59, [None] * 57 + ["x"]):
-        with pytest.raises(jsonschema.ValidationError):
-            jsonschema.validate({**record, "data": bad}, dfa)
+    assert sum(positions.values()) == len(sent) and fields > 10 * len(sent)
 
 
-def test_schemas_derive_from_the_pymavlink_definitions():
-    s = mavlink_json_schema(mavlink.MAVLink_debug_float_array_message)["properties"]
-    # array_lengths is in wire order in pymavlink: name is char[10], data float[58]
-    assert s["name"]["type"] == "string" and s["name"]["maxLength"] == 10
-    assert s["data"]["type"] == "array" and s["data"]["minItems"] == s["data"]["maxItems"] == 58
-    assert s["data"]["items"] == {"type": "number"}  # what Foxglove reads
-    assert s["data"]["prefixItems"] == [{"type": ["number", "null"]}] * 58  # what validates the nulls
-    assert (s["time_usec"]["minimum"], s["time_usec"]["maximum"]) == (0, 2**64 - 1)
-    assert (s["array_id"]["minimum"], s["array_id"]["maximum"]) == (0, 65535)
-    h = mavlink_json_schema(mavlink.MAVLink_hil_state_quaternion_message)["properties"]
-    assert (h["lat"]["minimum"], h["lat"]["maximum"]) == (-2**31, 2**31 - 1)
-    assert (h["xacc"]["minimum"], h["xacc"]["maximum"]) == (-32768, 32767)
-    assert "degE7" in h["lat"]["description"] and "Latitude" in h["lat"]["description"]
-    assert h["attitude_quaternion"]["maxItems"] == 4
-    o = mavlink_json_schema(mavlink.MAVLink_odometry_message)["properties"]
-    assert (o["quality"]["minimum"], o["quality"]["maximum"]) == (-128, 127)
-    assert "MAV_FRAME" in o["frame_id"]["description"] and "absent" in o["x"]["description"]
-    assert o["x"] == {"type": "number", "description": o["x"]["description"]}
-    assert "x" not in mavlink_json_schema(mavlink.MAVLink_odometry_message)["required"]
-    hb = mavlink_json_schema(mavlink.MAVLink_heartbeat_message)
-    assert hb["properties"]["mavlink_version"]["maximum"] == 255
-    assert hb["additionalProperties"] is False and set(hb["required"]) == set(hb["properties"])
-    assert {"_seq", "_sysid", "_compid"} <= set(hb["properties"]) and "_vehicle_time_us" not in hb["properties"]
-    assert "_vehicle_time_us" in mavlink_json_schema(mavlink.MAVLink_attitude_message)["required"]
-    for cls in (mavlink.MAVLink_odometry_message, mavlink.MAVLink_heartbeat_message,
-                mavlink.MAVLink_statustext_message, mavlink.MAVLink_debug_float_array_message):
-        foxglove_parse(mavlink_json_schema(cls))
-    for schema in FOXGLOVE_SCHEMAS.values():
-        foxglove_parse(schema)
+def test_descriptors_derive_from_the_pymavlink_definitions():
+    """Field names, numbers and types from the pymavlink class; the XML's
+    descriptions, units and enums as the descriptor's comments."""
+    def load(cls):
+        fds = descriptor_pb2.FileDescriptorSet.FromString(message_type(cls).descriptor)
+        (file,) = fds.file
+        assert (file.package, file.syntax, file.name) == ("mavlink", "proto3", f"mavlink/{cls.msgname}.proto")
+        (msg,) = file.message_type
+        assert msg.name == cls.msgname
+        comments = {tuple(loc.path): loc.leading_comments for loc in file.source_code_info.location}
+        return {f.name: (f.number, f.type, f.label, comments[(4, 0, 2, i)]) for i, f in enumerate(msg.field)}, \
+            comments[(4, 0)]
+
+    F = descriptor_pb2.FieldDescriptorProto
+    d, doc = load(mavlink.MAVLink_debug_float_array_message)
+    assert "DEBUG_FLOAT_ARRAY (id 350)" in doc and "Large debug/prototyping array" in doc
+    # XML order (pymavlink's array_lengths is in wire order: name is char[10], data float[58])
+    assert [(n, v[0]) for n, v in d.items()] == [("time_usec", 1), ("name", 2), ("array_id", 3), ("data", 4),
+                                                  ("_seq", 1001), ("_sysid", 1002), ("_compid", 1003)]
+    assert d["name"][1:3] == (F.TYPE_STRING, F.LABEL_OPTIONAL) and "char[10]" in d["name"][3]
+    assert d["data"][1:3] == (F.TYPE_FLOAT, F.LABEL_REPEATED) and "float[58]" in d["data"][3]
+    assert d["time_usec"][1] == F.TYPE_FIXED64 and "Units: us." in d["time_usec"][3]
+    assert d["array_id"][1] == F.TYPE_FIXED32
+    h, _ = load(mavlink.MAVLink_hil_state_quaternion_message)
+    assert h["lat"][1] == F.TYPE_SFIXED32 and "degE7" in h["lat"][3] and "Latitude" in h["lat"][3]
+    assert h["xacc"][1] == F.TYPE_SFIXED32 and h["ind_airspeed"][1] == F.TYPE_FIXED32
+    assert h["attitude_quaternion"][1:3] == (F.TYPE_FLOAT, F.LABEL_REPEATED)
+    o, _ = load(mavlink.MAVLink_odometry_message)
+    assert o["quality"][1] == F.TYPE_SFIXED32 and "MAV_FRAME" in o["frame_id"][3] and "Enum:" in o["frame_id"][3]
+    g, _ = load(mavlink.MAVLink_gps_rtcm_data_message)
+    assert g["data"][1:3] == (F.TYPE_BYTES, F.LABEL_OPTIONAL) and "uint8_t[180]" in g["data"][3]
+    s, _ = load(mavlink.MAVLink_setup_signing_message)
+    assert "Never logged" in s["secret_key"][3]
+    hb, _ = load(mavlink.MAVLink_heartbeat_message)
+    assert hb["mavlink_version"][1] == F.TYPE_FIXED32 and "_vehicle_time_us" not in hb
+    # the .proto text the spans point at: each field's line declares it, after its comment
+    mt = message_type(mavlink.MAVLink_attitude_message)
+    lines = mt.source.splitlines()
+    file = descriptor_pb2.FileDescriptorSet.FromString(mt.descriptor).file[0]
+    for loc in file.source_code_info.location:
+        if len(loc.path) == 4:
+            field = file.message_type[0].field[loc.path[3]]
+            assert lines[loc.span[0]].strip() == f"{'fixed32' if field.type == F.TYPE_FIXED32 else 'float'} " \
+                                                  f"{field.name} = {field.number};"
+            assert lines[loc.span[0] - 1].strip() == "//" + loc.leading_comments.rstrip("\n")
 
 
 def test_values_round_trip(logged):
@@ -361,36 +363,43 @@ def test_values_round_trip(logged):
             rx.get_seq(), rx.get_srcSystem(), rx.get_srcComponent())
         vehicle_us = next((getattr(rx, n) * s for n, s in (("time_usec", 1), ("time_boot_ms", 1000))
                            if n in rx.fieldnames), None)
-        assert record.get("_vehicle_time_us") == vehicle_us  # absent for types without a time field
         assert publish_ns == (vehicle_us * 1000 if vehicle_us is not None else receive_ns)
         ctypes = dict(zip(rx.fieldnames, rx.fieldtypes))
+        assert list(record) == rx.fieldnames + ["_seq", "_sysid", "_compid"]
         for name in rx.fieldnames:
-            got, wire, orig = record.get(name), getattr(rx, name), values[name]
+            got, wire, orig = record[name], getattr(rx, name), values[name]
             if ctypes[name] == "char":
                 assert got == wire
             elif ctypes[name] in ("float", "double") and isinstance(orig, list):
                 assert len(got) == len(orig)
                 for g, w, o in zip(got, wire, orig):
-                    if math.isfinite(o):
-                        assert g == w == float(np.float32(o))  # float32 of the wire, exactly
-                    else:
-                        assert g is None and not math.isfinite(w)  # NaN and inf -> null
+                    assert same(g, w) and same(g, f32(o))  # float32 of the wire, exactly; NaN and +-inf kept
             elif ctypes[name] in ("float", "double"):
-                if math.isfinite(orig):
-                    assert got == wire == float(np.float32(orig))
-                else:
-                    assert name not in record and not math.isfinite(wire)  # NaN and inf -> absent
+                assert same(got, wire) and same(got, f32(orig))
             else:
                 assert got == wire == orig and all(type(v) is int for v in np.atleast_1d(got).tolist())
     assert sum(positions.values()) == len(sent)
+    infinite = [(rx.get_type(), name) for rx, _, _ in sent for name in rx.fieldnames
+                if isinstance(getattr(rx, name), float) and math.isinf(getattr(rx, name))]
+    assert ("PARAM_VALUE", "param_value") in infinite and ("MISSION_ITEM_INT", "param4") in infinite
     # derived channels carry the source's values
     truth = [rx for rx, _, _ in sent if rx.get_type() == "HIL_STATE_QUATERNION"]
-    for rx, (_, _, pose) in zip(truth, by_topic["/vehicle/pose_truth"]):
+    assert len(by_topic["/vehicle/pose_truth"]) == len(truth) == 240
+    for rx, (log_ns, _, pose) in zip(truth, by_topic["/vehicle/pose_truth"]):
         n, e, d = ORIGIN.to_local(rx.lat * 1e-7, rx.lon * 1e-7, rx.alt * 1e-3)
         p, q = pose["pose"]["position"], pose["pose"]["orientation"]
         assert (p["x"], p["y"], p["z"]) == pytest.approx((n, e, d), abs=1e-9)
         assert [q["w"], q["x"], q["y"], q["z"]] == list(rx.attitude_quaternion)
         assert pose["frame_id"] == "ned"
+        assert pose["timestamp"]["seconds"] * 10**9 + pose["timestamp"]["nanos"] == log_ns
+    base_link = [tf for _, _, tf in by_topic["/tf"] if tf["child_frame_id"] == "base_link"]
+    world = [tf for _, _, tf in by_topic["/tf"] if tf["child_frame_id"] == "ned"]
+    assert len(base_link) == len(by_topic["/vehicle/pose_truth"]) and len(world) == 5  # 4.8 s: one a second
+    assert all(tf["parent_frame_id"] == "world" for tf in world)
+    q = world[0]["rotation"]  # 180 deg about (1, 1, 0)/sqrt(2): north -> world y, down -> world -z
+    assert (q["x"], q["y"], q["z"], q["w"]) == pytest.approx((math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0), abs=1e-15)
+    for tf, (_, _, pose) in zip(base_link, by_topic["/vehicle/pose_truth"]):
+        assert tf["translation"] == pose["pose"]["position"] and tf["rotation"] == pose["pose"]["orientation"]
     targets = [rx for rx, _, _ in sent if rx.get_type() == "POSITION_TARGET_LOCAL_NED"]
     for rx, (_, _, pose) in zip(targets, by_topic["/vehicle/pose_reference"]):
         q = pose["pose"]["orientation"]
@@ -400,7 +409,8 @@ def test_values_round_trip(logged):
     assert {rx.severity for rx in texts} == set(range(8))
     for rx, (log_ns, _, entry) in zip(texts, by_topic["/log"]):
         assert entry["level"] == levels[rx.severity] and entry["message"] == rx.text
-        assert entry["timestamp"]["sec"] * 10**9 + entry["timestamp"]["nsec"] == log_ns
+        assert entry["name"] == "mavlink/1/1" and entry["timestamp"]["seconds"] * 10**9 + \
+            entry["timestamp"]["nanos"] == log_ns
     assert any(len(rx.text) == 50 for rx in texts)
 
 
@@ -419,15 +429,14 @@ def test_mavlink_view_reads_like_pymavlink_and_feeds_flight_record(logged):
             if isinstance(b, str):
                 assert isinstance(a, str) and a == b
             elif isinstance(b, (list, tuple)):
-                assert isinstance(a, list)
-                b = [x if not isinstance(x, float) or math.isfinite(x) else NAN for x in b]
-                np.testing.assert_array_equal(np.array(a, dtype=float), np.array(b, dtype=float))
-            elif isinstance(b, float) and not math.isfinite(b):
-                assert math.isnan(a)  # NaN and +-inf were logged as null: NaN again
+                assert isinstance(a, list) and same(a, list(b))
             else:
-                assert a == b
+                assert same(a, b)  # NaN and +-inf as received
         assert set(msg.to_dict()) == {"mavpackettype", *rx.fieldnames}
         assert msg.get_msgId() == rx.get_msgId()
+        vehicle_us = next((getattr(rx, n) * s for n, s in (("time_usec", 1), ("time_boot_ms", 1000))
+                           if n in rx.fieldnames), None)
+        assert msg.vehicle_time_us == vehicle_us
     ctrl = next(m for m in view if m.get_type() == "DEBUG_FLOAT_ARRAY")
     assert ctrl.name == "CTRL" and math.isnan(ctrl.data[CTRL_LAYOUT["mission_time"].start])
     only = list(log.mavlink(types=["HEARTBEAT", "STATUSTEXT"]))
@@ -441,6 +450,141 @@ def test_mavlink_view_reads_like_pymavlink_and_feeds_flight_record(logged):
                  "step_time_s"):
         np.testing.assert_array_equal(getattr(from_log, name), getattr(from_rx, name))
     assert log.origin() == ORIGIN
+
+
+def test_a_hand_built_message_is_logged_as_the_wire_would_carry_it(tmp_path):
+    """Values the wire cannot carry (a short array, an int out of its C
+    type, a float beyond float32): arrays padded, ints wrapped, floats to
+    +-inf, as documented; the message is logged, not dropped."""
+    msg = mavlink.MAVLink_debug_float_array_message(2**64 + 5, b"X" * 12, -1, [1.5, 1e39, -1e39])
+    msg._header = mavlink.MAVLink_header(msg.id, seq=300, srcSystem=7, srcComponent=9)
+    path = tmp_path / "odd.mcap"
+    with McapLogger(path, derived=False) as log:
+        assert log.write(msg, 1)
+    (got,) = read_log(path).mavlink()
+    assert got.data == [1.5, INF, -INF] + [0.0] * 55
+    assert (got.time_usec, got.array_id, got.name) == (5, 65535, "X" * 10)
+    assert (got.get_seq(), got.get_srcSystem(), got.get_srcComponent()) == (300 % 256, 7, 9)
+
+
+# ----------------------------------------------------------------------------------------------
+# The JSON logs written before protobuf
+# ----------------------------------------------------------------------------------------------
+
+def write_json_log(path: Path, sent, chunk_size: int = 8 * 1024) -> None:
+    """The stream as the logger wrote it before protobuf: MAVLink channels of
+    JSON records with their JSON Schemas (gcs_tools.mcap_json), the metadata
+    record with the origin, mcap's own writer."""
+    with open(path, "wb") as f:
+        writer = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="falcon-uuv-hil gcs_tools.mcap_log")
+        writer.add_metadata("falcon_uuv", {"dialect": "common", "nan_encoding": "scalar absent, array element null",
+                                           "origin_latitude": repr(ORIGIN.latitude),
+                                           "origin_longitude": repr(ORIGIN.longitude),
+                                           "origin_altitude": repr(ORIGIN.altitude)})
+        schemas, channels, counts = {}, {}, {}
+        for rx, _, receive_ns in sent:
+            cls = type(rx)
+            if cls not in schemas:
+                schemas[cls] = writer.register_schema(f"mavlink.{cls.msgname}", "jsonschema",
+                                                      dumps(mavlink_json_schema(cls)))
+            key = (rx.get_srcSystem(), rx.get_srcComponent(), cls.msgname)
+            if key not in channels:
+                channels[key] = writer.register_channel("/mavlink/%d/%d/%s" % key, "json", schemas[cls])
+            record, vehicle_us = mavlink_record(rx)
+            count = counts[key] = counts.get(key, -1) + 1
+            writer.add_message(channels[key], log_time=receive_ns, data=dumps(record), sequence=count,
+                               publish_time=vehicle_us * 1000 if vehicle_us is not None else receive_ns)
+        writer.finish()
+
+
+@pytest.fixture(scope="module")
+def json_logged(logged, tmp_path_factory):
+    path = tmp_path_factory.mktemp("json") / "old.mcap"
+    write_json_log(path, logged[1])
+    return path, logged[1]
+
+
+def test_an_old_json_log_reads_with_nan_for_what_json_could_not_hold(json_logged):
+    path, sent = json_logged
+    log = read_log(path)
+    assert log.complete and log.origin() == ORIGIN
+    assert all(c.message_encoding == "json" and c.schema_encoding == "jsonschema" and c.schema["title"] == c.schema_name
+               for c in log.channels.values())
+    view = list(log.mavlink())
+    assert len(view) == len(sent)
+    nonfinite = 0
+    for msg, (rx, _, receive_ns) in zip(view, sent):
+        assert (msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq(), msg.log_time_ns) == (
+            rx.get_type(), rx.get_srcSystem(), rx.get_srcComponent(), rx.get_seq(), receive_ns)
+        for name in rx.fieldnames:
+            a, b = getattr(msg, name), getattr(rx, name)
+            if isinstance(b, float) and not math.isfinite(b):
+                assert math.isnan(a)  # absent in the JSON: NaN (an infinity's sign is lost)
+                nonfinite += 1
+            elif isinstance(b, list) and any(isinstance(x, float) and not math.isfinite(x) for x in b):
+                assert same(a, [x if math.isfinite(x) else NAN for x in b])  # null elements: NaN
+                nonfinite += 1
+            elif rx.get_type() == "SETUP_SIGNING" and name == "secret_key":
+                assert a == [0] * 32
+            else:
+                assert same(a, list(b) if isinstance(b, list) else b), name
+        assert msg.vehicle_time_us == next((getattr(rx, n) * s for n, s in (("time_usec", 1), ("time_boot_ms", 1000))
+                                            if n in rx.fieldnames), None)
+    assert nonfinite > 500
+    # the report's flight record is the same from the JSON log, the protobuf log and the messages
+    from_json = record_from_messages(log.mavlink(), ORIGIN)
+    from_rx = record_from_messages([rx for rx, _, _ in sent], ORIGIN)
+    assert len(from_json.t) == 240 - 10
+    for name in ("t", "p_true", "p_desired", "p_estimate", "v_c", "v_true", "T_demand", "T_applied"):
+        np.testing.assert_array_equal(getattr(from_json, name), getattr(from_rx, name))
+    # messages() gives the JSON records as written
+    records = list(log.messages("/mavlink/1/1/ATTITUDE"))
+    assert len(records) == 240 and records[0][3]["_sysid"] == 1 and "roll" in records[0][3]
+
+
+def test_a_hand_written_old_record_reads(tmp_path):
+    """One record per kind of field, written byte for byte as the JSON logger
+    did, independent of gcs_tools.mcap_json's encoder: an absent float is
+    NaN, a null array element NaN, char fields str."""
+    path = tmp_path / "hand.mcap"
+    schema = mavlink_json_schema(mavlink.MAVLink_debug_float_array_message)
+    with open(path, "wb") as f:
+        writer = Writer(f, compression=CompressionType.NONE)
+        writer.start()
+        sid = writer.register_schema("mavlink.DEBUG_FLOAT_ARRAY", "jsonschema", json.dumps(schema).encode())
+        cid = writer.register_channel("/mavlink/1/1/DEBUG_FLOAT_ARRAY", "json", sid)
+        data = [None] * 56 + [2.5, -0.125]
+        writer.add_message(cid, log_time=7, publish_time=8000, data=json.dumps(
+            {"time_usec": 8, "name": "CTRL", "array_id": 3, "data": data, "_seq": 250, "_sysid": 1,
+             "_compid": 1, "_vehicle_time_us": 8}).encode())
+        sid = writer.register_schema("mavlink.ATTITUDE", "jsonschema",
+                                     json.dumps(mavlink_json_schema(mavlink.MAVLink_attitude_message)).encode())
+        cid = writer.register_channel("/mavlink/1/1/ATTITUDE", "json", sid)
+        writer.add_message(cid, log_time=9, publish_time=5_000_000, data=b'{"time_boot_ms":5,"roll":0.5,"yaw":-1.0,'
+                           b'"rollspeed":0.0,"pitchspeed":0.0,"yawspeed":0.25,"_seq":251,"_sysid":1,"_compid":1,'
+                           b'"_vehicle_time_us":5000}')
+        writer.finish()
+    cut = tmp_path / "hand_cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-40])  # no footer: recovered by streaming
+    for p in (path, cut):
+        dfa, att = read_log(p).mavlink()
+        assert (dfa.name, dfa.array_id, dfa.time_usec, dfa.get_seq(), dfa.vehicle_time_us) == ("CTRL", 3, 8, 250, 8)
+        assert same(dfa.data, [NAN] * 56 + [2.5, -0.125]) and dfa.log_time_ns == 7 and dfa.publish_time_ns == 8000
+        assert math.isnan(att.pitch) and (att.roll, att.yaw, att.yawspeed) == (0.5, -1.0, 0.25)
+        assert att.get_fieldnames() == mavlink.MAVLink_attitude_message.fieldnames and att.vehicle_time_us == 5000
+
+
+def test_the_protobuf_log_of_the_stream_is_smaller_than_its_json_log(logged, json_logged, tmp_path):
+    """The same MAVLink messages, the same chunking: the sizes, no timing
+    (bench/bench_logger.py measures a whole flight and the speeds)."""
+    path = tmp_path / "pb.mcap"
+    with McapLogger(path, chunk_size=8 * 1024, derived=False, flush_interval=None) as log:
+        for rx, _, receive_ns in logged[1]:
+            log.write(rx, receive_ns)
+    pb, js = path.stat().st_size, json_logged[0].stat().st_size
+    print(f"\nthe test stream's MAVLink channels: JSON {js} bytes, protobuf {pb} bytes ({js / pb:.2f}x smaller)")
+    assert pb < js / 1.5
 
 
 # ----------------------------------------------------------------------------------------------
@@ -478,7 +622,7 @@ def test_a_file_truncated_anywhere_keeps_every_message_of_every_complete_chunk(l
         got = list(log.messages())
         expected = sum(n for end, n in chunks if end <= cut) if cut < chunks[-1][0] else stats["messages"]
         assert len(got) >= expected, cut
-        assert got == full[:len(got)]  # a prefix, nothing garbled
+        assert same(got, full[:len(got)])  # a prefix, nothing garbled
         assert log.message_count == len(got) and len(got) >= last
         assert log.recovered_until_ns == (got[-1][1] if got else None)
         assert sum(c.count for c in log.channels.values()) == len(got)
@@ -627,13 +771,11 @@ def test_any_values_round_trip(tmp_path, data, ints, name):
         log.write(b, 2)
     got = list(read_log(path).mavlink())
     assert [m.get_type() for m in got] == ["DEBUG_FLOAT_ARRAY", "GLOBAL_POSITION_INT"]
-    for x, y in zip(got[0].data, data):
-        assert (x == y) if math.isfinite(y) else math.isnan(x)
+    assert same(got[0].data, [f32(y) for y in data])  # every float32 exactly, NaN and +-inf among them
     assert got[0].name == name.rstrip("\x00") and got[0].time_usec == 2**63
     assert (got[1].lat, got[1].lon, got[1].vx, got[1].hdg, got[1].time_boot_ms) == (*ints, 2**32 - 1)
-    validate = validator(mavlink_json_schema(mavlink.MAVLink_debug_float_array_message))
-    for _, _, _, record in read_log(path).messages("/mavlink/1/1/DEBUG_FLOAT_ARRAY"):
-        validate.validate(record)
+    (_, _, _, decoded), _ = decoded_by_protobuf(path)  # protobuf's own decoder agrees
+    assert same(list(decoded.data), got[0].data) and decoded.time_usec == 2**63 and decoded.name == got[0].name
 
 
 def test_throughput_50k_messages(tmp_path, capsys):
