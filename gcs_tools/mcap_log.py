@@ -117,6 +117,14 @@ class _Item:
     queued_at: float  # time.monotonic() at write()
 
 
+def _compression(name: str) -> CompressionType:
+    try:
+        return {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE,
+                "": CompressionType.NONE}[str(name).lower()]
+    except KeyError:
+        raise ValueError(f"compression must be zstd, lz4 or none, not {name!r}") from None
+
+
 class McapLogger:
     """Logs MAVLink messages to an MCAP file (see the module docstring).
 
@@ -180,7 +188,7 @@ class McapLogger:
         self._file = open(self.path, "wb")
         try:
             self._writer = Writer(self._file, chunk_size=int(chunk_size),
-                                  compression=self._compression(compression))
+                                  compression=_compression(compression))
             self._writer.start(profile=PROFILE, library=LIBRARY)
             info = {"dialect": mavlink.__name__.rsplit(".", 1)[-1], "wire_protocol": mavlink.WIRE_PROTOCOL_VERSION,
                     "mavlink_encoding": f"{MAVLINK_ENCODING} (uuv_core.mavlink.protobuf)", "frame": FRAME_NED}
@@ -196,14 +204,6 @@ class McapLogger:
         self._thread = threading.Thread(target=self._run, name=f"mcap-writer {self.path.name}", daemon=True)
         self._thread.start()
         atexit.register(self.close)
-
-    @staticmethod
-    def _compression(name: str) -> CompressionType:
-        try:
-            return {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE,
-                    "": CompressionType.NONE}[str(name).lower()]
-        except KeyError:
-            raise ValueError(f"compression must be zstd, lz4 or none, not {name!r}") from None
 
     # -- the caller's side: encode and queue ----------------------------------------------------
 

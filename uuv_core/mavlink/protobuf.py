@@ -246,7 +246,8 @@ def _field_comment(cls, name: str, ctype: str, length: int, doc: dict[str, str])
     units = dict(getattr(cls, "fieldunits_by_name", {}) or {})
     enums = dict(getattr(cls, "fieldenums_by_name", {}) or {})
     displays = dict(getattr(cls, "fielddisplays_by_name", {}) or {})
-    parts = [doc.get("text", "")]
+    text = doc.get("text", "")
+    parts = [text + "." if text and text[-1] not in ".!?:)" else text]
     unit = units.get(name) or doc.get("units")
     if unit:
         parts.append(f"Units: {unit}.")
