@@ -37,7 +37,7 @@ from foxglove.messages import FrameTransform, Log, PoseInFrame  # noqa: E402
 from google.protobuf import descriptor_pb2  # noqa: E402
 from hypothesis import given, settings, strategies as st, HealthCheck  # noqa: E402
 from mcap.reader import NonSeekingReader, make_reader  # noqa: E402
-from mcap.records import Chunk, Message  # noqa: E402
+from mcap.records import Chunk, Message, Schema  # noqa: E402
 from mcap.stream_reader import StreamReader, breakup_chunk  # noqa: E402
 from mcap.writer import CompressionType, Writer  # noqa: E402
 from mcap_protobuf.decoder import DecoderFactory  # noqa: E402
@@ -450,6 +450,46 @@ def test_mavlink_view_reads_like_pymavlink_and_feeds_flight_record(logged):
                  "step_time_s"):
         np.testing.assert_array_equal(getattr(from_log, name), getattr(from_rx, name))
     assert log.origin() == ORIGIN
+
+
+def _key(number: int, wire: int) -> bytes:
+    value, out = number << 3 | wire, bytearray()
+    while value > 0x7F:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    return bytes(out + bytes([value]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(data=st.lists(st.floats(width=32), min_size=58, max_size=58), time_usec=st.integers(0, 2**64 - 1),
+       name=st.text(st.characters(min_codepoint=32, max_codepoint=0x2FFF), max_size=3),
+       array_id=st.integers(0, 65535), order=st.permutations(range(4)), packed=st.booleans())
+def test_the_reader_reads_any_valid_encoding_as_protobuf_does(data, time_usec, name, array_id, order, packed):
+    """Fields in any order, a repeated field packed or element by element,
+    zeros omitted or written, an unknown field, a scalar given twice (the
+    last wins): read_log's decoder gives what google.protobuf gives, after
+    the fast path has learned the logger's own layout."""
+    mtype = message_type(mavlink.MAVLink_debug_float_array_message)
+    decode = DescriptorSet(mtype.descriptor).decoder(mtype.name)
+    link = Link(AP)
+    own, _ = mtype.encode(link(mavlink.MAVLink_debug_float_array_message(1, b"CTRL", 2, [0.5] * 58))[0])
+    assert decode(own)["array_id"] == 2  # the fast path learned from the logger's layout
+    name_bytes = name.encode()
+    fields = [
+        _key(1, 1) + struct.pack("<Q", time_usec),
+        _key(2, 2) + bytes([len(name_bytes)]) + name_bytes,
+        _key(3, 5) + struct.pack("<I", 12345) + _key(3, 5) + struct.pack("<I", array_id),  # twice: the last wins
+        (_key(4, 2) + bytes([0xE8, 0x01]) + struct.pack("<58f", *data)) if packed  # 232 bytes
+        else b"".join(_key(4, 5) + struct.pack("<f", x) for x in data),
+    ]
+    raw = b"".join(fields[i] for i in order) + _key(999, 0) + b"\x05" + _key(1001, 5) + struct.pack("<I", 7)
+    schema = Schema(id=1, name=mtype.name, encoding="protobuf", data=mtype.descriptor)
+    expected = pb_dict(DecoderFactory().decoder_for("protobuf", schema)(raw))
+    got = decode(raw)
+    assert same(got, expected)
+    assert got["time_usec"] == time_usec and got["array_id"] == array_id and got["_seq"] == 7
+    assert same(got["data"], [f32(x) for x in data]) and got["name"] == name
+    assert same(decode(own), decode.generic(own))  # the fast path and the generic one agree
 
 
 def test_a_hand_built_message_is_logged_as_the_wire_would_carry_it(tmp_path):
