@@ -74,12 +74,18 @@ class Commander:
             self.enter_mode(mode)
         return mavlink.MAV_RESULT_ACCEPTED, ""
 
-    def hold_at(self, pose: tuple[float, float, float, float], reason: str, speed: float | None = None) -> None:
+    def hold_at(self, pose: tuple[float, float, float, float], reason: str, speed: float | None = None) -> str:
         """HOLD at ``pose`` (a reposition) rather than where the vehicle is:
         flown there from the estimate along a limited path, at ``speed``
-        (None: MIS_SPEED)."""
+        (None: MIS_SPEED).  Returns why the path cannot be flown ("" when
+        it is: then nothing changes)."""
+        try:
+            path = self.navigator.goto(pose, self.flight.ekf.p, speed)
+        except ValueError as exc:
+            return str(exc)
         self.enter_mode(Mode.HOLD, reason=reason)
-        self.active.go_to(pose, speed)
+        self.active.go_to(path)
+        return ""
 
     # -- arming ----------------------------------------------------------------
     def arm(self, arm: bool, force: bool = False) -> tuple[int, str]:

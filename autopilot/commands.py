@@ -180,8 +180,8 @@ class Commands:
             # radians, as PX4's navigator reads it and MAVSDK's goto_location sends it
             # (common.xml's text says degrees; QGroundControl sends NaN)
             pose[3] = float(p[3])
-        self.commander.hold_at(tuple(pose), reason="reposition", speed=speed)
-        return A, ""
+        error = self.commander.hold_at(tuple(pose), reason="reposition", speed=speed)
+        return (D, f"reposition: {error}") if error else (A, "")
 
 
 def _unset(value) -> bool:

@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from uuv_core import dynamics as kernel
 from uuv_core.gnc import ssa
 from uuv_core.thrusters import saturate
 
@@ -199,8 +200,8 @@ def rest_point(p: np.ndarray, v: np.ndarray, lam: float) -> tuple[float, float, 
     brake-and-come-back of a vehicle still moving at mission speed."""
     x, y, z, psi = (float(a) for a in p)
     u, vv, w = (float(a) for a in v[:3])
-    c, s = math.cos(psi), math.sin(psi)
-    return x + (c * u - s * vv) / lam, y + (s * u + c * vv) / lam, z + w / lam
+    north, east = kernel.to_ned(math.cos(psi), math.sin(psi), u, vv)
+    return x + north / lam, y + east / lam, z + w / lam
 
 
 def realigned(v: np.ndarray, psi: float, psi_target: float) -> bool:

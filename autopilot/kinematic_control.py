@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 
+from uuv_core import dynamics as kernel
 from uuv_core.config import Section
 from uuv_core.gnc import ssa
 from uuv_core.params import Param, ParamGroup
@@ -86,14 +87,16 @@ class KinematicController:
         c, s = math.cos(psi), math.sin(psi)
         ce, se = math.cos(e[3]), math.sin(e[3])
         ex, ey = k * v_e[0], k * v_e[1]
+        bx, by = kernel.to_body(c, s, ex, ey)  # J(psi)^T of the shaped error
         v_c = np.array([
-            c * ex + s * ey + u_d * ce - v_d * se,
-            -s * ex + c * ey + u_d * se + v_d * ce,
+            bx + u_d * ce - v_d * se,
+            by + u_d * se + v_d * ce,
             w_d + k_z * v_e[2],
             r_d + k_psi * v_e[3],
         ])
         # e_dot = p_d_dot - J(psi) v (eq. 1); psi_dot = r.
-        e_dot = (dxd - (c * u - s * vv), dyd - (s * u + c * vv), dzd - w, dpsid - r)
+        north, east = kernel.to_ned(c, s, u, vv)
+        e_dot = (dxd - north, dyd - east, dzd - w, dpsid - r)
         dex, dey = k * dv_e[0] * e_dot[0], k * dv_e[1] * e_dot[1]
         de_psi = e_dot[3]
         v_c_dot = np.array([

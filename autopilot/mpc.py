@@ -86,6 +86,7 @@ import osqp
 import scipy.linalg
 import scipy.sparse as sp
 
+from uuv_core import dynamics as kernel
 from uuv_core.gnc import ssa
 from uuv_core.config import Section
 from uuv_core.params import Param, ParamGroup
@@ -102,22 +103,18 @@ NU = 5  #: input dimension T_bar
 # Model: continuous dynamics and analytic Jacobians (batched over leading axes)
 # ---------------------------------------------------------------------------
 def dynamics(model: Falcon, x: np.ndarray, T_bar: np.ndarray, d: np.ndarray | None = None) -> np.ndarray:
-    """x_dot = f(x, T_bar) of eq. (1)-(2); x (..., 8), T_bar (..., 5) -> (..., 8);
-    ``d`` a constant generalised force the model lacks (4,), added to tau."""
+    """x_dot = f(x, T_bar) of eq. (1)-(2) (:mod:`uuv_core.dynamics`); x (..., 8),
+    T_bar (..., 5) -> (..., 8); ``d`` a constant generalised force the model
+    lacks (4,), added to tau."""
     x = np.asarray(x, dtype=float)
-    T_bar = np.asarray(T_bar, dtype=float)
-    psi = x[..., 3]
-    u, v, w, r = x[..., 4], x[..., 5], x[..., 6], x[..., 7]
-    c, s = np.cos(psi), np.sin(psi)
-    vel = x[..., 4:]
-    tau = model.tau_m * (T_bar @ model.B_bar.T)
+    tau = model.tau_m * (np.asarray(T_bar, dtype=float) @ model.B_bar.T)
     if d is not None:
         tau = tau + d
-    coriolis = model.coriolis_force(vel)
-    damping = (model.d_l + model.d_q * np.abs(vel)) * vel
-    v_dot = model.M_inv_diag * (tau - coriolis - damping - model.g)
-    p_dot = np.stack([c * u - s * v, s * u + c * v, w, r], axis=-1)
-    return np.concatenate([p_dot, v_dot], axis=-1)
+    c, s = kernel.cos_sin(x[..., 3])
+    u, v, w, r = np.moveaxis(x[..., 4:], -1, 0)
+    p_dot = kernel.pose_rate(c, s, u, v, w, r)
+    v_dot = kernel.acceleration(model.k, u, v, w, r, *np.moveaxis(tau, -1, 0))
+    return np.stack(np.broadcast_arrays(*p_dot, *v_dot), axis=-1)
 
 
 def input_matrix(model: Falcon) -> np.ndarray:
@@ -130,20 +127,17 @@ def input_matrix(model: Falcon) -> np.ndarray:
 def jacobians(model: Falcon, x: np.ndarray, T_bar: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Analytic Jacobians (A = df/dx, B = df/dT_bar) of eq. (1)-(2) at x (..., 8).
 
-    Kinematics p_dot = J(psi) v:  d/dpsi = [-s u - c v, c u - s v, 0, 0],  d/dv = J(psi).
+    Kinematics p_dot = J(psi) v:  d/dpsi = [R(psi) [-v, u], 0, 0],  d/dv = J(psi).
     Dynamics v_dot = M^-1 (tau - C(v) v - D(v) v - g): d v_dot / dv is the
     model's (:meth:`uuv_core.falcon.Falcon.acceleration_jacobian`).
     B does not depend on the state (the thrust map is linear).
     """
     x = np.asarray(x, dtype=float)
     batch = x.shape[:-1]
-    psi = x[..., 3]
-    u, v = x[..., 4], x[..., 5]
     vel = x[..., 4:]
-    c, s = np.cos(psi), np.sin(psi)
+    c, s = kernel.cos_sin(x[..., 3])
     A = np.zeros(batch + (NX, NX))
-    A[..., 0, 3] = -s * u - c * v
-    A[..., 1, 3] = c * u - s * v
+    A[..., 0, 3], A[..., 1, 3] = kernel.heading_derivative(c, s, x[..., 4], x[..., 5])
     A[..., 0, 4] = c
     A[..., 0, 5] = -s
     A[..., 1, 4] = s
@@ -159,9 +153,7 @@ def reference_input(model: Falcon, v_ref: np.ndarray, v_dot_ref: np.ndarray,
                     d: np.ndarray | None = None) -> np.ndarray:
     """Inverse dynamics: T_r = B_bar^+ (tau_r / tau_m), tau_r = M v_dot + C v + D v + g - d (batched):
     the target input, with the disturbance ``d`` cancelled (offset-free MPC)."""
-    v_ref = np.asarray(v_ref, dtype=float)
-    v_dot_ref = np.asarray(v_dot_ref, dtype=float)
-    tau = model.m * v_dot_ref + model.coriolis_force(v_ref) + (model.d_l + model.d_q * np.abs(v_ref)) * v_ref + model.g
+    tau = model.inverse_dynamics(v_ref, v_dot_ref)
     if d is not None:
         tau = tau - d
     return (tau / model.tau_m) @ model.B_bar_pinv.T
@@ -201,9 +193,8 @@ def extrapolate(end: Reference, tau: float) -> np.ndarray:
     psi_e = float(end.p[3])
     half = 0.5 * r * tau
     scale = tau * float(np.sinc(half / math.pi))
-    c, s = math.cos(psi_e + half), math.sin(psi_e + half)
-    p = np.array([end.p[0] + scale * (c * u - s * v), end.p[1] + scale * (s * u + c * v),
-                  end.p[2] + w * tau, psi_e + r * tau])
+    dx, dy = kernel.to_ned(math.cos(psi_e + half), math.sin(psi_e + half), u, v)
+    p = np.array([end.p[0] + scale * dx, end.p[1] + scale * dy, end.p[2] + w * tau, psi_e + r * tau])
     return np.concatenate([p, [u, v, w, r]])
 
 

@@ -27,7 +27,6 @@ from .engagement import Engagement, Realignment
 from .mission_items import MissionSteps, mission_steps
 from .mission_trajectory import MissionTrajectory, build_goto, build_mission
 from .mission_protocol import MissionServer
-from .reference import HoldPose
 from .vehicle_state import Outbox, VehicleState
 
 
@@ -123,18 +122,14 @@ class Navigator:
         m.paused_at = None
         return False
 
-    def hold_at(self, pose: tuple[float, float, float, float], start: np.ndarray | None = None,
-                speed: float | None = None) -> None:
-        """The HOLD reference moved to ``pose``: from the estimated pose
-        ``start`` along a limited path (:func:`~autopilot.mission_trajectory.build_goto`,
-        at ``speed`` or MIS_SPEED), then held; without ``start``, at once."""
+    def goto(self, pose: tuple[float, float, float, float], start: np.ndarray,
+             speed: float | None = None) -> MissionTrajectory:
+        """The path to ``pose`` from the estimated pose ``start``, limited
+        (:func:`~autopilot.mission_trajectory.build_goto`, at ``speed`` or
+        MIS_SPEED), then held there; ValueError if it cannot be flown."""
         st = self.settings
-        if start is None:
-            self.set_trajectory(HoldPose(tuple(float(x) for x in pose)))
-        else:
-            self.set_trajectory(build_goto([float(x) for x in start], [float(x) for x in pose],
-                                           speed or st.default_speed, st.default_vertical_speed,
-                                           st.acceptance_radius))
+        return build_goto([float(x) for x in start], [float(x) for x in pose], speed or st.default_speed,
+                          st.default_vertical_speed, st.acceptance_radius)
 
     def suspend(self) -> None:
         """The mission flown is being left (a mode change, disarming): keep

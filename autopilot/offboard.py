@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uuv_core import dynamics as kernel
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
 
@@ -89,11 +90,11 @@ def resolve(frame: int, type_mask: int, position, velocity, yaw: float, yaw_rate
     if kind in ("local offset", "body") and np.isfinite(target[:3]).any():
         offset = np.nan_to_num(target[:3])
         if kind == "body":
-            offset = np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1], offset[2]])
+            offset[0], offset[1] = kernel.to_ned(c, s, offset[0], offset[1])
         target[:3] = np.where(np.isfinite(target[:3]), p[:3] + offset, np.nan)
     if kind in ("body velocity", "body") and np.isfinite(rate[:2]).any():
         u, v = np.nan_to_num(rate[:2])
-        rate[0], rate[1] = c * u - s * v, s * u + c * v
+        rate[0], rate[1] = kernel.to_ned(c, s, u, v)
     return Setpoint(target, rate, type_mask, frame)
 
 

@@ -15,6 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
+from uuv_core import dynamics as kernel
 from uuv_core.helix import HelixPath
 
 
@@ -37,8 +38,8 @@ class Trajectory(Protocol):
 
 def body_velocity(psi: float, p_dot: np.ndarray) -> np.ndarray:
     """Invert eq. (1): v = J(psi)^T p_dot (J is orthogonal)."""
-    c, s = math.cos(psi), math.sin(psi)
-    return np.array([c * p_dot[0] + s * p_dot[1], -s * p_dot[0] + c * p_dot[1], p_dot[2], p_dot[3]])
+    u, v = kernel.to_body(math.cos(psi), math.sin(psi), p_dot[0], p_dot[1])
+    return np.array([u, v, p_dot[2], p_dot[3]])
 
 
 @dataclass(frozen=True)

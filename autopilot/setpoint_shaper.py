@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uuv_core import dynamics as kernel
 from uuv_core.gnc import ssa
 
 from .reference import Reference
@@ -71,8 +72,7 @@ def body_rates(psi: float, p_dot: np.ndarray, p_ddot: np.ndarray) -> tuple[np.nd
     """v = J(psi)^T p_dot (eq. 1 inverted) and its derivative
     v_dot = J^T p_ddot + (dJ^T/dt) p_dot, with dJ^T/dt = r S^T J^T."""
     c, s = math.cos(psi), math.sin(psi)
-    u = c * p_dot[0] + s * p_dot[1]
-    v = -s * p_dot[0] + c * p_dot[1]
+    u, v = kernel.to_body(c, s, p_dot[0], p_dot[1])
     r = p_dot[3]
     u_dot = c * p_ddot[0] + s * p_ddot[1] + r * v
     v_dot = -s * p_ddot[0] + c * p_ddot[1] - r * u
@@ -91,8 +91,7 @@ def approach_speed(distance: float, speed: float, acceleration: float) -> float:
 
 def world_from_body(psi: float, forward: float, right: float) -> tuple[float, float]:
     """A horizontal body-frame vector (forward, right) in NED: R(psi) of eq. (1)."""
-    c, s = math.cos(psi), math.sin(psi)
-    return c * forward - s * right, s * forward + c * right
+    return kernel.to_ned(math.cos(psi), math.sin(psi), forward, right)
 
 
 class SetpointShaper:
@@ -152,8 +151,7 @@ def clip_rates(p_dot: np.ndarray, limits: Limits, psi: float) -> np.ndarray:
     Falcon's thrusters serve surge, sway and heave together, and at full
     surge and full sway at once they saturate."""
     out = np.array(p_dot, dtype=float)
-    c, s = math.cos(psi), math.sin(psi)
-    u, v = c * out[0] + s * out[1], -s * out[0] + c * out[1]
+    u, v = kernel.to_body(math.cos(psi), math.sin(psi), out[0], out[1])
     sway = limits.speed if limits.sway_speed is None else limits.sway_speed
     share = math.sqrt((u / limits.speed) ** 2 + (v / sway) ** 2 + (out[2] / limits.vertical_speed) ** 2)
     if share > 1.0:

@@ -194,7 +194,7 @@ class SlidingModeController:
             self._engaged = True
             self._int = [-e / lam for e in e_v]
         one_c = 1.0 - self._c
-        n = self.model._nonlinear_forces(v_l)  # C_hat(v) v + D_hat(v) v + g_hat
+        n = self.model.nonlinear_forces_of(v_l)  # C_hat(v) v + D_hat(v) v + g_hat
         s_list, e_v_dot, tau = [], [], []
         for e, integral, m_j, est, alpha, vcd, n_j in zip(e_v, self._int, self._m, self._est, self._alpha,
                                                            v_c_dot.tolist(), n):

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uuv_core import dynamics as kernel
 from uuv_core.gnc import ssa
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
@@ -81,9 +82,9 @@ class Snapshot:
         return int(self.time_usec // 1000) & 0xFFFFFFFF
 
     def world_velocity(self) -> np.ndarray:
-        c, s = math.cos(self.p[3]), math.sin(self.p[3])
         u, vv, w, _ = self.v
-        return np.array([c * u - s * vv, s * u + c * vv, w])
+        north, east = kernel.to_ned(math.cos(self.p[3]), math.sin(self.p[3]), u, vv)
+        return np.array([north, east, w])
 
 
 def quaternion_from_yaw(psi: float) -> list[float]:

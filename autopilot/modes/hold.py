@@ -19,9 +19,9 @@ class Hold(FlightMode):
         self.ctx.navigator.set_trajectory(HoldPose(tuple(float(x) for x in pose)))
         self.ctx.flight.restart_controller()
 
-    def go_to(self, pose: tuple[float, float, float, float], speed: float | None = None) -> None:
-        """Fly from the estimate to ``pose`` (at ``speed``, None: MIS_SPEED) and hold there."""
-        self.ctx.navigator.hold_at(pose, self.ctx.p, speed)
+    def go_to(self, path) -> None:
+        """Fly ``path`` (:meth:`~autopilot.navigator.Navigator.goto`) and hold at its end."""
+        self.ctx.navigator.set_trajectory(path)
         self.ctx.flight.restart_controller()
 
     def on_active(self, dt: float) -> np.ndarray:

@@ -289,6 +289,16 @@ def expect(command: int, p: list, pre: dict, has_mission: bool, n_items: int, fr
             return D, {}
         if (not _nan(q[4]) and not -90 <= q[4] <= 90) or (not _nan(q[5]) and not -180 <= q[5] <= 180):
             return D, {}
+        # a path the navigator cannot build (autopilot/guidance.py: more than 1e7 m from the origin)
+        origin = Origin.load()
+        target = [0.0, 0.0, 0.0]
+        if not (_nan(q[4]) or _nan(q[5])):
+            target[0], target[1], _ = origin.to_local(q[4], q[5], origin.altitude)
+        if not _nan(q[6]):
+            relative = frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            target[2] = max(0.0, -q[6] if relative else origin.altitude - q[6])
+        if max(abs(c) for c in target) > 1e7:
+            return D, {}
         return A, {"mode": Mode.HOLD}
     if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:  # param1 id, param2 interval; param3-7 not used
         if not (_whole(p[0], 0, MAX_MSG_ID) and math.isfinite(p[1])) or int(p[0]) not in ID_STREAMS:

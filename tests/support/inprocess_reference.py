@@ -173,19 +173,19 @@ RULES: dict[str, Rule] = {
          Within(tuple(name + "_sum" for name in SERIES), 1.0),
          Within(("peak_abs_thrust_demand", "saturated_fraction"), 1e-6))),
     "mpc": Rule(
-        "OSQP stops once its residuals are below eps_abs = eps_rel = 1e-4, so the iterate it "
-        "returns moves with the rounding of its iterations, most in the climb (6-12 s) where "
-        "the thrust bound comes and goes: one sampled demand moved by up to 0.1 between two "
-        "machines.  The vehicle integrates the thrust and the loop contracts after the "
-        "climb, so positions agree to 1e-3 m (up to 5.8e-4 m measured, in the climb, then "
-        "1e-8), velocities to 1e-2 m/s (7e-4 measured) and the study's error figures to "
-        "1e-3 m, rad (1e-8 measured).  The thrust series are held by the RMS of their "
-        "difference over the sampled rows, 0.05 (up to 0.0097 measured, 0.0087 in the first "
-        "10 s): a single step at 0.1 adds 0.018 over the 30 values of the first 10 s, a "
-        "changed law or weight moves every row, and the positions first; v_c likewise by "
-        "0.02 (1.1e-3 measured).  The peak demand stays at the bound: at most 1 + 1e-3 "
-        "(T_bar is projected onto [-1, 1]; 1e-3 is OSQP's residue if that projection goes) "
-        "and within 1e-3 of the stored peak.",
+        "OSQP stops once its residuals are below eps_abs = eps_rel = 1e-6, so the iterate it "
+        "returns moves with the rounding of its iterations by about that much; at 1e-4 that "
+        "grew in the closed loop to 1e-2 m over 100 s between two machines, at 1e-6 a "
+        "rewritten model kernel (the same equations, other rounding) moved the noise run by "
+        "3.8e-7 m in position, 4.2e-6 m/s in velocity and 4.7e-5 in one demanded thrust, and "
+        "the constrained run by 1e-8.  Held to the order of the solver's tolerance, with room "
+        "for a machine's: positions to 1e-3 m, velocities to 1e-2 m/s, the study's error "
+        "figures to 1e-3 m, the thrust series by the RMS of their difference over the sampled "
+        "rows, 0.05 (a single step at 0.1 adds 0.018 over the 30 values of the first 10 s; a "
+        "changed law or weight moves every row, and the positions first), v_c likewise by "
+        "0.02, and the peak demand at the bound: at most 1 + 1e-3 (T_bar is projected onto "
+        "[-1, 1]; 1e-3 is OSQP's residue if that projection goes) and within 1e-3 of the "
+        "stored peak.",
         (Within(("p_true", "p_estimate", "p_measured"), 1e-3),
          Within(("v_true",), 1e-2),
          Within(("rms_last_50s", "rms_error_last_50s", "max_error_last_50s", "final_error"), 1e-3),

@@ -55,20 +55,34 @@ def test_manufacturer_thrust_figures(falcon):
     np.testing.assert_allclose(falcon.tau_m[:3], [42 * kgf, 25 * kgf, 13 * kgf], rtol=0.01)
 
 
+def coriolis_matrix(falcon: Falcon, v: np.ndarray) -> np.ndarray:
+    """The textbook C(v) = C_RB + C_A of Fossen eq. 6.43/6.44 in 4 DOF, written
+    here independently of the kernel (uuv_core/dynamics.py)."""
+    m11, m22 = falcon.m[0], falcon.m[1]
+    u, vv = v[0], v[1]
+    return np.array([[0.0, 0.0, 0.0, -m22 * vv], [0.0, 0.0, 0.0, m11 * u], [0.0, 0.0, 0.0, 0.0],
+                     [m22 * vv, -m11 * u, 0.0, 0.0]])
+
+
+def damping_matrix(falcon: Falcon, v: np.ndarray) -> np.ndarray:
+    """D(v) = D_l + D_q |v| (Fossen eq. 6.61, diagonal)."""
+    return np.diag(falcon.d_l + falcon.d_q * np.abs(v))
+
+
 @given(vectors)
 def test_coriolis_is_skew_symmetric_and_does_no_work(v):
     falcon = Falcon.__new__(Falcon)
     Falcon.__init__(falcon, _PARAMS)
-    C = falcon.C(v)
+    C, D = coriolis_matrix(falcon, v), damping_matrix(falcon, v)
     np.testing.assert_allclose(C, -C.T, atol=1e-12)
     assert abs(v @ C @ v) < 1e-9
     np.testing.assert_allclose(falcon.coriolis_force(v), C @ v, atol=1e-9)
-    np.testing.assert_allclose(falcon.damping_force(v), falcon.D(v) @ v, atol=1e-9)
-    # the float implementation of eq. (2) against the textbook matrices
-    np.testing.assert_allclose(falcon.nonlinear_forces(v), C @ v + falcon.D(v) @ v + falcon.g, atol=1e-9)
+    np.testing.assert_allclose(falcon.damping_force(v), D @ v, atol=1e-9)
+    # the kernel's eq. (2) against the textbook matrices
+    np.testing.assert_allclose(falcon.nonlinear_forces(v), C @ v + D @ v + falcon.g, atol=1e-9)
     tau = np.array([10.0, -5.0, 3.0, 1.0])
     np.testing.assert_allclose(falcon.acceleration(v, tau),
-                               np.linalg.solve(falcon.M, tau - C @ v - falcon.D(v) @ v - falcon.g), atol=1e-9)
+                               np.linalg.solve(falcon.M, tau - C @ v - D @ v - falcon.g), atol=1e-9)
 
 
 @given(st.floats(-math.pi, math.pi))
