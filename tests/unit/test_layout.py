@@ -71,8 +71,6 @@ OVER_THE_LIMIT = {
         "the owner of autopilot/estimator.py, when the EKF is split (issue 23, 'Once each')",
     ("uuv_core/falcon.py", "Falcon"):
         "the owner of uuv_core/falcon.py, when the model is split (issue 23, 'Once each')",
-    ("gcs_tools/mcap_log.py", "McapLogger"):
-        "the owner of gcs_tools/mcap_log.py, when the logger is split (issue 23, 'Once each')",
 }
 
 
