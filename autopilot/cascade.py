@@ -15,7 +15,7 @@ from .kinematic_control import KinematicController
 from .reference import Trajectory
 from .sliding_mode import SlidingModeController
 from .thrust_allocation import ThrustAllocator
-from .trajectory_controller import ControlOutput
+from .trajectory_controller import ControlOutput, WaterEstimate
 
 
 class CascadeController:
@@ -33,6 +33,9 @@ class CascadeController:
     def reset(self) -> None:
         self.dynamic.reset()
         self.last_terms = None
+
+    def observe(self, water: WaterEstimate) -> None:
+        """The paper's laws model neither a current nor a disturbance: ignored."""
 
     def update(self, t: float, p: np.ndarray, v: np.ndarray, trajectory: Trajectory) -> ControlOutput:
         ref = trajectory.sample(t)

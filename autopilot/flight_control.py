@@ -14,20 +14,23 @@ import time
 import numpy as np
 
 from .configuration import AutopilotConfig
+from .trajectory_controller import WaterEstimate
 from .vehicle_state import VehicleState
 
 
 class FlightControl:
-    def __init__(self, config: AutopilotConfig, state: VehicleState):
+    def __init__(self, config: AutopilotConfig, state: VehicleState, controller: str | None = None):
         self.config = config
         self.state = state
         self.model = config.model()
         self.ekf = config.build_estimator(self.model)
+        #: the controller's kind (None: the configured CTL_TYPE, followed when it changes)
+        self.controller_name = controller
         self.controller = None
 
     def build_controller(self):
         """A fresh controller of the configured kind on the autopilot's model."""
-        return self.config.build_controller(self.config.controller, self.model)
+        return self.config.build_controller(self.controller_name or self.config.controller, self.model)
 
     def restart_controller(self) -> None:
         self.controller = self.build_controller()
@@ -55,12 +58,7 @@ class FlightControl:
         """The demanded thrust for ``trajectory`` at its time ``t_ref`` (non-finite -> 0)."""
         s = self.state
         start = time.perf_counter()
-        observe = getattr(self.controller, "observe_current", None)
-        if observe is not None:
-            observe(self.ekf.current)
-        observe = getattr(self.controller, "observe_disturbance", None)
-        if observe is not None:
-            observe(self.ekf.disturbance)
+        self.controller.observe(WaterEstimate(self.ekf.current, self.ekf.disturbance))
         out = self.controller.update(t_ref, self.ekf.p, self.ekf.v, trajectory)
         s.controller_us = (time.perf_counter() - start) * 1e6
         s.v_c = out.v_c
@@ -69,4 +67,5 @@ class FlightControl:
         s.path_lag = t_ref - out.reference.t
         s.p_mission = out.reference.p if s.path_lag == 0.0 else trajectory.sample(t_ref).p
         s.v_ref_world = out.reference.p_dot
-        return np.where(np.isfinite(out.T_bar), out.T_bar, 0.0)
+        T_bar = out.T_bar
+        return T_bar if np.isfinite(T_bar).all() else np.where(np.isfinite(T_bar), T_bar, 0.0)

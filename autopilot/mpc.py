@@ -93,7 +93,7 @@ from uuv_core.params import Param, ParamGroup
 from uuv_core.falcon import Falcon
 
 from .reference import Reference, Trajectory
-from .trajectory_controller import ControlOutput
+from .trajectory_controller import ControlOutput, WaterEstimate
 
 NX = 8  #: state dimension [x, y, z, psi, u, v, w, r]
 NU = 5  #: input dimension T_bar
@@ -426,10 +426,12 @@ class ModelPredictiveController:
         self.max_bound_residual = 0.0
         self.disturbance = np.zeros(4)
 
-    def observe_disturbance(self, d: np.ndarray) -> None:
-        """The estimator's disturbance force for the next step (used with ``disturbance``)."""
+    def observe(self, water: WaterEstimate) -> None:
+        """The estimator's disturbance force for the next step, in the
+        prediction model and the target input (with ``disturbance``); the
+        current is not modelled."""
         if self.settings.disturbance:
-            d = np.asarray(d, dtype=float)
+            d = np.asarray(water.disturbance, dtype=float)
             self.disturbance = np.where(np.isfinite(d), d, 0.0)
 
     # ------------------------------------------------------------------

@@ -37,9 +37,9 @@ from .constrained_allocation import PARAMS as ALLOCATION_PARAMS, PrioritisedAllo
 from .kinematic_control import KinematicController
 from .reference import Reference, Trajectory
 from .reference_governor import PARAMS as GOVERNOR_PARAMS, ReferenceGovernor
-from .robust_sliding_mode import PARAMS as SMC_PARAMS
+from .robust_sliding_mode import PARAMS as SMC_PARAMS, RobustSlidingModeController
 from .thrust_allocation import ThrustAllocator
-from .trajectory_controller import ControlOutput
+from .trajectory_controller import ControlOutput, WaterEstimate
 
 
 #: [robust]: fbstt_robust's error shaping
@@ -76,15 +76,12 @@ class RobustCascadeController(CascadeController):
         if governor is not None and governor.settings.depth_on_clock:
             self._governed = np.flatnonzero(np.any(np.delete(B, 2, axis=0) != 0.0, axis=0))
 
-    def observe_current(self, current_ne: np.ndarray) -> None:
-        """The estimator's current estimate for the next step (zeros without current states)."""
-        self.current = np.asarray(current_ne, dtype=float)
-
-    def observe_disturbance(self, d: np.ndarray) -> None:
-        """The estimator's disturbance force for the next step (zeros without the observer)."""
-        observe = getattr(self.dynamic, "observe_disturbance", None)
-        if observe is not None:
-            observe(d)
+    def observe(self, water: WaterEstimate) -> None:
+        """The current for the kinematic law's feed-forward and the
+        disturbance for the robust sliding-mode law's model forces."""
+        self.current = np.asarray(water.current, dtype=float)
+        if isinstance(self.dynamic, RobustSlidingModeController):  # the paper's law (RB_SMC off) reads no d
+            self.dynamic.observe_disturbance(water.disturbance)
 
     def reset(self) -> None:
         super().reset()

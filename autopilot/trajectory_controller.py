@@ -32,6 +32,17 @@ class ControlOutput:
         return bool(np.max(np.abs(self.T_bar)) > 1.0)
 
 
+@dataclass(frozen=True)
+class WaterEstimate:
+    """The estimator's view of the water, handed to the controller before
+    each step: the current [V_n, V_e] (m/s, NED; zeros when the estimator has
+    no current states) and the generalised disturbance force d = [X, Y, Z, N]
+    the model lacks (zeros without the disturbance observer)."""
+
+    current: np.ndarray
+    disturbance: np.ndarray
+
+
 class TrajectoryController(Protocol):
     """A controller of the estimator -> controller -> actuator pipeline."""
 
@@ -40,6 +51,10 @@ class TrajectoryController(Protocol):
 
     def reset(self) -> None:
         """Forget all internal state (integrators, filters, warm starts)."""
+
+    def observe(self, water: WaterEstimate) -> None:
+        """The estimator's view of the water for the next step (a controller
+        that models neither current nor disturbance ignores it)."""
 
     def update(self, t: float, p: np.ndarray, v: np.ndarray, trajectory: Trajectory) -> ControlOutput:
         """One control step at mission time ``t`` from the estimated pose ``p``

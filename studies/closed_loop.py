@@ -2,14 +2,15 @@
 
 The studies are the one place that composes the two (docs/architecture.md).
 Each control period it does what the HIL programs do over MAVLink, in the
-same order:
+same order, with the autopilot's own control step
+(:class:`autopilot.flight_control.FlightControl`, which the core runs too):
 
 1. the simulator's sensors sample the true state (those due now);
-2. the autopilot's EKF takes the measurements (one batched update);
+2. the autopilot's EKF predicts over the last period with the generalised
+   force applied over it, then takes the measurements (one batched update);
 3. the controller computes the demanded thrust from the estimate;
 4. the autopilot's actuator stage saturates it, the simulator applies it
-   (and saturates again) and integrates the physics over the period;
-5. the EKF predicts over the period with the applied generalised force.
+   (and saturates again) and integrates the physics over the period.
 
 :class:`AutopilotLoop` does the same one level up, with the autopilot's
 core (:class:`autopilot.core.AutopilotCore`: mission, modes, failsafes,
@@ -19,7 +20,6 @@ controller.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -27,8 +27,10 @@ import numpy as np
 
 from autopilot.configuration import AutopilotConfig
 from autopilot.core import AutopilotCore
+from autopilot.flight_control import FlightControl
 from autopilot.guidance import WaypointTrajectory
 from autopilot.reference import Helix, Trajectory
+from autopilot.vehicle_state import VehicleState
 from gcs_tools.run_record import RunRecord
 from gcs_tools.vehicle_link import helix_mission_items
 from sim_vehicle.configuration import SimConfig
@@ -78,12 +80,10 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     steps = int(round(duration / dt))
     vehicle = sim.build_vehicle()
     sensors = sim.build_sensors(noise=(scenario == "noise"), seed=seed)
-    model = autopilot.model()
-    controller = autopilot.build_controller(controller_name, model)
-    ekf = autopilot.build_estimator(model)
-    thrusters = model.thrusters
-    observe_current = getattr(controller, "observe_current", None)
-    observe_disturbance = getattr(controller, "observe_disturbance", None)
+    # the autopilot's own control step: estimate, then track (autopilot/flight_control.py)
+    state = VehicleState()
+    flight = FlightControl(autopilot, state, controller_name)
+    flight.restart_controller()
 
     n = steps + 1
     t_log = np.arange(n) * dt
@@ -97,39 +97,31 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     t_path = np.empty(n)
     p_ref = np.empty((n, 4))
     step_time = np.empty(n)
-    clock = time.perf_counter
 
     for k in range(n):
         t = k * dt
         fresh = sensors.sample(t, vehicle.p, vehicle.v, vehicle.v_dot)
-        ekf.handle_all(fresh)
+        # the prediction over the last period with the thrust applied over it, then the updates
+        flight.estimate(dt if k else 0.0, fresh)
         for m in fresh:
             columns = _POSE_COLUMNS.get(m.kind)
             if columns is not None:
                 p_meas[k, columns] = m.value
-        p_hat, v_hat = ekf.p, ekf.v
-        start = clock()
-        if observe_current is not None:
-            observe_current(ekf.current)
-        if observe_disturbance is not None:
-            observe_disturbance(ekf.disturbance)
-        out = controller.update(t, p_hat, v_hat, trajectory)
-        step_time[k] = clock() - start
-        applied = saturate(out.T_bar)
+        p_est[k] = flight.ekf.p
+        T_dem[k] = flight.track(t, trajectory)
+        state.T_applied = applied = saturate(T_dem[k])
+        step_time[k] = state.controller_us * 1e-6
         p_true[k] = vehicle.p
         v_true[k] = vehicle.v
         # the path time the controller tracked (behind t by a reference
         # governor's lag, autopilot/reference_governor.py)
-        t_path[k] = out.reference.t
-        p_ref[k] = out.reference.p
-        p_est[k] = p_hat
-        v_c[k] = out.v_c
-        T_dem[k] = out.T_bar
+        t_path[k] = state.t_path
+        p_ref[k] = state.p_ref
+        v_c[k] = state.v_c
         T_app[k] = applied
         if k == steps:
             break
         vehicle.step(applied, dt)
-        ekf.predict(dt, thrusters.forces(applied))
         if progress is not None and k % 50 == 0:
             progress(t)
     # what the mission asks for at each mission time, and the path the
@@ -138,12 +130,10 @@ def fly_in_process(controller_name: str, scenario: str, autopilot: AutopilotConf
     p_path = p_desired if np.array_equal(t_path, t_log) else p_ref
     lag = t_log - t_path
     extra = {"path_lag_final_s": float(lag[-1]), "path_lag_max_s": float(np.max(lag))}
-    diagnostics = getattr(controller, "diagnostics", None)
+    diagnostics = getattr(flight.controller, "diagnostics", None)
     if diagnostics is not None:
         extra.update(diagnostics())
-    counters = getattr(ekf, "counters", None)
-    if counters is not None:
-        extra["estimator_counters"] = counters
+    extra["estimator_counters"] = flight.ekf.counters
     return RunRecord(controller_name, scenario, t_log, p_true, p_desired, p_est, p_meas, v_c, v_true,
                      T_dem, T_app, step_time, extra, p_path=p_path)
 

@@ -747,6 +747,9 @@ class ForcedController:
     def reset(self) -> None:
         pass
 
+    def observe(self, water) -> None:
+        pass
+
     def update(self, t, p, v, trajectory) -> ControlOutput:
         T_bar = np.array(self.demands[self.calls % len(self.demands)], dtype=float)
         self.calls += 1

@@ -7,6 +7,8 @@ import pytest
 
 from autopilot.configuration import AutopilotConfig
 from autopilot.disturbance_observer import DisturbanceObserver
+from autopilot.reference import HoldPose
+from autopilot.trajectory_controller import WaterEstimate
 from sim_vehicle.configuration import SimConfig
 from studies.closed_loop import HelixMission
 from uuv_core.config import Section
@@ -81,7 +83,14 @@ def test_fbstt_does_not_read_the_disturbance():
     config_on = AutopilotConfig.load()
     config_off = AutopilotConfig.from_section(Section.load("autopilot.toml").with_overrides(["estimator.disturbance=0"]))
     assert config_on.build_estimator().observer is not None and config_off.build_estimator().observer is None
-    assert not hasattr(config_on.build_controller("fbstt"), "observe_disturbance")
+    outputs = []
+    for d in (np.zeros(4), np.array([5.0, -3.0, 10.0, 1.0])):
+        fbstt = config_on.build_controller("fbstt")
+        fbstt.observe(WaterEstimate(np.array([0.2, -0.1]), d))
+        outputs.append(fbstt.update(0.0, np.array([0.5, -0.2, 2.3, 0.1]), np.array([0.3, 0.0, 0.1, 0.0]),
+                                    HoldPose((0.0, 0.0, 2.0, 0.0))).T_bar)
+    np.testing.assert_array_equal(outputs[0], outputs[1])
+    assert np.max(np.abs(outputs[0])) > 0.05  # a demand that a read d would have moved
 
 
 @pytest.mark.parametrize("error", ["buoyancy", "thrust", "damping"])

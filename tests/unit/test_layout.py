@@ -69,8 +69,6 @@ MAX_CLASS_LINES = 300
 OVER_THE_LIMIT = {
     ("autopilot/estimator.py", "FalconEKF"):
         "the owner of autopilot/estimator.py, when the EKF is split (issue 23, 'Once each')",
-    ("uuv_core/falcon.py", "Falcon"):
-        "the owner of uuv_core/falcon.py, when the model is split (issue 23, 'Once each')",
 }
 
 
