@@ -15,16 +15,13 @@ from typing import Iterable
 
 import numpy as np
 
+from uuv_core import dynamics as kernel
 from uuv_core.gnc import ssa
 from uuv_core.mavlink.ctrl import CTRL_LAYOUT, CTRL_NAME
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.geodesy import Origin
 
 from .run_record import RunRecord
-
-
-def _name(raw) -> str:
-    text = raw.decode(errors="replace") if isinstance(raw, (bytes, bytearray)) else str(raw)
-    return text.rstrip("\x00")
 
 
 def truth_pose(msg, origin: Origin) -> tuple[np.ndarray, np.ndarray]:
@@ -33,8 +30,8 @@ def truth_pose(msg, origin: Origin) -> tuple[np.ndarray, np.ndarray]:
     q0, q1, q2, q3 = msg.attitude_quaternion
     psi = math.atan2(2.0 * (q0 * q3 + q1 * q2), 1.0 - 2.0 * (q2 * q2 + q3 * q3))
     vn, ve, vd = msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01
-    c, s = math.cos(psi), math.sin(psi)
-    return np.array([n, e, d, psi]), np.array([c * vn + s * ve, -s * vn + c * ve, vd, msg.yawspeed])
+    u, v = kernel.to_body(math.cos(psi), math.sin(psi), vn, ve)
+    return np.array([n, e, d, psi]), np.array([u, v, vd, msg.yawspeed])
 
 
 def record_from_messages(messages: Iterable, origin: Origin, controller: str = "fbstt",
@@ -46,7 +43,7 @@ def record_from_messages(messages: Iterable, origin: Origin, controller: str = "
         kind = msg.get_type()
         if kind == "HIL_STATE_QUATERNION":
             truth[int(msg.time_usec)] = msg
-        elif kind == "DEBUG_FLOAT_ARRAY" and _name(msg.name) == CTRL_NAME:
+        elif kind == "DEBUG_FLOAT_ARRAY" and decode_text(msg.name) == CTRL_NAME:
             data = list(msg.data)
             if math.isfinite(data[CTRL_LAYOUT["mission_time"].start]):
                 ctrl[int(msg.time_usec)] = data

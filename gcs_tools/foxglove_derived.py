@@ -34,6 +34,7 @@ from typing import NamedTuple
 from foxglove.messages import FrameTransform, Log, LogLevel, Pose, PoseInFrame, Quaternion, Timestamp, Vector3
 
 from uuv_core.geodesy import Origin
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.link import mavlink
 
 __all__ = [
@@ -80,12 +81,6 @@ class Derived(NamedTuple):
 def stamp(ns: int) -> Timestamp:
     sec, nsec = divmod(max(int(ns), 0), 1_000_000_000)
     return Timestamp(sec, nsec)
-
-
-def _text(raw) -> str:
-    if isinstance(raw, (bytes, bytearray)):
-        raw = bytes(raw).decode("utf-8", errors="replace")
-    return str(raw).rstrip("\x00")
 
 
 def _pose(x, y, z, q_wxyz) -> tuple | None:
@@ -144,7 +139,7 @@ class DerivedBuilder:
         elif kind == "STATUSTEXT":
             level = _LEVELS[SEVERITY_TO_FOXGLOVE_LEVEL.get(int(msg.severity), 0)]
             out.append(Derived(TOPIC_LOG, Log(
-                timestamp=stamp(receive_ns), level=level, message=_text(msg.text),
+                timestamp=stamp(receive_ns), level=level, message=decode_text(msg.text),
                 name=f"mavlink/{msg.get_srcSystem()}/{msg.get_srcComponent()}", file="", line=0), None))
         return out
 

@@ -58,6 +58,7 @@ from scipy.spatial.transform import Rotation
 
 from uuv_core.config import Section
 from uuv_core.geodesy import Origin
+from uuv_core.mavlink.fields import finite
 from uuv_core.mavlink.link import mavlink
 
 __all__ = [
@@ -147,10 +148,6 @@ def _pose(x: float, y: float, z: float, q_xyzw) -> Pose:
                 orientation=Quaternion(x=q_xyzw[0], y=q_xyzw[1], z=q_xyzw[2], w=q_xyzw[3]))
 
 
-def _finite(*values) -> bool:
-    return all(math.isfinite(float(v)) for v in values)
-
-
 def _box(entity_id: str, log_time_ns: int, position, q_xyzw, size: VehicleSize, rgba) -> SceneUpdate:
     cube = CubePrimitive(pose=_pose(*position, q_xyzw), size=Vector3(x=size.length, y=size.width, z=size.height),
                          color=_color(rgba))
@@ -226,10 +223,10 @@ class SceneBuilder:
         out: list[tuple[str, SceneUpdate]] = []
         kind = msg.get_type()
         if kind == "ATTITUDE":
-            if _finite(msg.roll, msg.pitch, msg.yaw):
+            if finite(msg.roll, msg.pitch, msg.yaw):
                 self._attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
         elif kind == "LOCAL_POSITION_NED":
-            if _finite(msg.x, msg.y, msg.z):
+            if finite(msg.x, msg.y, msg.z):
                 self._position = (float(msg.x), float(msg.y), float(msg.z))
                 self._append(self.travelled, self._position)
                 if self._attitude is not None:
@@ -243,14 +240,14 @@ class SceneBuilder:
             if self.origin is not None:
                 n, e, d = self.origin.to_local(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
                 qw, qx, qy, qz = (float(c) for c in msg.attitude_quaternion)
-                if _finite(n, e, d, qw, qx, qy, qz):
+                if finite(n, e, d, qw, qx, qy, qz):
                     out.append((TOPIC_SCENE_TRUTH, _box(ENTITY_TRUTH, log_time_ns, (n, e, d), (qx, qy, qz, qw),
                                                         self.size, _TRUTH_COLOR)))
         elif kind == "POSITION_TARGET_LOCAL_NED":
-            if _is_local_position_target(msg) and _finite(msg.x, msg.y, msg.z):
+            if _is_local_position_target(msg) and finite(msg.x, msg.y, msg.z):
                 self._append(self.reference, (float(msg.x), float(msg.y), float(msg.z)))
         current = self.current(msg)
-        if current is not None and _finite(*current):
+        if current is not None and finite(*current):
             self._current = (float(current[0]), float(current[1]))
         paths = self._paths(log_time_ns)
         if paths is not None:

@@ -24,6 +24,7 @@ import json
 import math
 from typing import Any
 
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.protobuf import field_layout, is_mavlink_class, message_docs, time_field
 
@@ -125,12 +126,6 @@ def _kinds(cls) -> tuple[list[tuple[str, int, int]], tuple[str, int] | None]:
     return out, time_field(cls)
 
 
-def _text(raw) -> str:
-    if isinstance(raw, (bytes, bytearray)):
-        raw = bytes(raw).decode("utf-8", errors="replace")
-    return str(raw).rstrip("\x00")
-
-
 def mavlink_record(msg) -> tuple[dict, int | None]:
     """The JSON record of a pymavlink message (module docstring) and its
     vehicle time in us (None without a time field)."""
@@ -150,7 +145,7 @@ def mavlink_record(msg) -> tuple[dict, int | None]:
         elif kind == _K_FLOATS:
             rec[name] = [float(x) if isfinite(x) else None for x in v]
         elif kind == _K_STRING:
-            rec[name] = _text(v)[:length]
+            rec[name] = decode_text(v)[:length]
         else:
             rec[name] = [int(x) for x in v]
     if cls is mavlink.MAVLink_setup_signing_message:

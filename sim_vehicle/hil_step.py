@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from uuv_core import dynamics as kernel
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.hil import ABS_PRESSURE, ACCEL_BITS, FREEWHEEL, GYRO_BITS, MAG_BITS
 from uuv_core.mavlink.link import mavlink
@@ -85,10 +86,9 @@ class StepEncoder:
     def _truth_message(self, usec: int, p: np.ndarray, v: np.ndarray, v_dot: np.ndarray):
         x, y, z, psi = (float(a) for a in p)
         u, vv, w, r = (float(a) for a in v)
-        c, s = math.cos(psi), math.sin(psi)
         lat, lon, _ = self.origin.to_global_int(x, y, z)
         alt_mm = (self.origin.altitude - z) * 1000.0
-        north, east = u * c - vv * s, u * s + vv * c
+        north, east = kernel.to_ned(math.cos(psi), math.sin(psi), u, vv)
         f = (float(v_dot[0]) - vv * r, float(v_dot[1]) + u * r, float(v_dot[2]) - GRAVITY)
         u_r, v_r, w_r = (float(a) for a in self.vehicle.v_relative[:3])
         speed = math.sqrt(u_r * u_r + v_r * v_r + w_r * w_r) * 100.0

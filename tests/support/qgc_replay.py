@@ -80,6 +80,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uuv_core.mavlink.fields import decode_text
 from uuv_core.mavlink.link import mavlink, mavutil
 
 #: QGroundControl's own identity on the wire (MAVLinkProtocol defaults)
@@ -425,8 +426,7 @@ class QgcReplay:
                 time.sleep(0.05)
             for m in self.messages("PARAM_VALUE", since=sent):
                 counts.add(m.param_count)
-                name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
-                name = name.rstrip("\x00")
+                name = decode_text(m.param_id)
                 params[name] = Parameter(name, param_union_value(m.param_value, m.param_type), m.param_type,
                                          m.param_index, m.param_value)
             assert len(counts) == 1, f"PARAM_VALUE.param_count varies: {sorted(counts)}"
@@ -583,4 +583,4 @@ class QgcReplay:
 
 
 def _name(param_id) -> str:
-    return (param_id if isinstance(param_id, str) else param_id.decode()).rstrip("\x00")
+    return decode_text(param_id)

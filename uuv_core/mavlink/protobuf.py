@@ -83,6 +83,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from .fields import decode_text
+
 __all__ = [
     "MessageType", "FieldInfo", "DescriptorSet", "message_type", "is_mavlink_class", "field_layout",
     "message_docs", "time_field", "SCHEMA_ENCODING", "MESSAGE_ENCODING", "PACKAGE", "META_NUMBERS",
@@ -427,10 +429,7 @@ def _as_bytes(value) -> bytes:
 def _string_field(key: bytes, value, limit: int) -> bytes:
     """A char[N] field: UTF-8 of the text up to the NUL padding, as the wire
     would cut it; nothing for an empty one (proto3's default)."""
-    if not isinstance(value, str):
-        value = bytes(value).decode("utf-8", errors="replace") if isinstance(value, (bytes, bytearray)) \
-            else str(value)
-    value = value.rstrip("\x00")[:limit]
+    value = decode_text(value)[:limit]
     if not value:
         return b""
     data = value.encode("utf-8", errors="replace")
