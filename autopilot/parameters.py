@@ -413,14 +413,14 @@ class ParameterServer:
 # ---------------------------------------------------------------------------
 def _groups():
     """Every module's parameter specs, in param_index order."""
-    from . import (constrained_allocation, disturbance_observer, fuzzy_velocity, kinematic_control, mpc,
+    from . import (constrained_allocation, disturbance_observer, estimator, fuzzy_velocity, kinematic_control, mpc,
                    reference_governor, robust_cascade, robust_sliding_mode, sliding_mode)
     from .configuration import CONTROL_PARAMS, FAILSAFE_PARAMS, MANUAL_PARAMS, MISSION_PARAMS, OFFBOARD_PARAMS
 
     return (CONTROL_PARAMS, kinematic_control.PARAMS, fuzzy_velocity.PARAMS, sliding_mode.PARAMS, mpc.PARAMS,
             FAILSAFE_PARAMS, MISSION_PARAMS, robust_cascade.PARAMS, constrained_allocation.PARAMS,
             robust_sliding_mode.PARAMS, reference_governor.PARAMS, disturbance_observer.PARAMS, MANUAL_PARAMS,
-            OFFBOARD_PARAMS)
+            OFFBOARD_PARAMS, estimator.PARAMS)
 
 
 def autopilot_parameters(config: Mapping[str, Any]) -> list[ParameterDefinition]:

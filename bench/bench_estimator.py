@@ -62,7 +62,7 @@ for k in range(int(round(duration / DT)) + 1):
     ref = helix.sample(t)
     fresh = sensors.sample(t, ref.p, ref.v, ref.v_dot)
     if 10.0 <= t < 10.6 or 15.0 <= t < 17.0:
-        fresh = [replace(m, value=m.value + offset) if m.kind == "position" else m for m in fresh]
+        fresh = [m._replace(value=m.value + offset) if m.kind == "position" else m for m in fresh]
     steps.append((fresh, model.inverse_dynamics(ref.v, ref.v_dot)))
 clock = time.perf_counter
 medians = []

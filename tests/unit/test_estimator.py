@@ -14,9 +14,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 from filterpy.common import Q_continuous_white_noise
+from filterpy.kalman import ExtendedKalmanFilter
 
-from autopilot.estimator import (EstimatorSettings, FalconEKF, _ProcessNoise, dynamics_jacobian,
-                                 transition)
+from autopilot.estimator import EstimatorSettings, FalconEKF, ProcessNoise, transition
+from autopilot.estimator.aid_sources import mahalanobis2
+from autopilot.estimator.core import FilterCore
+from autopilot.estimator.ekf import stacked
 from autopilot.reference import Helix
 from sim_vehicle.sensors import SensorSuite
 from sim_vehicle.vehicle import SimulatedFalcon
@@ -43,17 +46,27 @@ def sensors(seed: int, only: tuple[str, ...] | None = None) -> SensorSuite:
     return SensorSuite.from_config(section, np.random.default_rng(seed))
 
 
+def handle(ekf: FalconEKF, measurement) -> bool:
+    """One measurement through handle_all: whether the state changed."""
+    return ekf.handle_all([measurement])[0]
+
+
+def fuse(ekf: FalconEKF, kind: str, value, t=None) -> bool:
+    """One measurement of ``kind`` through handle (whether the state changed)."""
+    return handle(ekf, Meas(kind, np.atleast_1d(np.asarray(value, dtype=float)), t))
+
+
 def converged_filter(settings, p=(0.0, 0.0, 5.0, 0.0), v=(0.0, 0.0, 0.0, 0.0), steps=250) -> FalconEKF:
     """A filter fed 5 s of noise-free measurements of a vehicle at rest at p."""
     ekf = FalconEKF(settings)
     p, v = np.array(p), np.array(v)
     for _ in range(steps):
         ekf.predict(DT)
-        ekf.update_position(p[0:2])
-        ekf.update_depth(p[2])
-        ekf.update_heading(ssa(p[3]))
-        ekf.update_velocity(v[0:3])
-        ekf.update_yaw_rate(v[3])
+        fuse(ekf, "position", p[0:2])
+        fuse(ekf, "depth", p[2])
+        fuse(ekf, "heading", ssa(p[3]))
+        fuse(ekf, "velocity", v[0:3])
+        fuse(ekf, "yaw_rate", v[3])
     return ekf
 
 
@@ -111,13 +124,6 @@ def test_F_matches_finite_differences(seed, model):
         assert np.allclose(Fd, numerical_jacobian(lambda s: transition(s, dt, model, tau)[0], x), atol=1e-7)
 
 
-def test_dynamics_jacobian_matches_finite_differences(model):
-    v = np.array([0.8, -0.3, 0.4, 0.2])
-    tau = np.array([100.0, -20.0, 60.0, 5.0])
-    num = numerical_jacobian(lambda s: model.acceleration(s, tau), v)
-    assert np.allclose(dynamics_jacobian(model, v), num, atol=1e-8)
-
-
 def test_transition_is_accurate_on_a_constant_turn():
     # constant u, r: the exact path is a circle of radius u / r
     u, r, dt = 1.0, 0.1, 0.02
@@ -131,7 +137,7 @@ def test_transition_is_accurate_on_a_constant_turn():
 
 def test_process_noise_structure(settings):
     q = settings.acceleration_psd
-    Qn = _ProcessNoise(q)
+    Qn = ProcessNoise(q)
     unit = Q_continuous_white_noise(2, dt=DT, spectral_density=1.0, block_size=4, order_by_dim=False)
     Q0 = Qn(DT, 0.0)
     qq = np.tile(q, 2)
@@ -171,26 +177,26 @@ def test_heading_residual_is_wrapped(settings):
     # the true heading moves to pi + 0.01; the compass reports -pi + 0.01
     for _ in range(50):
         ekf.predict(DT)
-        assert ekf.update_heading(-math.pi + 0.01)
+        assert fuse(ekf, "heading", -math.pi + 0.01)
         assert abs(ekf.p[3] - math.pi) < 0.1  # continuous: never jumped by 2 pi
     assert ekf.p[3] == pytest.approx(math.pi + 0.01, abs=2e-3)
-    assert ekf.heading == pytest.approx(-math.pi + 0.01, abs=2e-3)  # wrapped view
+    assert ssa(ekf.p[3]) == pytest.approx(-math.pi + 0.01, abs=2e-3)  # wrapped
     assert ekf.counters["heading"]["gated"] == 0
 
 
 def test_gating_rejects_a_50_m_jump(settings):
     ekf = converged_filter(settings, p=(10.0, -3.0, 5.0, 0.4))
     x, P = ekf.x, ekf.P
-    assert not ekf.update_position(np.array([60.0, -3.0]))
+    assert not fuse(ekf, "position", np.array([60.0, -3.0]))
     assert np.array_equal(ekf.x, x) and np.array_equal(ekf.P, P)  # untouched
     c = ekf.counters["position"]
     assert c["gated"] == 1 and c["resets"] == 0 and c["last_nis"] > 1e4
     # a good fix afterwards is accepted again
-    assert ekf.update_position(np.array([10.01, -3.0]))
+    assert fuse(ekf, "position", np.array([10.01, -3.0]))
     assert ekf.counters["position"]["accepted"] == 251 and ekf.counters["position"]["gated"] == 1
     # the same for a depth and a DVL outlier
-    assert not ekf.update_depth(55.0)
-    assert not ekf.update_velocity(np.array([5.0, 0.0, 0.0]))
+    assert not fuse(ekf, "depth", 55.0)
+    assert not fuse(ekf, "velocity", np.array([5.0, 0.0, 0.0]))
     assert ekf.counters["depth"]["gated"] == 1 and ekf.counters["velocity"]["gated"] == 1
 
 
@@ -199,7 +205,7 @@ def test_persistent_offset_resets_after_configured_rejections(settings):
     ekf = converged_filter(settings, p=(10.0, -3.0, 5.0, 0.4))
     for i in range(10):
         ekf.predict(DT)
-        ekf.update_position(np.array([60.0, -3.0]))
+        fuse(ekf, "position", np.array([60.0, -3.0]))
     c = ekf.counters["position"]
     assert c["gated"] == 10 and c["resets"] == 1
     assert ekf.p[0] == pytest.approx(60.0) and ekf.position_std[0] == pytest.approx(settings.std_position)
@@ -207,14 +213,14 @@ def test_persistent_offset_resets_after_configured_rejections(settings):
 
 def test_first_measurement_is_not_gated(settings):
     ekf = FalconEKF(settings)  # prior at the origin; the vehicle is 1 km away
-    assert ekf.update_position(np.array([1000.0, -500.0]))
+    assert fuse(ekf, "position", np.array([1000.0, -500.0]))
     assert ekf.p[0:2] == pytest.approx([1000.0, -500.0], abs=1e-9)
     assert ekf.position_std[0:2] == pytest.approx([settings.std_position] * 2)
     c = ekf.counters["position"]
     assert c["accepted"] == 1 and c["gated"] == 0 and c["resets"] == 0
     # a plausible first fix is an ordinary Kalman update with the prior
     ekf2 = FalconEKF(settings)
-    assert ekf2.update_depth(3.0)
+    assert fuse(ekf2, "depth", 3.0)
     w = settings.initial_std[2] ** 2 / (settings.initial_std[2] ** 2 + settings.std_depth ** 2)
     assert ekf2.p[2] == pytest.approx(3.0 * w)
 
@@ -223,11 +229,11 @@ def test_first_measurement_is_not_gated(settings):
 def test_nonfinite_measurements_rejected(settings, bad):
     ekf = converged_filter(settings)
     x, P = ekf.x, ekf.P
-    assert not ekf.update_position(np.array([bad, 0.0]))
-    assert not ekf.update_depth(bad)
-    assert not ekf.update_heading(bad)
-    assert not ekf.update_velocity(np.array([0.0, bad, 0.0]))
-    assert not ekf.update_yaw_rate(bad)
+    assert not fuse(ekf, "position", np.array([bad, 0.0]))
+    assert not fuse(ekf, "depth", bad)
+    assert not fuse(ekf, "heading", bad)
+    assert not fuse(ekf, "velocity", np.array([0.0, bad, 0.0]))
+    assert not fuse(ekf, "yaw_rate", bad)
     assert np.array_equal(ekf.x, x) and np.array_equal(ekf.P, P)
     assert all(ekf.counters[k]["nonfinite"] == 1 for k in ("position", "depth", "heading", "velocity", "yaw_rate"))
     assert all(ekf.counters[k]["gated"] == 0 for k in ekf.counters)
@@ -235,7 +241,7 @@ def test_nonfinite_measurements_rejected(settings, bad):
 
 def test_wrong_measurement_size_is_an_error(settings):
     with pytest.raises(ValueError):
-        FalconEKF(settings).update_position(np.zeros(3))
+        fuse(FalconEKF(settings), "position", np.zeros(3))
 
 
 def test_handle_dispatches_by_kind(settings):
@@ -244,12 +250,12 @@ def test_handle_dispatches_by_kind(settings):
             self.kind, self.t, self.value = kind, 1.5, np.atleast_1d(np.asarray(value, dtype=float))
 
     ekf = FalconEKF(settings)
-    assert ekf.handle(M("position", [1.0, 2.0]))
-    assert ekf.handle(M("depth", 3.0))
-    assert ekf.handle(M("heading", 0.3))
-    assert ekf.handle(M("velocity", [0.1, 0.0, 0.0]))
-    assert ekf.handle(M("yaw_rate", 0.01))
-    assert not ekf.handle(M("accel", [0.0, 0.0, -9.81]))
+    assert handle(ekf, M("position", [1.0, 2.0]))
+    assert handle(ekf, M("depth", 3.0))
+    assert handle(ekf, M("heading", 0.3))
+    assert handle(ekf, M("velocity", [0.1, 0.0, 0.0]))
+    assert handle(ekf, M("yaw_rate", 0.01))
+    assert not handle(ekf, M("accel", [0.0, 0.0, -9.81]))
     assert ekf.ignored == {"accel": 1}
     assert all(ekf.counters[k]["accepted"] == 1 and ekf.counters[k]["last_t"] == 1.5 for k in ekf.counters)
     assert ekf.p == pytest.approx([1.0, 2.0, 3.0, 0.3], abs=1e-3)
@@ -297,14 +303,14 @@ def test_converged_only_after_measurements(settings):
             ekf.predict(DT)
         ref = h.sample(t)
         for m in s.sample(t, ref.p, ref.v):
-            ekf.handle(m)
+            handle(ekf, m)
         if ekf.converged and t_conv is None:
             t_conv = t
     print(f"\nconverged after {t_conv:.2f} s of measurements")
     assert t_conv is not None and t_conv <= 1.0, t_conv
     assert ekf.converged
     assert np.max(ekf.position_std) < settings.converged_position_std
-    assert ekf.heading_std < settings.converged_heading_std
+    assert math.sqrt(ekf.P[3, 3]) < settings.converged_heading_std
 
 
 def test_paper_sensor_preset(model):
@@ -326,12 +332,12 @@ def test_converged_needs_velocity(settings):
     ekf = FalconEKF(settings)
     for _ in range(200):
         ekf.predict(DT)
-        ekf.update_position(np.zeros(2))
-        ekf.update_depth(0.0)
-        ekf.update_heading(0.0)
+        fuse(ekf, "position", np.zeros(2))
+        fuse(ekf, "depth", 0.0)
+        fuse(ekf, "heading", 0.0)
     assert np.max(ekf.position_std) < settings.converged_position_std
     assert not ekf.converged
-    ekf.update_velocity(np.zeros(3))
+    fuse(ekf, "velocity", np.zeros(3))
     assert ekf.converged
 
 
@@ -450,7 +456,7 @@ def test_full_thrust_manoeuvres_kinematic_vs_dynamic(settings, model):
 class Meas:  # Measurement-like, as the sensors produce
     kind: str
     value: np.ndarray
-    t: float = 0.0
+    t: float | None = 0.0
 
     @classmethod
     def of(cls, kind, value, t=0.0):
@@ -493,7 +499,7 @@ def test_batched_update_equals_sequential_updates(settings, model, prediction):
         fresh = s.sample(t, p_true, ref.v, ref.v_dot)
         if 10.0 <= t < 10.6 or 15.0 <= t < 17.0:
             fresh = [Meas(m.kind, m.value + offset, m.t) if m.kind == "position" else m for m in fresh]
-        assert [seq.handle(m) for m in fresh] == bat.handle_all(fresh), t
+        assert [handle(seq, m) for m in fresh] == bat.handle_all(fresh), t
         assert_same_filter(seq, bat, 1e-9)
         seq.predict(DT, tau)
         bat.predict(DT, tau)
@@ -511,7 +517,7 @@ def test_stacked_update_is_order_independent_and_wraps_the_heading(settings):
     seq = converged_filter(settings, p=p, v=v, steps=20)
     z = full_batch(np.array([3.02, -2.01, 5.03, math.pi + 0.01]), np.array([0.01, -0.005, 0.002, 0.003]))
     for m in z:
-        seq.handle(m)
+        handle(seq, m)
     assert abs(seq.p[3] - math.pi) < 0.02  # the compass said -pi + 0.01: wrapped
     rng = np.random.default_rng(0)
     for _ in range(5):
@@ -528,7 +534,7 @@ def test_handle_all_gates_each_measurement_individually(settings):
     batch = full_batch(p + [50.0, 0.0, 0.01, 0.01], v + [5.0, 0.0, 0.0, 0.001], t=2.5)
     assert ekf.handle_all(batch) == [False, True, True, False, True, False]
     # = fusing only the good ones
-    assert ref.update_depth(5.01, t=2.5) and ref.update_heading(0.41, t=2.5) and ref.update_yaw_rate(0.001, t=2.5)
+    assert fuse(ref, "depth", 5.01, t=2.5) and fuse(ref, "heading", 0.41, t=2.5) and fuse(ref, "yaw_rate", 0.001, t=2.5)
     np.testing.assert_allclose(ekf.x, ref.x, rtol=0.0, atol=1e-12)
     np.testing.assert_allclose(ekf.P, ref.P, rtol=0.0, atol=1e-12)
     c = ekf.counters
@@ -555,9 +561,8 @@ def test_handle_all_nonfinite_and_malformed(settings):
 def test_handle_all_is_one_filterpy_update(settings, monkeypatch):
     ekf = converged_filter(settings)
     calls = []
-    update = ekf.filter.update_selection
-    monkeypatch.setattr(ekf.filter, "update_selection",
-                        lambda z, *a, **k: (calls.append(np.array(z)), update(z, *a, **k)))
+    update = ekf.filter.update
+    monkeypatch.setattr(ekf.filter, "update", lambda z, *a, **k: (calls.append(np.array(z)), update(z, *a, **k)))
     ekf.handle_all(full_batch(np.array([0.0, 0.0, 5.0, 0.0]), np.zeros(4)))
     assert len(calls) == 1 and calls[0].shape == (8,)  # 2 + 1 + 1 + 3 + 1 components
     # a reset inside the batch fuses the accepted measurements before it first
@@ -574,7 +579,7 @@ def test_predict_matches_transition_and_process_noise(settings, model):
                     v0=np.array([1.2, -0.2, 0.3, 0.15]))
     ekf.predict(DT)
     ekf.handle_all(full_batch(np.array([1.05, 2.0, 3.0, 2.95]), np.array([1.1, -0.2, 0.3, 0.15])))
-    qk, qd = _ProcessNoise(settings.acceleration_psd), _ProcessNoise(settings.model_error_psd)
+    qk, qd = ProcessNoise(settings.acceleration_psd), ProcessNoise(settings.model_error_psd)
     tau1, tau2 = np.array([150.0, -30.0, 60.0, 8.0]), np.array([-80.0, 20.0, -10.0, -4.0])
     x, P = ekf.x, ekf.P
     for dt, tau in [(DT, tau1), (DT, None), (0.05, tau2), (DT, tau1), (DT, np.array([np.inf, 0, 0, 0])),
@@ -593,66 +598,95 @@ def test_predict_matches_transition_and_process_noise(settings, model):
         assert np.array_equal(ekf.filter.F, F) and np.array_equal(ekf.filter.Q, Q)
 
 
-def _stacked_case(settings, kinds, seed):
-    """(ekf, x, P, measurement model, z): a correlated covariance, the heading
-    near +pi, the sensors ``kinds`` stacked, a noisy measurement."""
-    rng = np.random.default_rng(seed)
-    ekf = FalconEKF(settings)
-    A = rng.normal(size=(8, 8))
-    P = A @ A.T * 0.05 + np.eye(8) * 1e-3
-    x = np.r_[rng.normal(size=3), math.pi - 0.01, rng.normal(size=4)]
-    mm = ekf._measurement_model([ekf._sensors[k] for k in kinds])
-    z = mm.Hx(x) + rng.normal(size=mm.R.shape[0]) * 0.05
-    return ekf, x, P, mm, z
+# -- the fast paths against their references --------------------------------------
+def selection_model(ekf: FalconEKF, kinds):
+    """(stacked model, H) of these sensors: H = I[index]."""
+    model = stacked(tuple(ekf._sources[k] for k in kinds))
+    return model, np.eye(ekf.dim)[model.index]
+
+
+def filterpy_update(f, z, index, R, residual):
+    """filterpy's own ExtendedKalmanFilter.update for z = x[index] + v."""
+    H = np.eye(f.dim_x)[index]
+    ExtendedKalmanFilter.update(f, np.asarray(z, dtype=float), lambda x: H, lambda x: H @ x, R=R, residual=residual)
 
 
 @pytest.mark.parametrize("kinds", [("position",), ("heading",), ("depth", "heading", "velocity", "yaw_rate"),
                                    ("position", "depth", "heading", "velocity", "yaw_rate"),
                                    ("yaw_rate", "position", "heading")])
 def test_selection_update_is_filterpys_update(settings, kinds):
-    """update_selection (H's structure, Cholesky gain) = filterpy's
-    ExtendedKalmanFilter.update with the same H, R and residual, on a
-    correlated covariance and across +-pi, for contiguous and scattered
-    stacks."""
-    from filterpy.kalman import ExtendedKalmanFilter
-    ekf, x, P, mm, z = _stacked_case(settings, kinds, len(kinds))
+    """FilterCore.update (H's selections, Cholesky gain) = filterpy's
+    ExtendedKalmanFilter.update with H = I[index], on a correlated covariance
+    and across +-pi, for contiguous and scattered stacks."""
+    rng = np.random.default_rng(len(kinds))
+    ekf = FalconEKF(settings)
+    A = rng.normal(size=(8, 8))
+    P = A @ A.T * 0.05 + np.eye(8) * 1e-3
+    x = np.r_[rng.normal(size=3), math.pi - 0.01, rng.normal(size=4)]
+    model, H = selection_model(ekf, kinds)
+    z = H @ x + rng.normal(size=H.shape[0]) * 0.05
     f = ekf.filter
-    ref = ExtendedKalmanFilter(8, mm.R.shape[0])
+    ref = ExtendedKalmanFilter(8, H.shape[0])
     for flt in (f, ref):
         flt.x, flt.P = x.copy(), P.copy()
-    ref.update(z, mm.HJacobian, mm.Hx, R=mm.R, residual=mm.residual)
-    f.update_selection(z, mm.index, mm.R, mm.residual)
+    filterpy_update(ref, z, model.index, model.R, model.residual)
+    f.update(z, model.index, model.R, model.residual)
     for name in ("x", "P", "K", "S", "y", "x_post", "P_post"):
         np.testing.assert_allclose(getattr(f, name), getattr(ref, name), rtol=0.0, atol=1e-12, err_msg=name)
-    np.testing.assert_allclose(f.P, f.P.T, rtol=0.0, atol=1e-15)
+    assert np.all(np.abs(f.y) < 0.5)  # wrapped residuals, not 2 pi off
     with pytest.raises(np.linalg.LinAlgError):
         f.P = np.zeros((8, 8))
-        f.update_selection(z, mm.index, -mm.R, mm.residual)
+        f.update(z, model.index, -model.R, model.residual)
 
 
-@pytest.mark.parametrize("kinds", [("depth", "heading", "yaw_rate"), ("velocity",),
-                                   ("position", "depth", "heading", "velocity", "yaw_rate")])
-def test_selection_update_with_the_gating_blocks_is_the_same_update(settings, kinds):
-    """update_selection given the residual, P H^T and S that handle_all's
-    gating formed (_MeasurementModel.blocks) = update_selection forming them
-    itself, bit for bit, across +-pi."""
-    ekf, x, P, mm, z = _stacked_case(settings, kinds, 7)
-    heading = np.arange(8)[mm.index] == 3
-    z[heading] = ssa(x[3] + 0.03)  # just past +pi: -pi + 0.02
-    f = ekf.filter
-    results = []
-    for prepared in (False, True):
-        f.x, f.P = x.copy(), P.copy()
-        if prepared:
-            PHT, S = mm.blocks(f.P)
-            f.update_selection(z.tolist(), mm.index, mm.R, mm.residual,
-                               y=mm.residual(z, mm.Hx(x)).tolist(), PHT=PHT, S=S)
-        else:
-            f.update_selection(z, mm.index, mm.R, mm.residual)
-        results.append((f.x.copy(), f.P.copy(), f.K.copy(), f.S.copy(), np.asarray(f.y).copy(), f.z.copy()))
-    for a, b in zip(*results):
-        assert np.array_equal(a, b)
-    assert np.all(np.abs(results[0][4]) < 0.5)  # wrapped residuals, not 2 pi off
+@pytest.mark.parametrize("prediction", ["kinematic", "dynamic"])
+def test_the_sequence_with_filterpys_update(prediction, monkeypatch):
+    """The regression sequence (tests/support/ekf_sequence.py: gating,
+    initialisation, two resets, the heading through +-pi) with the filter's
+    update replaced by filterpy's own gives the same states and covariances."""
+    from tests.support import ekf_sequence
+    fast = ekf_sequence.record(prediction, every=10)
+    monkeypatch.setattr(FilterCore, "update", filterpy_update)
+    ref = ekf_sequence.record(prediction, every=10)
+    np.testing.assert_allclose(fast["x"], ref["x"], rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(fast["P"], ref["P"], rtol=0.0, atol=1e-12)
+    assert fast["counters"]["position"]["resets"] == ref["counters"]["position"]["resets"] == 2
+    for kind, c in fast["counters"].items():
+        assert {k: v for k, v in c.items() if k != "last_nis"} == \
+            {k: v for k, v in ref["counters"][kind].items() if k != "last_nis"}
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_gating_distance_is_the_mahalanobis_distance(seed):
+    """mahalanobis2 (an L D L^T elimination on floats) = y^T S^-1 y by numpy."""
+    rng = np.random.default_rng(seed)
+    n = 1 + seed % 3
+    A = rng.normal(size=(n, n))
+    S = A @ A.T + np.eye(n) * 0.01
+    y = rng.normal(size=n)
+    assert mahalanobis2(S.tolist(), y.tolist()) == pytest.approx(float(y @ np.linalg.solve(S, y)), rel=1e-10)
+    with pytest.raises(np.linalg.LinAlgError):
+        mahalanobis2((-S).tolist(), y.tolist())
+
+
+@pytest.mark.parametrize("prediction, current_states", [("kinematic", False), ("dynamic", False),
+                                                         ("dynamic", True)])
+def test_kinematic_jacobian_is_the_general_rule(settings, model, prediction, current_states):
+    """The kinematic F (written out for A = 0) = the general chain rule with
+    a model whose acceleration and Jacobian are zero."""
+
+    class Still:
+        def acceleration_in_current(self, psi, v, c, tau):
+            return [0.0] * 4, [[0.0] * 7 for _ in range(4)]
+
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        x = np.r_[rng.normal(size=3), rng.uniform(-4, 4), rng.normal(size=4), rng.normal(size=2)]
+        for dim in (8, 10):
+            xk, Fk = transition(x[:dim], 0.05)
+            xg, Fg = transition(x[:dim], 0.05, Still(), np.zeros(4))
+            np.testing.assert_allclose(xk, xg, rtol=0.0, atol=1e-15)
+            np.testing.assert_allclose(Fk, Fg, rtol=0.0, atol=1e-15)
 
 
 # -- prediction computed ahead -------------------------------------------------------
@@ -662,10 +696,9 @@ def test_a_prediction_computed_ahead_is_the_prediction_bit_for_bit(settings, mod
     """predict_ahead (what the program does after its reply) then predict
     gives exactly predict alone, step by step over 300 steps of a helix with
     the paper's sensors, with and without the current states: x, P and the
-    priors equal, not close.  A kept
-    prediction is not used when x or P changed since (an update in between,
-    a reset) or the input differs (another dt or tau): those steps are
-    computed afresh, and still equal."""
+    priors equal, not close.  A kept prediction is not used when x or P
+    changed since (an update in between, a reset) or the input differs
+    (another dt or tau): those steps are computed afresh, and still equal."""
     cfg = replace(settings, prediction=prediction, current_states=current_states)
     plain, ahead = FalconEKF(cfg, model), FalconEKF(cfg, model)
     s_plain, s_ahead = sensors(seed=11), sensors(seed=11)
@@ -683,8 +716,8 @@ def test_a_prediction_computed_ahead_is_the_prediction_bit_for_bit(settings, mod
             ahead.predict(dt, tau)
             used += before is not None and ahead.filter.x is before.x  # the kept one installed
         for a, b in zip(s_plain.sample(t, ref.p, ref.v), s_ahead.sample(t, ref.p, ref.v)):
-            plain.handle(a)
-            ahead.handle(b)
+            handle(plain, a)
+            handle(ahead, b)
         if k == 150:
             plain.reset(ref.p, ref.v)
             ahead.reset(ref.p, ref.v)

@@ -17,8 +17,7 @@ import numpy as np
 import pytest
 
 from autopilot.configuration import AutopilotConfig
-from autopilot.estimator import (EstimatorSettings, FalconEKF, _ProcessNoise,
-                                 transition, transition_in_current)
+from autopilot.estimator import EstimatorSettings, FalconEKF, ProcessNoise, transition
 from autopilot.reference import Helix
 from sim_vehicle.configuration import SimConfig
 from tests.support.ekf_sequence import record
@@ -45,7 +44,7 @@ def test_current_states_are_off_by_default(settings):
     assert AutopilotConfig.load().estimator.current_states is False
     ekf = FalconEKF(settings)
     assert ekf.x.shape == (8,) and ekf.P.shape == (8, 8)
-    assert np.array_equal(ekf.current, np.zeros(2)) and np.array_equal(ekf.current_std, np.zeros(2))
+    assert np.array_equal(ekf.current, np.zeros(2))
 
 
 def test_current_settings_validation():
@@ -103,12 +102,12 @@ def test_F_in_current_matches_finite_differences(seed, model):
     tau = rng.uniform(-200, 200, 4)
     for dt in (0.02, 0.3):
         for t in (tau, None):
-            _, F = transition_in_current(x, dt, model, t)
-            assert np.allclose(F, numerical_jacobian(lambda s: transition_in_current(s, dt, model, t)[0], x),
+            _, F = transition(x, dt, model, t)
+            assert np.allclose(F, numerical_jacobian(lambda s: transition(s, dt, model, t)[0], x),
                                atol=1e-7)
     # in still water the first 8 states follow the 8-state dynamic transition
     x[8:] = 0.0
-    x10, F10 = transition_in_current(x, DT, model, tau)
+    x10, F10 = transition(x, DT, model, tau)
     x8, F8 = transition(x[:8], DT, model, tau)
     assert np.allclose(x10[:8], x8, atol=1e-12) and np.allclose(F10[:8, :8], F8, atol=1e-12)
     assert np.array_equal(x10[8:], [0.0, 0.0])
@@ -119,11 +118,11 @@ def test_prediction_of_the_current_states(settings, model):
     step (with or without a usable tau)."""
     st = with_current(settings)
     ekf = FalconEKF(st, model, p0=np.array([1.0, 2.0, 3.0, 0.4]), v0=np.array([0.8, 0.1, 0.2, 0.05]))
-    ekf._ekf.x[8:] = [0.1, -0.2]
+    ekf.filter.x[8:] = [0.1, -0.2]
     for tau in (np.array([100.0, 10.0, 30.0, 2.0]), None, np.array([np.nan, 0.0, 0.0, 0.0])):
         P0, c0 = ekf.P, ekf.current
-        x_next, F = transition_in_current(ekf.x, DT, model, None if tau is None or np.isnan(tau).any() else tau)
-        Q = _ProcessNoise(st.model_error_psd if tau is not None and not np.isnan(tau).any()
+        x_next, F = transition(ekf.x, DT, model, None if tau is None or np.isnan(tau).any() else tau)
+        Q = ProcessNoise(st.model_error_psd if tau is not None and not np.isnan(tau).any()
                           else st.acceleration_psd, st.current_psd)(DT, ekf.x[3])
         ekf.predict(DT, tau)
         assert np.array_equal(ekf.current, c0)
@@ -131,10 +130,9 @@ def test_prediction_of_the_current_states(settings, model):
         P = F @ P0 @ F.T + Q
         np.testing.assert_allclose(ekf.P, 0.5 * (P + P.T), rtol=0.0, atol=1e-12)
         assert ekf.P[8, 8] == pytest.approx(P0[8, 8] + st.current_psd * DT, rel=1e-9)
-    assert ekf.current_std == pytest.approx(np.sqrt(np.diag(ekf.P)[8:]))
-    ekf.reset()
+        ekf.reset()
     assert np.array_equal(ekf.current, [0.0, 0.0])
-    assert ekf.current_std == pytest.approx([st.current_initial_std] * 2)
+    assert np.sqrt(np.diag(ekf.P)[8:]) == pytest.approx([st.current_initial_std] * 2)
 
 
 # -- the states off: today's filter -------------------------------------------------
@@ -172,7 +170,7 @@ def fly_in_current(speed: float, direction_deg: float, duration: float = 60.0, i
     t, est, std, pos_err = np.arange(n) * DT, np.empty((n, 2)), np.empty((n, 2)), np.empty(n)
     for k in range(n):
         ekf.handle_all(sensors.sample(t[k], vehicle.p, vehicle.v, vehicle.v_dot))
-        est[k], std[k] = ekf.current, ekf.current_std
+        est[k], std[k] = ekf.current, np.sqrt(np.diag(ekf.P)[8:])
         pos_err[k] = np.linalg.norm(ekf.p[0:3] - vehicle.p[0:3])
         applied = saturate(controller.update(t[k], ekf.p, ekf.v, helix).T_bar)
         vehicle.step(applied, DT)

@@ -66,10 +66,7 @@ def test_nothing_refers_outside_the_repository():
 #: the longest a class may be (its ``class`` line to its last, docstring and blank lines included)
 MAX_CLASS_LINES = 300
 #: classes still over it while their owners split them: (file, class) -> who removes the entry, and when
-OVER_THE_LIMIT = {
-    ("autopilot/estimator.py", "FalconEKF"):
-        "the owner of autopilot/estimator.py, when the EKF is split (issue 23, 'Once each')",
-}
+OVER_THE_LIMIT: dict[tuple[str, str], str] = {}
 
 
 def class_lengths(path: Path) -> dict[str, int]:
