@@ -110,9 +110,6 @@ class AidSource:
             S[j][j] += self._r
         return Innovation(z, y, mahalanobis2(S, y[:]))
 
-    def passes_gate(self, innov: Innovation) -> bool:
-        return not innov.test_ratio > self.gate
-
     def starting(self) -> bool:
         """No measurement of this sensor taken since the filter's reset."""
         return self.counters.accepted == 0
@@ -129,7 +126,7 @@ class AidSource:
             c.nonfinite += 1
             return Action.REJECT
         c.last_nis = innov.test_ratio
-        if self.passes_gate(innov):
+        if not innov.test_ratio > self.gate:  # passes the gate
             c.accepted += 1
             c.consecutive_gated = 0
             return Action.FUSE

@@ -28,8 +28,9 @@ class FilterCore(ExtendedKalmanFilter):
     def predict_x(self, u=0):
         self.x, self.F, self.Q = self.process(self.x, *u)
 
-    def update(self, z, index, R, residual=np.subtract):
-        """The EKF update for z = x[index] + v, v ~ N(0, R) (Joseph form)."""
+    def update(self, z, index, R, residual=np.subtract, y=None):
+        """The EKF update for z = x[index] + v, v ~ N(0, R) (Joseph form);
+        ``y``: the residual, when the caller formed it at this x already."""
         P, x = self.P, self.x
         z = np.array(z, dtype=float)
         take = type(index) is not slice  # an index array: take() beats fancy indexing on these sizes
@@ -39,9 +40,11 @@ class FilterCore(ExtendedKalmanFilter):
         if info != 0:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite (dposv info {info})")
         K = KT.T                                                   # K = P H^T S^-1
-        y = residual(z, x.take(index) if take else x[index])       # y = z - h(x)
+        if y is None:
+            y = residual(z, x.take(index) if take else x[index])   # y = z - h(x)
+        y = np.array(y, dtype=float)
         self.x = x + K.dot(y)                                      # x = x + K y
-        A = P - K.dot(P.take(index, 0) if take else P[index])      # A = (I - K H) P
+        A = P - K.dot(PHT.T)                                       # A = (I - K H) P, H P = (P H^T)^T
         AHT = A.take(index, 1) if take else A[:, index]            # A H^T
         self.P = A + (K.dot(R) - AHT).dot(KT)                      # P = A (I - K H)^T + K R K^T
         self.S, self.SI, self.K, self.y, self.z = S, None, K, y, z

@@ -12,7 +12,7 @@ from uuv_core.falcon import Falcon
 from uuv_core.gnc import ssa
 
 from ..disturbance_observer import DisturbanceObserver
-from .aid_sources import AID_SOURCES, Action, AidSource
+from .aid_sources import AID_SOURCES, Action, AidSource, Innovation
 from .core import FilterCore
 from .process import DIM_X, ProcessNoise, transition
 from .settings import PREDICTIONS, EstimatorSettings
@@ -258,7 +258,8 @@ class FalconEKF:
         sources = [self._sources.get(m.kind) for m in measurements]
         innovations = [None if s is None else s.innovation(m.value, x, P) for s, m in zip(sources, measurements)]
         results: list[bool] = []
-        pending: list[tuple[AidSource, list[float]]] = []
+        pending: list[tuple[AidSource, Innovation]] = []
+        at_prior = True  # x is still the prior the innovations were formed at
         for m, source, innov in zip(measurements, sources, innovations):
             if source is None:
                 self.ignored[m.kind] = self.ignored.get(m.kind, 0) + 1
@@ -266,19 +267,22 @@ class FalconEKF:
                 continue
             action = source.control(innov, getattr(m, "t", None))
             if action is Action.FUSE:
-                pending.append((source, innov.z))
+                pending.append((source, innov))
             elif action is not Action.REJECT:  # START, RESET: its components to the measurement
-                self._fuse(pending)
+                self._fuse(pending, at_prior)
                 ekf.x, ekf.P = source.reset_state(ekf.x, ekf.P, innov.z)
                 self._revision += 1
+                at_prior = False
             results.append(action is not Action.REJECT)
-        self._fuse(pending)
+        self._fuse(pending, at_prior)
         return results
 
-    def _fuse(self, pending: list[tuple[AidSource, list[float]]]) -> None:
-        """One update with the pending measurements stacked; the list is emptied."""
+    def _fuse(self, pending: list[tuple[AidSource, Innovation]], at_prior: bool) -> None:
+        """One update with the pending measurements stacked (with their
+        residuals while x is the prior they were formed at); the list is emptied."""
         if pending:
             model = stacked(tuple([s for s, _ in pending]))
-            self._ekf.update([v for _, z in pending for v in z], model.index, model.R, model.residual)
+            y = [e for _, innov in pending for e in innov.y] if at_prior else None
+            self._ekf.update([e for _, innov in pending for e in innov.z], model.index, model.R, model.residual, y)
             self._revision += 1
             pending.clear()

@@ -63,9 +63,10 @@ def transition(x, dt: float, model: Falcon | None = None, tau=None) -> tuple[np.
     else:
         tau = tau.tolist() if isinstance(tau, np.ndarray) else list(tau)
         a, A = model.acceleration_in_current(psi, v, c or None, tau)  # a = v_dot, A = d a / d [psi, v, c]
-        Dvm = [[h * d for d in Ai[:ncol]] for Ai in A]  # D v_m = [0 I 0] + dt/2 A
-        Dv = [[dt * d for d in Ai[:ncol]] for Ai in A]  # D v_next = [0 I 0] + dt A
-        for i in range(4):
+        Dvm, Dv = [], []
+        for i, Ai in enumerate(A):
+            Dvm.append([h * d for d in Ai[:ncol]])  # D v_m = [0 I 0] + dt/2 A
+            Dv.append([dt * d for d in Ai[:ncol]])  # D v_next = [0 I 0] + dt A
             Dvm[i][i + 1] += 1.0
             Dv[i][i + 1] += 1.0
     u, vv, w, r = v
@@ -81,14 +82,15 @@ def transition(x, dt: float, model: Falcon | None = None, tau=None) -> tuple[np.
         (xu, yu), (xv, yv) = dynamics.to_ned(cs, sn, dt, 0.0), dynamics.to_ned(cs, sn, 0.0, dt)
         F.put(_KINEMATIC[dim], [dt * ex, xu, xv, h * dt * ex, dt * ey, yu, yv, h * dt * ey, dt, dt])
         return np.array(x_next), F
-    rows = []
+    # D p_xy = dt (J(phi) D v_m,xy + dJ/dphi v_m,xy D phi), D z = dt D w_m, D psi = e_psi + dt D r_m
+    Dx, Dy, Dpsi = [], [], []
     for d0, d1, d3, ep in zip(Dvm[0], Dvm[1], Dvm[3], e_psi):
         dphi = ep + h * d3  # D phi = e_psi + dt/2 D r_m
         bx, by = dynamics.to_ned(cs, sn, d0, d1)
-        rows.append((dt * (bx + ex * dphi), dt * (by + ey * dphi), ep + dt * d3))  # D x, D y, D psi
-    # D p_xy = dt (J(phi) D v_m,xy + dJ/dphi v_m,xy D phi), D z = dt D w_m, D psi = e_psi + dt D r_m
-    F.put(_BLOCK[dim], [*[e[0] for e in rows], *[e[1] for e in rows], *[dt * e for e in Dvm[2]],
-                        *[e[2] for e in rows], *Dv[0], *Dv[1], *Dv[2], *Dv[3]])
+        Dx.append(dt * (bx + ex * dphi))
+        Dy.append(dt * (by + ey * dphi))
+        Dpsi.append(ep + dt * d3)
+    F.put(_BLOCK[dim], Dx + Dy + [dt * e for e in Dvm[2]] + Dpsi + Dv[0] + Dv[1] + Dv[2] + Dv[3])
     return np.array(x_next), F
 
 

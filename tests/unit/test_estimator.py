@@ -605,8 +605,8 @@ def selection_model(ekf: FalconEKF, kinds):
     return model, np.eye(ekf.dim)[model.index]
 
 
-def filterpy_update(f, z, index, R, residual):
-    """filterpy's own ExtendedKalmanFilter.update for z = x[index] + v."""
+def filterpy_update(f, z, index, R, residual, y=None):
+    """filterpy's own ExtendedKalmanFilter.update for z = x[index] + v (forming y itself)."""
     H = np.eye(f.dim_x)[index]
     ExtendedKalmanFilter.update(f, np.asarray(z, dtype=float), lambda x: H, lambda x: H @ x, R=R, residual=residual)
 
