@@ -148,13 +148,21 @@ def rk4(k: Coefficients, x: list, tau, dt: float, current=None) -> list:
     carry the rest (the same arithmetic as the generic scheme; this runs in
     the physics loop)."""
     X, Y, Z, N = tau
-    cos, sin = math.cos, math.sin
+    cos, sin, ned, acc = math.cos, math.sin, to_ned, acceleration
 
-    def stage(psi, u, v, w, r):
-        c, s = cos(psi), sin(psi)
-        if current is None:
-            return (*to_ned(c, s, u, v), *acceleration(k, u, v, w, r, X, Y, Z, N))
-        return (*to_ned(c, s, u, v), *acceleration(k, u, v, w, r, X, Y, Z, N, *current_in_body(c, s, current)))
+    if current is None:
+        def stage(psi, u, v, w, r):
+            c, s = cos(psi), sin(psi)
+            x_dot, y_dot = ned(c, s, u, v)
+            u_dot, v_dot, w_dot, r_dot = acc(k, u, v, w, r, X, Y, Z, N)
+            return x_dot, y_dot, u_dot, v_dot, w_dot, r_dot
+    else:
+        def stage(psi, u, v, w, r):
+            c, s = cos(psi), sin(psi)
+            x_dot, y_dot = ned(c, s, u, v)
+            u_c, v_c, w_c = current_in_body(c, s, current)
+            u_dot, v_dot, w_dot, r_dot = acc(k, u, v, w, r, X, Y, Z, N, u_c, v_c, w_c)
+            return x_dot, y_dot, u_dot, v_dot, w_dot, r_dot
 
     half = 0.5 * dt
     x0, y0, z0, psi, u, v, w, r = x
