@@ -31,9 +31,12 @@ from uuv_core.thrusters import saturate
 from . import telemetry
 from .commander import Commander
 from .commands import Commands
+from .component_metadata import DIRECTORY as METADATA_DIRECTORY
+from .component_metadata import ComponentMetadata
 from .configuration import AutopilotConfig
 from .engagement import Engagement
 from .flight_control import FlightControl
+from .ftp import FtpServer, VirtualTree
 from .navigator import Navigator
 from .offboard import OffboardInput
 from .parameters import ParameterServer
@@ -88,6 +91,16 @@ class AutopilotCore:
                                                     on_set=self._param_set, reject=self._param_rejected,
                                                     config_path=config.section.path, system_id=system_id,
                                                     component_id=component_id, burst=settings.param_stream_per_tick)
+        # MAVLink FTP (read-only) over a virtual tree: the component metadata
+        # now; another directory (the onboard logs) mounts on self.files
+        self.metadata = ComponentMetadata(self.params.definitions)
+        self.files = VirtualTree()
+        self.files.mount(METADATA_DIRECTORY, self.metadata.directory())
+        self.ftp = FtpServer(self.files)
+        boot_ms = lambda: int(self.state.time_usec // 1000) & 0xFFFFFFFF  # noqa: E731
+        self.telemetry.requestable.update({
+            mavlink.MAVLINK_MSG_ID_COMPONENT_METADATA: lambda: self.metadata.component_metadata(boot_ms()),
+            mavlink.MAVLINK_MSG_ID_COMPONENT_INFORMATION: lambda: self.metadata.component_information(boot_ms())})
         self.next_heartbeat = 0.0
         self.next_sim_heartbeat = 0.0
         self.ticks = 0
@@ -224,6 +237,11 @@ class AutopilotCore:
                     mavlink.MAV_CMD_DO_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
                 if reason:
                     self.outbox.status(mavlink.MAV_SEVERITY_WARNING, reason)
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            if msg.target_system in (0, self.system_id) and msg.target_component in (0, self.component_id):
+                for payload in self.ftp.handle(msg.payload):
+                    self.outbox.to_gcs(mavlink.MAVLink_file_transfer_protocol_message(
+                        0, msg.get_srcSystem(), msg.get_srcComponent(), list(payload)))
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.outbox.to_gcs(mavlink.MAVLink_timesync_message(int(self.state.sim_time * 1e9), msg.ts1))

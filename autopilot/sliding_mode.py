@@ -77,12 +77,16 @@ from uuv_core.falcon import Falcon
 
 #: [sliding_mode]: the sliding surface (eq. 17), the reaching law (eq. 22) and the adaptive term (eq. 24)
 PARAMS = ParamGroup("sliding_mode", (
-    Param("K1", "SMC_K1", 50.0, 0.0, 1000.0, "", "Sliding mode linear gain K1 (eq. 22; paper 50)"),
-    Param("K2", "SMC_K2", 50.0, 0.0, 1000.0, "", "Sliding mode power-rate gain K2 (eq. 22; paper 50)"),
+    # s (eq. 17) is an acceleration (m/s^2, rad/s^2 on yaw) and K1 s, K2 |s|^r, tau_est forces (N, N m on yaw)
+    Param("K1", "SMC_K1", 50.0, 0.0, 1000.0, "kg", "Sliding mode linear gain K1 (eq. 22; paper 50). A force per "
+          "acceleration of the sliding surface s: kg on x, y, z, kg m^2 on yaw"),
+    Param("K2", "SMC_K2", 50.0, 0.0, 1000.0, "N/(m/s^2)^r", "Sliding mode power-rate gain K2 (eq. 22; paper 50). "
+          "K2 |s|^r is a force: N/(m/s^2)^r on x, y, z, N m/(rad/s^2)^r on yaw"),
     Param("lambda", "SMC_LAMBDA", 0.8, 0.0, 10.0, "1/s", "Sliding surface bandwidth lambda (eq. 17)", min_open=True),
     Param("r", "SMC_R", 0.5, 0.0, 1.0, "", "Power-rate exponent r, 0 < r < 1 (eq. 22)", min_open=True,
           max_open=True),
-    Param("Gamma", "SMC_GAMMA", 1.0, 0.0, 100.0, "", "Adaptation gain Gamma of tau_est_dot = Gamma s"),
+    Param("Gamma", "SMC_GAMMA", 1.0, 0.0, 100.0, "kg/s", "Adaptation gain Gamma of tau_est_dot = Gamma s. "
+          "kg/s on x, y, z, kg m^2/s on yaw"),
     Param("tau_est_limit", "SMC_TAUEST_LIM", 0.2, 0.0, 1.0, "",
           "Projection of the adaptive term: at most this share of each axis' tau_m", min_open=True),
 ))

@@ -67,6 +67,9 @@ class Telemetry:
         #: () -> bool: arming would pass its checks now
         self.armable = armable
         self.uid = uid
+        #: message id -> builder of the messages other modules serve on MAV_CMD_REQUEST_MESSAGE
+        #: (COMPONENT_METADATA, COMPONENT_INFORMATION: autopilot.component_metadata)
+        self.requestable: dict = {}
 
     def snapshot(self) -> telemetry.Snapshot:
         s, ekf = self.state, self.flight.ekf
@@ -183,6 +186,8 @@ class Telemetry:
             self.outbox.to_gcs(telemetry.protocol_version())
         elif msg_id in ID_STREAMS:
             self.send(ID_STREAMS[msg_id])
+        elif msg_id in self.requestable:
+            self.outbox.to_gcs(self.requestable[msg_id]())
         else:
             return mavlink.MAV_RESULT_DENIED, f"request message: message {msg_id} is not available"
         return mavlink.MAV_RESULT_ACCEPTED, ""

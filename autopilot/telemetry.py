@@ -38,11 +38,12 @@ _STREAMED = (_S.MAV_SYS_STATUS_SENSOR_VISION_POSITION | _S.MAV_SYS_STATUS_SENSOR
              | _S.MAV_SYS_STATUS_SENSOR_3D_GYRO | _S.MAV_SYS_STATUS_SENSOR_3D_MAG | _S.MAV_SYS_STATUS_SENSOR_GPS)
 
 #: MISSION_ITEM_INT and legacy items, COMMAND_INT, MAVLink 2, byte-wise
-#: parameter values (PX4's), mission fence and rally lists (stored empty)
+#: parameter values (PX4's), mission fence and rally lists (stored empty),
+#: MAVLink FTP (read-only: autopilot.ftp, the component metadata)
 CAPABILITIES = (_S.MAV_PROTOCOL_CAPABILITY_MISSION_INT | _S.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
                 | _S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | _S.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | _S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | _S.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-                | _S.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+                | _S.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY | _S.MAV_PROTOCOL_CAPABILITY_FTP)
 
 
 @dataclass

@@ -858,9 +858,10 @@ def test_unused_parameters_may_be_nan_or_zero(bench):
 
 def test_probes_are_refused_without_a_spoken_warning(bench):
     """QGroundControl asks at connect for messages a vehicle may lack
-    (COMPONENT_METADATA, AVAILABLE_MODES) and speaks every STATUSTEXT of
-    severity NOTICE or worse: a probe's refusal goes out at INFO."""
-    for msg_id in (397, 395, 435, 12345):  # COMPONENT_METADATA, COMPONENT_INFORMATION, AVAILABLE_MODES, none
+    (AVAILABLE_MODES) and speaks every STATUSTEXT of severity NOTICE or
+    worse: a probe's refusal goes out at INFO.  COMPONENT_METADATA and
+    COMPONENT_INFORMATION are served (tests/protocol/test_ftp.py)."""
+    for msg_id in (435, 12345):  # AVAILABLE_MODES, none
         _prepare(bench, False, Mode.HOLD, False)
         replies = bench.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, float(msg_id),
                                                             *[0.0] * 6))

@@ -64,6 +64,61 @@ if not hasattr(mavlink, "MAVLINK_MSG_ID_PROTOCOL_VERSION"):
     mavlink.MAVLink_protocol_version_message = ProtocolVersionMessage
     mavlink.mavlink_map[ProtocolVersionMessage.id] = ProtocolVersionMessage
 
+
+def _uint32_and_text_message(msg_id: int, name: str, fields: tuple, crc_extra: int):
+    """A message of uint32 fields and char[100] texts (COMPONENT_METADATA,
+    COMPONENT_INFORMATION) on pymavlink's machinery, as common.xml defines it:
+    ``fields`` in the XML's order as (name, "uint32_t" or "char[100]"); the
+    wire order puts the uint32s first (MAVLink sorts fields by size, stably).
+    A text is given as str or bytes and read back as str."""
+    numbers = [f for f, kind in fields if kind == "uint32_t"]
+    texts = [f for f, kind in fields if kind == "char[100]"]
+    ordered = numbers + texts
+    names = [f for f, _ in fields]
+
+    def __init__(self, *values):
+        mavlink.MAVLink_message.__init__(self, msg_id, name)
+        self._fieldnames, self._instance_field, self._instance_offset = names, None, -1
+        for field, value in zip(names, values):
+            if field in texts:
+                raw = value.encode("ascii") if isinstance(value, str) else bytes(value)
+                setattr(self, "_raw_" + field, raw)
+                value = raw.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+            setattr(self, field, value)
+
+    def pack(self, mav, force_mavlink1: bool = False) -> bytes:
+        body = [getattr(self, f) for f in numbers] + [getattr(self, "_raw_" + f) for f in texts]
+        return self._pack(mav, crc_extra, self.unpacker.pack(*body), force_mavlink1=force_mavlink1)
+
+    layout = "<" + "I" * len(numbers) + "100s" * len(texts)
+    cls = type(f"{name.title().replace('_', '')}Message", (mavlink.MAVLink_message,), {
+        "id": msg_id, "msgname": name, "fieldnames": names, "ordered_fieldnames": ordered,
+        "fieldtypes": ["uint32_t" if kind == "uint32_t" else "char" for _, kind in fields],
+        "fielddisplays_by_name": {}, "fieldenums_by_name": {}, "fieldunits_by_name": {"time_boot_ms": "ms"},
+        "native_format": bytearray(layout.replace("100s", "c").encode()),
+        "orders": [ordered.index(f) for f in names], "lengths": [1] * len(fields),
+        "array_lengths": [0] * len(numbers) + [100] * len(texts), "crc_extra": crc_extra,
+        "unpacker": struct.Struct(layout), "instance_field": None, "instance_offset": -1,
+        "__init__": __init__, "pack": pack})
+    if not hasattr(mavlink, f"MAVLINK_MSG_ID_{name}"):
+        setattr(mavlink, f"MAVLINK_MSG_ID_{name}", msg_id)
+        setattr(mavlink, f"MAVLink_{name.lower()}_message", cls)
+        mavlink.mavlink_map[msg_id] = cls
+    return getattr(mavlink, f"MAVLink_{name.lower()}_message")
+
+
+#: COMPONENT_METADATA (397) and COMPONENT_INFORMATION (395, deprecated, for
+#: older QGroundControl), which the dialect in use lacks: fields and CRC
+#: extras of common.xml (a test derives the
+#: extras from these layouts as mavgen does: tests/protocol/test_ftp.py)
+ComponentMetadataMessage = _uint32_and_text_message(
+    397, "COMPONENT_METADATA", (("time_boot_ms", "uint32_t"), ("file_crc", "uint32_t"), ("uri", "char[100]")), 182)
+ComponentInformationMessage = _uint32_and_text_message(
+    395, "COMPONENT_INFORMATION", (("time_boot_ms", "uint32_t"), ("general_metadata_file_crc", "uint32_t"),
+                                   ("general_metadata_uri", "char[100]"),
+                                   ("peripherals_metadata_file_crc", "uint32_t"),
+                                   ("peripherals_metadata_uri", "char[100]")), 0)
+
 __all__ = ["mavlink", "mavutil", "udp_server", "udp_client", "receive", "parse_address", "DatagramReader",
            "bind_to_route", "send_batched", "DatagramBatcher", "MAX_BATCH"]
 
