@@ -10,6 +10,7 @@ must hear something.
 """
 from __future__ import annotations
 
+import json
 import subprocess
 import time
 import tomllib
@@ -23,8 +24,9 @@ from uuv_core.helix import HelixPath
 from uuv_core.mavlink.link import mavlink
 
 from tests.support.hil_harness import HilSession, _env, free_udp_port, program
-from tests.support.qgc_replay import (AVAILABLE_MODES, COMPONENT_INFORMATION, COMPONENT_METADATA, QgcReplay,
-                                      firmware_version, flight_mode, plan_mission_items)
+from tests.support.qgc_replay import (AVAILABLE_MODES, COMPONENT_INFORMATION, COMPONENT_METADATA,
+                                      QgcComponentInformation, QgcReplay, firmware_version, flight_mode,
+                                      plan_mission_items)
 
 pytestmark = pytest.mark.hil
 
@@ -343,3 +345,32 @@ def test_pause_then_continue_resumes_the_mission(tmp_path):
     assert current.seq > seq_paused and after.seq > seq_paused, \
         f"Continue restarted the mission: paused after item {seq_paused}, then current {current.seq}, " \
         f"reached {after.seq}"
+
+
+def test_component_information_download_as_qgc_does_it(vehicle):
+    """ComponentInformationManager: COMPONENT_METADATA, the general metadata
+    over MAVLink FTP (FTPManager's burst download), then the parameter
+    metadata it lists: every parameter with its description and range, the
+    files' CRCs as declared, nothing spoken."""
+    from autopilot.component_metadata import ComponentMetadata
+    from autopilot.ftp import crc32
+
+    _, port = vehicle
+    config, table = expected_parameters()
+    served = ComponentMetadata(list(table.values())).files
+    with QgcReplay(port) as qgc:
+        assert qgc.wait_vehicle() is not None
+        since = time.monotonic()
+        info = QgcComponentInformation(qgc).run()
+        speech = spoken(qgc, since)
+    message = info["message"]
+    assert message.get_type() == "COMPONENT_METADATA" and message.uri == "mftp:///metadata/general.json"
+    general = json.dumps(info["general"], indent=1).encode()
+    assert general == served["general.json"] and message.file_crc == crc32(served["general.json"])
+    (uri, crc, data) = info["files"][1]  # COMP_METADATA_TYPE_PARAMETER
+    assert uri == "mftp:///metadata/parameters.json" and data == served["parameters.json"] and crc == crc32(data)
+    parameters = {p["name"]: p for p in json.loads(data)["parameters"]}
+    assert set(parameters) == set(table)
+    assert all(p["shortDesc"] for p in parameters.values())
+    assert parameters["FS_SENS_TOUT"]["default"] == 10.0  # the configuration's value, as the parameter's
+    assert speech == []

@@ -66,6 +66,10 @@ its source (mavlink/qgroundcontrol, PX4 firmware plugin):
   armed HEARTBEAT.
 * :meth:`QgcReplay.start_mission` -- ``PX4FirmwarePlugin::startMission``:
   Mission mode, then arm; no MAV_CMD_MISSION_START.
+* :class:`QgcComponentInformation` -- ``ComponentInformationManager`` and
+  ``FTPManager::download``: COMPONENT_METADATA (else COMPONENT_INFORMATION),
+  the general metadata and the files it lists over MAVLink FTP (OpenFileRO,
+  BurstReadFile, ReadFile for the holes, ResetSessions).
 """
 from __future__ import annotations
 
@@ -584,3 +588,125 @@ class QgcReplay:
 
 def _name(param_id) -> str:
     return decode_text(param_id)
+
+
+#: FTPManager: MavlinkFTP::RequestHeader (seqNumber uint16, session, opcode,
+#: size, req_opcode, burstComplete, padding uint8, offset uint32), then data
+_FTP_HEADER = struct.Struct("<HBBBBBBI")
+_FTP_DATA = 251 - _FTP_HEADER.size
+#: MavlinkFTP::OpCode_t and ErrorCode_t values FTPManager uses
+FTP_OPEN_RO, FTP_READ, FTP_BURST, FTP_RESET, FTP_ACK, FTP_NAK, FTP_EOF = 4, 5, 15, 2, 128, 129, 6
+#: FTPManager::_ackOrNakTimeoutMsecs, _maxRetry
+FTP_TIMEOUT, FTP_RETRIES = 1.0, 3
+
+
+class QgcComponentInformation:
+    """QGroundControl's ComponentInformationManager for the autopilot
+    (RequestMetaDataTypeStateMachine): REQUEST_MESSAGE COMPONENT_METADATA
+    (COMPONENT_INFORMATION when refused), the general metadata downloaded
+    from its ``mftp://`` uri, then each type's file it lists; downloads as
+    FTPManager's download state machine does them: OpenFileRO, BurstReadFile
+    until burst_complete at the file's end (or NAK EOF), ReadFile for each
+    missing block, ResetSessions.  Requests carry seq = the expected
+    incoming + 1; a reply with another seq is ignored (a burst's packets move
+    the expected seq along).  The packing is written out here from
+    MavlinkFTP.h, not taken from the autopilot's."""
+
+    def __init__(self, qgc: QgcReplay):
+        self.qgc = qgc
+        self._expected = 0
+        #: every FTP request sent (opcode, seq, offset), in order
+        self.requests: list[tuple[int, int, int]] = []
+
+    def _send(self, opcode: int, session: int = 0, offset: int = 0, data: bytes = b"", size: int | None = None):
+        seq = (self._expected + 1) & 0xFFFF
+        self._expected = (self._expected + 2) & 0xFFFF
+        payload = _FTP_HEADER.pack(seq, session, opcode, len(data) if size is None else size, 0, 0, 0, offset) + data
+        self.requests.append((opcode, seq, offset))
+        sent = time.monotonic()
+        self.qgc.send(mavlink.MAVLink_file_transfer_protocol_message(0, self.qgc.target_system,
+                                                                     self.qgc.default_component,
+                                                                     list(payload.ljust(251, b"\x00"))))
+        return seq, sent
+
+    def _replies(self, since: float, timeout: float):
+        """Every FTP reply to us from ``since`` on, as (seq, session, opcode, size, req_opcode, burst, offset, data)."""
+        deadline = time.monotonic() + timeout
+        index = 0
+        while time.monotonic() < deadline:
+            msgs = self.qgc.messages("FILE_TRANSFER_PROTOCOL", since)
+            for msg in msgs[index:]:
+                raw = bytes(msg.payload)
+                header = _FTP_HEADER.unpack_from(raw)
+                yield header[:6] + header[7:] + (raw[_FTP_HEADER.size:],)  # without the padding
+            index = len(msgs)
+            time.sleep(0.005)
+
+    def _request(self, opcode: int, **kwargs):
+        """One request, resent on FTPManager's timeout; the reply with the expected seq."""
+        for _ in range(FTP_RETRIES + 1):
+            seq, sent = self._send(opcode, **kwargs)
+            for reply in self._replies(sent, FTP_TIMEOUT):
+                if reply[0] == (seq + 1) & 0xFFFF and reply[4] == opcode:
+                    return reply
+            self._expected = (self._expected - 2) & 0xFFFF  # the same seq again
+            self.requests.pop()
+        raise TimeoutError(f"FTP opcode {opcode}: no answer")
+
+    def download(self, uri: str) -> bytes:
+        """The file at an ``mftp://`` uri (FTPManager::download, _parseURI: an optional [;comp=N])."""
+        assert uri.startswith("mftp://"), uri
+        path = uri[len("mftp://"):]
+        if path.startswith("[;comp="):
+            path = path[path.index("]") + 1:]
+        opened = self._request(FTP_OPEN_RO, data=path.encode())
+        assert opened[2] == FTP_ACK, f"OpenFileRO {path}: NAK {opened[7][0]}"
+        session, (size,) = opened[1], struct.unpack("<I", opened[7][:4])
+        chunks: dict[int, bytes] = {}
+        offset = 0
+        while offset < size:
+            seq, sent = self._send(FTP_BURST, session=session, offset=offset, size=_FTP_DATA)
+            done = False
+            for reply in self._replies(sent, FTP_TIMEOUT):
+                r_seq, _, op, r_size, req, burst, r_offset, data = reply
+                if req != FTP_BURST or r_seq < (seq + 1) & 0xFFFF:
+                    continue
+                self._expected = r_seq
+                if op == FTP_NAK:
+                    assert data[0] == FTP_EOF, f"burst: NAK {data[0]}"
+                    done = True
+                    break
+                chunks[r_offset] = data[:r_size]
+                offset = max(offset, r_offset + r_size)
+                if burst:
+                    break
+            if done:
+                break
+        # _fillMissingBlocksBegin: ReadFile for every hole
+        position = 0
+        for start in sorted(chunks):
+            while position < start:
+                reply = self._request(FTP_READ, session=session, offset=position, size=min(_FTP_DATA, start - position))
+                assert reply[2] == FTP_ACK
+                chunks[position] = reply[7][:reply[3]]
+                position += reply[3]
+            position = max(position, start + len(chunks[start]))
+        self._request(FTP_RESET)
+        data = b"".join(chunks[k] for k in sorted(chunks))
+        assert len(data) == size, (len(data), size)
+        return data
+
+    def run(self) -> dict:
+        """The component information QGroundControl ends up with:
+        {"message": COMPONENT_METADATA or COMPONENT_INFORMATION, "general": its JSON,
+        "files": {type: (uri, declared CRC, bytes)}}."""
+        result, message = self.qgc.request_message(COMPONENT_METADATA)
+        uri_field = "uri"
+        if result != mavlink.MAV_RESULT_ACCEPTED or message is None:
+            result, message = self.qgc.request_message(COMPONENT_INFORMATION)
+            uri_field = "general_metadata_uri"
+        assert result == mavlink.MAV_RESULT_ACCEPTED and message is not None, result
+        general = json.loads(self.download(getattr(message, uri_field)))
+        files = {entry["type"]: (entry["uri"], entry.get("fileCrc"), self.download(entry["uri"]))
+                 for entry in general["metadataTypes"]}
+        return {"message": message, "general": general, "files": files}
