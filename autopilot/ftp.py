@@ -285,7 +285,8 @@ class FtpServer:
         if q.offset >= f.size:
             return self._nak(q, Error.EOF)
         count = min(q.size or MAX_DATA, MAX_DATA)
-        return self._ack(q, f.read(q.offset, count), offset=q.offset)
+        data = f.read(q.offset, count)
+        return self._ack(q, data, offset=q.offset) if data else self._nak(q, Error.EOF)
 
     def _burst(self, q: Payload) -> list[Payload]:
         f = self._sessions.get(q.session)
@@ -297,8 +298,12 @@ class FtpServer:
         replies, offset = [], q.offset
         while offset < f.size and len(replies) < self.burst_packets:
             data = f.read(offset, chunk)
+            if not data:  # a provider's file shorter than it said
+                break
             replies.append(self._ack(q, data, offset=offset, seq=q.seq + 1 + len(replies)))
             offset += len(data)
+        if not replies:
+            return [self._nak(q, Error.EOF)]
         replies[-1].burst_complete = 1
         return replies
 

@@ -9,6 +9,8 @@ import struct
 import zlib
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from autopilot.component_metadata import DIRECTORY, GENERAL, PARAMETERS
 from autopilot.configuration import AutopilotConfig
@@ -295,3 +297,53 @@ def test_the_defined_messages_have_common_xmls_layout_and_crc_extra():
     assert len(frame) == 12 + 4 + 4 + len("mftp:///x.json")  # MAVLink 2 trims the trailing zeros
     back = mav.decode(bytearray(frame))
     assert (back.time_boot_ms, back.file_crc, back.uri) == (7, 0xDEADBEEF, "mftp:///x.json")
+
+
+class _ShortFile:
+    """A provider's file that says it is longer than it is (a log cut while it is read)."""
+
+    size = 1000
+
+    def read(self, offset: int, count: int) -> bytes:
+        return b"x" * max(0, min(count, 300 - offset))
+
+
+class _ShortDirectory:
+    def files(self):
+        return {"cut.bin": 1000}
+
+    def open(self, name):
+        return _ShortFile() if name == "cut.bin" else None
+
+
+def test_a_file_shorter_than_it_said_ends_with_eof():
+    tree = VirtualTree()
+    tree.mount("/logs", _ShortDirectory())
+    server = FtpServer(tree)
+    session = Payload.unpack(server.handle(Payload(seq=1, opcode=Opcode.OPEN_FILE_RO, data=b"logs/cut.bin").pack())[0])
+    burst = [Payload.unpack(r) for r in server.handle(Payload(seq=3, session=session.session,
+                                                              opcode=Opcode.BURST_READ_FILE).pack())]
+    assert sum(r.size for r in burst) == 300 and burst[-1].burst_complete == 1
+    for seq, op in ((5, Opcode.BURST_READ_FILE), (7, Opcode.READ_FILE)):
+        (reply,) = [Payload.unpack(r) for r in server.handle(Payload(
+            seq=seq, session=session.session, opcode=op, offset=300, size=100).pack())]
+        assert reply.opcode == Opcode.NAK and reply.data[0] == Error.EOF
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.binary(min_size=0, max_size=260), min_size=1, max_size=12))
+def test_any_payloads_get_well_formed_answers(payloads):
+    """Outside input: whatever the bytes, the server answers each request
+    with ACKs or one NAK of a spec error, seq + 1, and never raises."""
+    tree = VirtualTree()
+    tree.mount("/metadata", StaticDirectory({"a.json": b"{}" * 300}))
+    server = FtpServer(tree)
+    for raw in payloads:
+        request = Payload.unpack(raw)
+        replies = [Payload.unpack(r) for r in server.handle(raw)]
+        assert replies and all(len(r) == 251 for r in server.handle(raw))
+        assert replies[0].seq == (request.seq + 1) & 0xFFFF
+        for r in replies:
+            assert r.opcode in (Opcode.ACK, Opcode.NAK) and r.req_opcode == request.opcode
+            if r.opcode == Opcode.NAK:
+                assert len(replies) == 1 and r.size == 1 and r.data[0] in set(Error)
