@@ -36,6 +36,7 @@ from uuv_core.signing import Signing, SigningSettings
 
 from .app import Autopilot
 from .configuration import CONTROLLERS, AutopilotConfig
+from .storage import OFF, StateStore, StorageError, default_state_dir
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -58,7 +59,12 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "refused and counted.  Default: [signing] key_file, empty = off")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override a key of the config file (a TOML value: --set control.dt=0.02), "
-                        "validated like the file; repeatable")
+                        "validated like the file; repeatable.  Wins over a stored parameter value")
+    parser.add_argument("--state-dir", metavar="DIR",
+                        help="keep the parameters changed from their defaults and the mission in DIR, written "
+                        "before each change is acknowledged, read at start (over the config file, under --set; "
+                        "docs/storage.md).  Default: $XDG_STATE_HOME/uuv-autopilot/sys<system id> "
+                        "(~/.local/state/...); 'none': nothing is kept")
     return parser.parse_args(argv)
 
 
@@ -77,14 +83,22 @@ def main(argv=None) -> int:
         sim = parse_address(args.sim or link.string("sim"))
         gcs = [parse_address(a) for a in (args.gcs or link.strings("gcs"))]
         listen = [parse_address(a) for a in args.listen]
+        system_id = link.integer("system_id", ge=1, le=255)
+        store = state_store(args.state_dir, system_id)
         signing = None
         if section.has("signing") or args.signing_key:
             settings = SigningSettings.from_config(section.section("signing"), ("gcs", "sim"))
             signing = Signing.from_settings(settings.with_key(args.signing_key), "autopilot", base)
-        autopilot = Autopilot(config, origin, sim, gcs, listen, system_id=link.integer("system_id", ge=1, le=255),
+        autopilot = Autopilot(config, origin, sim, gcs, listen, system_id=system_id,
                               component_id=link.integer("component_id", ge=1, le=255), lockstep=not args.realtime,
                               spin_wait=link.number("spin_wait", ge=0.0, le=0.02), signing=signing,
-                              gcs_batch_wait=link.number("gcs_batch_wait", ge=0.0, le=0.1))
+                              gcs_batch_wait=link.number("gcs_batch_wait", ge=0.0, le=0.1), store=store,
+                              pinned=pinned_keys(args))
+    except StorageError as exc:
+        print(f"uuv-autopilot: {exc}\nuuv-autopilot: refusing to start on a damaged state; move the file "
+              "away (the autopilot then starts from the config file) or run with --state-dir none",
+              file=sys.stderr)
+        return 2
     except (ConfigError, ValueError) as exc:
         print(f"uuv-autopilot: {exc}", file=sys.stderr)
         return 2
@@ -96,6 +110,9 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, stop)
     print(f"[autopilot] {config.controller} on sim {sim[0]}:{sim[1]}, ground stations "
           + ", ".join(f"{h}:{p}" for h, p in gcs), flush=True)
+    print(f"[autopilot] state kept in {store.directory}" if store is not None else
+          "[autopilot] state not kept (--state-dir none)", flush=True)
+    autopilot.send(autopilot.core.output())  # the start-up notes: stored values over the file's
     if signing is not None:
         print(f"[autopilot] MAVLink 2 signing on {', '.join(signing.signed_links)} links, key {signing.fingerprint}, "
               f"timestamps kept in {signing.store.path}", flush=True)
@@ -109,6 +126,21 @@ def main(argv=None) -> int:
         counters["signing_refused"] = signing.totals()
     print(f"[autopilot] stopped: {counters}", flush=True)
     return 0
+
+
+def state_store(state_dir: str | None, system_id: int) -> StateStore | None:
+    """--state-dir: a folder, 'none' (off), or the per-user default."""
+    if state_dir is not None and state_dir.strip().lower() == OFF:
+        return None
+    return StateStore(state_dir if state_dir else default_state_dir(system_id), system_id)
+
+
+def pinned_keys(args) -> frozenset[str]:
+    """The config keys given on the command line (--set, --controller): stored values do not override them."""
+    keys = {item.split("=", 1)[0].strip() for item in args.set}
+    if args.controller:
+        keys.add("control.controller")
+    return frozenset(keys)
 
 
 if __name__ == "__main__":

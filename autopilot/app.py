@@ -17,6 +17,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+from uuv_core.config import ConfigError
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import (DatagramBatcher, DatagramReader, mavlink, udp_client, udp_server,
                                    wait_readable)
@@ -25,6 +26,7 @@ from uuv_core.signing import GCS_LINK, SIM_LINK, describe, describe_short
 from . import telemetry
 from .configuration import AutopilotConfig
 from .core import AutopilotCore
+from .storage import StateStore
 from .vehicle_state import Output
 
 #: wall s since the simulator's last datagram within which it counts as
@@ -62,11 +64,12 @@ class Autopilot:
     def __init__(self, config: AutopilotConfig, origin: Origin, sim_address: tuple[str, int],
                  gcs_addresses: list[tuple[str, int]], listen: list[tuple[str, int]] = (),
                  system_id: int = 1, component_id: int = 1, clock=time.monotonic, out=sys.stdout,
-                 lockstep: bool = True, spin_wait: float = 0.0, signing=None, gcs_batch_wait: float = 0.0):
-        self.core = AutopilotCore(config, origin, clock, system_id, component_id, lockstep)
-        # the lockstep reply leaves before the step's telemetry is built: the
-        # simulator integrates the next step meanwhile
-        self.core.reply_first = lockstep
+                 lockstep: bool = True, spin_wait: float = 0.0, signing=None, gcs_batch_wait: float = 0.0,
+                 store: StateStore | None = None, pinned: frozenset[str] = frozenset()):
+        #: what a fresh core is built from (at start and on MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)
+        self._core_args = (config, origin, clock, system_id, component_id, lockstep)
+        self.store, self.pinned = store, frozenset(pinned)
+        self.core = self.new_core(store.load() if store is not None else None)  # StorageError: refuse to start
         self.clock = clock
         self.out = out
         #: wall s of polling before sleeping, while a lockstep simulator is
@@ -208,11 +211,37 @@ class Autopilot:
                 self.send(self.core.handle_sim(msg), step=True)  # the reply, when msg is a HIL_SENSOR
             else:
                 self.send(self.core.handle_gcs(msg))
+                if self.core.persistence.reboot_requested:  # its ACK has gone
+                    self.reboot()
         except Exception as exc:  # noqa: BLE001 -- one bad message must not stop the vehicle
             self.counters["bad_datagrams"] += 1
             self.send(self.core.outbox.drain())  # what it said before failing
             self.log(f"ignored {msg.get_type()}: {exc!r}")
         return True
+
+    def new_core(self, stored=None) -> AutopilotCore:
+        core = AutopilotCore(*self._core_args, store=self.store, stored=stored, pinned=self.pinned)
+        # the lockstep reply leaves before the step's telemetry is built: the
+        # simulator integrates the next step meanwhile
+        core.reply_first = core.lockstep
+        return core
+
+    def reboot(self) -> None:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: a fresh core from the
+        configuration and the stored state, on the same sockets (as a PX4
+        reboot: the estimator converges again, the vehicle is disarmed).  A
+        stored state that cannot be read keeps the running core."""
+        self.core.persistence.reboot_requested = False
+        try:
+            core = self.new_core(self.store.load() if self.store is not None else None)
+        except (ValueError, ConfigError) as exc:
+            self.core.outbox.status(mavlink.MAV_SEVERITY_ERROR, "reboot failed: stored state unreadable")
+            self.core.outbox.note(f"reboot failed: {exc}")
+            self.send(self.core.output())
+            return
+        self.core = core
+        self.log("rebooted: a fresh core from the configuration and the stored state")
+        self.send(core.output())  # its start-up notes
 
     def wall_tasks(self, now: float) -> None:
         self.send(self.core.tick(now))

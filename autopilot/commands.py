@@ -51,6 +51,9 @@ class Commands:
         self.system_id, self.component_id = system_id, component_id
         self.count = 0
         self._last: tuple | None = None  # (key, result, wall time) of the last command executed
+        #: (command, params) -> (MAV_RESULT, reason), or None when it is not one of its commands: the
+        #: commands of the core's own (storage and reboot, autopilot.persistence.Persistence.command)
+        self.on_command = None
 
     def handle(self, msg) -> None:
         """One COMMAND_LONG / COMMAND_INT addressed to us (or broadcast)."""
@@ -142,7 +145,8 @@ class Commands:
         if command == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
             self.outbox.to_gcs(telemetry.protocol_version())
             return A, ""
-        return U, ""
+        answer = self.on_command(command, p) if self.on_command is not None else None
+        return answer if answer is not None else (U, "")
 
     def reposition(self, p: list, frame: int) -> tuple[int, str]:
         """MAV_CMD_DO_REPOSITION: go to a position (param5-7: latitude,

@@ -40,6 +40,7 @@ from .ftp import FtpServer, VirtualTree
 from .navigator import Navigator
 from .offboard import OffboardInput
 from .parameters import ParameterServer
+from .persistence import Persistence
 from .pilot import PilotInput
 from .recovery import Recovery
 from .sim_link import SimLink
@@ -52,11 +53,13 @@ UID = 0x46414C434F4E0001
 
 class AutopilotCore:
     def __init__(self, config: AutopilotConfig, origin: Origin, clock=time.monotonic, system_id: int = 1,
-                 component_id: int = 1, lockstep: bool = True):
+                 component_id: int = 1, lockstep: bool = True, store=None, stored=None, pinned=frozenset()):
+        """``store``, ``stored``, ``pinned``: the persistent state (autopilot/persistence.py)."""
         if config.runtime is None:
             raise ConfigError(f"{config.section.source}: the autopilot program needs [failsafe], [mission], "
                               "[manual] and [telemetry]")
-        self.config = config
+        self.persistence = Persistence(config, store, stored, pinned)  # the stored values over the file's
+        config = self.config = self.persistence.config
         self.origin = origin
         self.clock = clock
         self.system_id, self.component_id = system_id, component_id
@@ -87,10 +90,11 @@ class AutopilotCore:
                                    lambda: not self.commander.arming_check(), UID)
         self.commands = Commands(self.commander, self.navigator, self.telemetry, self.outbox, clock,
                                  system_id, component_id)
-        self.params = ParameterServer.for_autopilot(config.section.to_dict(), self.outbox.to_gcs,
-                                                    on_set=self._param_set, reject=self._param_rejected,
+        self.params = ParameterServer.for_autopilot(self.persistence.defaults.section.to_dict(), self.outbox.to_gcs,
+                                                    reject=self._param_rejected,
                                                     config_path=config.section.path, system_id=system_id,
                                                     component_id=component_id, burst=settings.param_stream_per_tick)
+        self.persistence.attach(self)  # every change written before it is acknowledged
         # MAVLink FTP (read-only) over a virtual tree: the component metadata
         # now; another directory (the onboard logs) mounts on self.files
         self.metadata = ComponentMetadata(self.params.definitions)

@@ -27,9 +27,11 @@ import argparse
 import getpass
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -599,6 +601,10 @@ def cmd_demo(args, origin: Origin) -> int:
     ap_args = program("uuv-autopilot", "autopilot") + ["--sim", f"127.0.0.1:{sim_port}",
                                                         "--gcs", f"127.0.0.1:{gcs_port}",
                                                         "--controller", args.controller, "--set", "mission.start=clock"]
+    # the demo's autopilot starts from the config file each time: its stored
+    # state in a temporary folder, removed at the end (docs/storage.md)
+    state_dir = tempfile.mkdtemp(prefix="uuv-demo-state-")
+    ap_args += ["--state-dir", state_dir]
     if args.signed:
         # all three links signed with one key, made here once and kept
         if args.signing_key is None:
@@ -633,6 +639,7 @@ def cmd_demo(args, origin: Origin) -> int:
                 proc.wait(5)
             except subprocess.TimeoutExpired:
                 proc.kill()
+        shutil.rmtree(state_dir, ignore_errors=True)
     summary = report_from_log(log_path, out, origin, controller=args.controller,
                               scenario="constrained" if args.no_noise else "noise")
     _print_summary(summary)

@@ -32,10 +32,10 @@ import hashlib
 import os
 import secrets
 import stat
-import tempfile
 import time
 from pathlib import Path
 
+from uuv_core.atomic import atomic_write
 from uuv_core.config import ConfigError, Section
 from uuv_core.mavlink.link import mavlink
 
@@ -234,18 +234,7 @@ class TimestampStore:
             value, used = max(value, stored), max(used, stored_used)
         value = min(value, MAX_TIMESTAMP - 1)
         used = min(used, value)
-        # a fresh temporary (O_EXCL, never a planted symlink) next to the file
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", dir=self.path.parent)
-        try:
-            os.write(fd, f"{value} {used}\n".encode("ascii"))
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        try:
-            os.replace(tmp, self.path)
-        except OSError:
-            os.unlink(tmp)
-            raise
+        atomic_write(self.path, f"{value} {used}\n".encode("ascii"))  # temporary, fsync, rename
         self.reserved = value
         self.writes += 1
 

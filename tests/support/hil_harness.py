@@ -48,6 +48,10 @@ class HilSession:
         self.noise = noise
         self.record = record
         self.sim_args, self.autopilot_args = list(sim_args), list(autopilot_args)
+        if "--state-dir" not in self.autopilot_args:
+            # the autopilot's parameters and mission persist in the session's
+            # folder (kept when the autopilot is started again), never the user's
+            self.autopilot_args += ["--state-dir", str(self.workdir / "autopilot-state")]
         if signing_key is not None:
             self.sim_args += ["--signing-key", str(signing_key)]
             self.autopilot_args += ["--signing-key", str(signing_key)]
