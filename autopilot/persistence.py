@@ -54,6 +54,8 @@ class Persistence:
         self.params.on_set = stored_then
         missions = self.navigator.missions
         missions.on_upload = self._stored_upload(missions.on_upload)
+        if getattr(missions, "on_fence", None) is not None:  # a mission server that keeps a fence
+            missions.on_fence = self._stored_fence(missions.on_fence)
         core.commands.on_command = self.command
         for severity, line in self._notes:
             self.outbox.status(severity, line)
@@ -83,6 +85,23 @@ class Persistence:
         return {d.name: self.params[d.name] for d in self.params.definitions
                 if not d.read_only and self.params[d.name] != d.coerce(d.default)}
 
+    def _stored_fence(self, on_fence):
+        """``on_fence`` with the fence written before the MISSION_ACK: judged
+        (and taken) first, then written; a write that fails puts the old
+        fence back and refuses the new one."""
+        def upload(items):
+            old = list(self.navigator.missions.fence)
+            verdict = on_fence(items)
+            result = verdict[0] if isinstance(verdict, tuple) else verdict
+            if result in (None, mavlink.MAV_MISSION_ACCEPTED):
+                try:
+                    self.save_list("fence", items)
+                except ValueError:
+                    on_fence(old)
+                    raise
+            return verdict
+        return upload
+
     def save_parameters(self) -> None:
         if self.store is None:
             return
@@ -103,6 +122,16 @@ class Persistence:
     def load_lists(self, stored: StoredState) -> None:
         """The stored mission, planned as an upload is (one that cannot be
         flown any more, e.g. with another origin, is dropped with a warning)."""
+        missions = self.navigator.missions
+        fence = stored.lists.get("fence", [])
+        if fence and getattr(missions, "on_fence", None) is not None:  # first: the mission is checked against it
+            verdict = self.navigator.upload_fence(fence)
+            if verdict[0] == mavlink.MAV_MISSION_ACCEPTED:
+                missions.fence = tuple(fence)
+            else:
+                self.outbox.status(mavlink.MAV_SEVERITY_WARNING, f"stored fence not loaded: {verdict[1]}"[:50])
+                self.outbox.note(f"stored fence not loaded: {verdict[1]}")
+            fence = []
         items = stored.lists.get("mission", [])
         if items:
             try:
@@ -114,8 +143,8 @@ class Persistence:
                 self.navigator.store(items, steps)
                 self.outbox.note(f"mission of {len(items)} items loaded from {self.store.missions_path}"
                                  if self.store is not None else f"mission of {len(items)} items loaded")
-        for name in ("fence", "rally"):
-            if stored.lists.get(name):
+        for name, left in (("fence", fence), ("rally", stored.lists.get("rally"))):
+            if left:
                 self.outbox.status(mavlink.MAV_SEVERITY_WARNING, f"stored {name} not loaded: not supported")
 
     def command(self, command: int, p: list) -> tuple[int, str] | None:

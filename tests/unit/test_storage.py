@@ -283,3 +283,24 @@ def test_section_overrides_as_main_reads_them(config):
     """--set goes through Section.with_overrides, as main applies it."""
     section = Section.load("autopilot.toml").with_overrides(["sliding_mode.K1=3.5"])
     assert section.to_dict()["sliding_mode"]["K1"] == 3.5
+
+
+def test_a_fence_is_stored_before_its_ack_and_loaded_at_start(config, tmp_path):
+    """The fence as the mission server keeps it (MISSION_TYPE_FENCE), once it accepts fence uploads."""
+    store = StateStore(tmp_path)
+    core = core_with(config, store)
+    if getattr(core.navigator.missions, "on_fence", None) is None:
+        pytest.skip("the mission server keeps no fence")
+    origin = Origin.load()
+    lat, lon, _ = origin.to_global_int(0.0, 0.0, 0.0)
+    circle = M.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_GLOBAL_INT,
+                                                M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 0, 1, 50.0, 0.0, 0.0, 0.0,
+                                                lat, lon, 0.0, M.MAV_MISSION_TYPE_FENCE)
+    replies = core.handle_gcs(wire(M.MAVLink_mission_count_message(1, 1, 1, M.MAV_MISSION_TYPE_FENCE))).gcs
+    assert any(r.get_type() == "MISSION_REQUEST_INT" for r in replies)
+    acks = [r for r in core.handle_gcs(wire(circle)).gcs if r.get_type() == "MISSION_ACK"]
+    assert [a.type for a in acks] == [M.MAV_MISSION_ACCEPTED]
+    assert len(json.loads(store.missions_path.read_text())["fence"]) == 1
+    again = core_with(config, store)
+    assert [(i.command, i.param1, i.x, i.y) for i in again.navigator.missions.fence] == [
+        (M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 50.0, lat, lon)]
