@@ -140,8 +140,7 @@ class Commands:
                 return D, "request message: bad message id"
             return self.telemetry.request(msg_id)
         if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self.outbox.to_gcs(telemetry.autopilot_version(self.telemetry.uid))
-            return A, ""
+            return self.telemetry.request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
         if command == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
             self.outbox.to_gcs(telemetry.protocol_version())
             return A, ""

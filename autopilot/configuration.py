@@ -30,6 +30,10 @@ from .trajectory_controller import TrajectoryController
 
 #: FS_GCS_ACT values, in order: what to do when the ground station's heartbeat is lost
 GCS_ACTIONS = ("continue", "hold", "surface")
+#: GF_ACTION values in PX4's numbering (geofence_params.c: 0 None, 1 Warning,
+#: 2 Hold mode, 3 Return mode -- surfacing here), so that QGroundControl's
+#: bundled PX4 metadata labels them right
+FENCE_ACTIONS = ("none", "report", "hold", "surface")
 
 #: [failsafe]
 FAILSAFE_PARAMS = ParamGroup("failsafe", (
@@ -41,6 +45,15 @@ FAILSAFE_PARAMS = ParamGroup("failsafe", (
           "1 hold position, 2 surface", choices=GCS_ACTIONS),
     Param("resume_limit", "FS_RESUME_T", 5.0, 0.0, 600.0, "s",
           "Out of the loop (simulator freewheel, sensor loss) at most this long: the mission resumes; longer: hold"),
+    # the geofence (docs/missions.md) and the tether's supply (docs/ground_stations.md)
+    Param("fence_enable", "GF_ENABLE", 1, 0, 1, "", "Geofence: 1 the uploaded fence and GF_MAX_DEPTH are "
+          "checked every control step, 0 not checked (uploads still checked)", integer=True),
+    Param("fence_action", "GF_ACTION", "hold", description="Geofence breach action: 0 none (FENCE_STATUS only), "
+          "1 report (STATUSTEXT), 2 hold position, 3 surface", choices=FENCE_ACTIONS),
+    Param("fence_max_depth", "GF_MAX_DEPTH", 0.0, 0.0, 10000.0, "m",
+          "Geofence: deepest allowed estimated depth (PX4's GF_MAX_VER_DIST for a submarine); 0 = off"),
+    Param("supply_voltage", "BAT_V_TETHER", 48.0, 0.0, 65.0, "V",
+          "Tether supply voltage, reported in SYS_STATUS, BATTERY_STATUS and POWER_STATUS (remaining unknown)"),
 ))
 #: [mission]
 MISSION_PARAMS = ParamGroup("mission", (
@@ -124,6 +137,10 @@ class RuntimeSettings:
     offboard_action: str
     rates: dict
     param_stream_per_tick: int
+    fence_enable: bool = True
+    fence_action: str = "hold"
+    fence_max_depth: float = 0.0
+    supply_voltage: float = 48.0
 
     @classmethod
     def from_config(cls, section: Section) -> "RuntimeSettings":
@@ -154,6 +171,10 @@ class RuntimeSettings:
             offboard_action=offboard["loss_action"],
             rates=rates,
             param_stream_per_tick=tel.integer("param_stream_per_tick", ge=1),
+            fence_enable=bool(fs["fence_enable"]),
+            fence_action=fs["fence_action"],
+            fence_max_depth=fs["fence_max_depth"],
+            supply_voltage=fs["supply_voltage"],
         )
 
 

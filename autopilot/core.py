@@ -165,6 +165,10 @@ class AutopilotCore:
         if freewheel:
             s.T_applied = np.zeros(5)  # what the simulator applied over the interval
         self.flight.estimate(dt, measurements)
+        # the geofence on this estimate: its action's mode flies this very step
+        breach_mode = self.navigator.fence.check(self.flight.ekf.p, self.flight.ekf.converged)
+        if breach_mode is not None:
+            self.commander.enter_mode(breach_mode, reason="geofence breach")
         if freewheel and self.recovery.interrupt("simulator freewheeling"):
             self.outbox.status(mavlink.MAV_SEVERITY_WARNING, "simulator freewheeled: thrust zero")
         if self.engagement.interrupted:

@@ -26,6 +26,7 @@ class Download:
 
     items: tuple
     deadline: float
+    mission_type: int = MISSION
 
 
 class DownloadSessions:
@@ -42,20 +43,21 @@ class DownloadSessions:
         self.idle_limit = idle_limit
         self._sessions: dict[tuple[int, int], Download] = {}
 
-    def start(self, partner: tuple[int, int], items: tuple) -> None:
+    def start(self, partner: tuple[int, int], items: tuple, mission_type: int = MISSION) -> None:
         """MISSION_REQUEST_LIST: snapshot ``items`` for ``partner``, answer MISSION_COUNT."""
-        self._sessions[partner] = Download(items, self._now() + self.idle_limit)
-        self._send(_M.MAVLink_mission_count_message(partner[0], partner[1], len(items), MISSION))
+        self._sessions[partner] = Download(items, self._now() + self.idle_limit, mission_type)
+        self._send(_M.MAVLink_mission_count_message(partner[0], partner[1], len(items), mission_type))
 
-    def serve(self, partner: tuple[int, int], seq: int, items: tuple, current: int, legacy: bool) -> None:
+    def serve(self, partner: tuple[int, int], seq: int, items: tuple, current: int, legacy: bool,
+              mission_type: int = MISSION) -> None:
         """MISSION_REQUEST_INT (MISSION_REQUEST if ``legacy``) for item ``seq``,
-        from ``partner``'s snapshot, else from ``items`` (the stored mission)."""
+        from ``partner``'s snapshot of ``mission_type``, else from ``items`` (the stored list)."""
         session = self._sessions.get(partner)
-        if session is None:  # no MISSION_REQUEST_LIST first (or it expired): serve the current mission
-            session = self._sessions[partner] = Download(items, 0.0)
+        if session is None or session.mission_type != mission_type:  # no MISSION_REQUEST_LIST first, or expired
+            session = self._sessions[partner] = Download(items, 0.0, mission_type)
         session.deadline = self._now() + self.idle_limit
         if not 0 <= seq < len(session.items):
-            self._ack(partner, _M.MAV_MISSION_INVALID_SEQUENCE)
+            self._ack(partner, _M.MAV_MISSION_INVALID_SEQUENCE, mission_type)
             return
         item = session.items[seq]
         if legacy:

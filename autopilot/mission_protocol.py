@@ -74,10 +74,16 @@ another GCS while an upload runs get MAV_MISSION_DENIED.  A GCS is
 identified by its (system, component) ids.  A MISSION_ACK from the uploading
 GCS cancels the upload (the spec's cancellation).
 
-Other mission types: FENCE and RALLY are not stored: their downloads answer
-MISSION_COUNT 0 (QGroundControl asks for them), an upload of 0 items is
-accepted and one of more items gets MAV_MISSION_UNSUPPORTED, clearing is
-accepted.  MISSION_CLEAR_ALL with MAV_MISSION_TYPE_ALL clears the mission.
+Fence (MISSION_TYPE_FENCE, https://mavlink.io/en/services/geofence.html):
+uploaded, downloaded and cleared as the mission is (the same transfer, the
+items' and ACKs' mission_type FENCE); each item is checked as it arrives by
+:func:`autopilot.geofence.check_fence_item` and the complete list goes to
+``on_fence(items)`` (the autopilot reads the fence and checks the stored
+mission against it).  Without ``on_fence`` a fence upload of one or more
+items gets MAV_MISSION_UNSUPPORTED.  RALLY is not stored: its download
+answers MISSION_COUNT 0 (QGroundControl asks for it), an upload of 0 items
+is accepted and one of more items gets MAV_MISSION_UNSUPPORTED, clearing is
+accepted.  MISSION_CLEAR_ALL with MAV_MISSION_TYPE_ALL clears the mission and the fence.
 Any other type gets MAV_MISSION_UNSUPPORTED; so do the partial-list messages.
 
 Current item: MISSION_SET_CURRENT (or :meth:`MissionServer.set_current`, for
@@ -121,6 +127,7 @@ from uuv_core.mavlink.mission import (ALL, DEFAULT_MAX_ITEMS, DEFAULT_TIMEOUT, D
                                       ITEM_TIMEOUT, MAX_ALTITUDE, MAX_RETRIES, MAX_SPEED, MISSION, RALLY,
                                       WAYPOINT_FRAMES, MissionItem)
 
+from .geofence import check_fence_item
 from .mission_download import DownloadSessions
 from .mission_items import SKIPPED
 from .mission_upload import UploadReceiver
@@ -199,6 +206,10 @@ def check_item(item: MissionItem) -> tuple[int, str] | None:
     return _M.MAV_MISSION_UNSUPPORTED, f"{where}: command {command} not supported"
 
 
+def _check(item: MissionItem, mission_type: int) -> tuple[int, str] | None:
+    return check_fence_item(item) if mission_type == FENCE else check_item(item)
+
+
 def _partner(msg) -> tuple[int, int]:
     return int(msg.get_srcSystem()), int(msg.get_srcComponent())
 
@@ -229,6 +240,9 @@ class MissionServer:
         (turn it into a STATUSTEXT).
     on_set_current : callable(seq) -> str | None, or None
         Asked before the current item changes; a string refuses it.
+    on_fence : callable(list[MissionItem]) -> verdict, or None
+        Judges a complete fence upload (an empty list: clear) as on_upload a
+        mission; None: fence uploads are refused.
     """
 
     def __init__(self, send: Callable[[Any], None], now: Callable[[], float],
@@ -236,7 +250,7 @@ class MissionServer:
                  max_items: int = DEFAULT_MAX_ITEMS, *, on_error: Callable[[str], None] | None = None,
                  on_set_current: Callable[[int], str | None] | None = None,
                  item_timeout: float = ITEM_TIMEOUT, timeout: float = DEFAULT_TIMEOUT,
-                 retries: int = MAX_RETRIES):
+                 retries: int = MAX_RETRIES, on_fence: Callable[[list], Any] | None = None):
         if not 0 <= max_items <= 65535:
             raise ValueError("max_items must be 0..65535 (MISSION_COUNT is a uint16)")
         if not (item_timeout > 0 and timeout > 0 and retries >= 0):
@@ -250,11 +264,13 @@ class MissionServer:
         self.on_error = on_error
         self.on_set_current = on_set_current
         self._items: tuple[MissionItem, ...] = ()
+        self.on_fence = on_fence
+        #: the stored fence items
+        self.fence: tuple[MissionItem, ...] = ()
         self.current = 0
         # idle download sessions, and the end of an upload repeated to its GCS, last this long
         idle_limit = timeout * (retries + 1)
-        self.uploads = UploadReceiver(send, self._ack, now, self._error, check_item, item_timeout, retries,
-                                      idle_limit)
+        self.uploads = UploadReceiver(send, self._ack, now, self._error, _check, item_timeout, retries, idle_limit)
         self.downloads = DownloadSessions(send, self._ack, now, idle_limit)
 
     # -- state ----------------------------------------------------------------
@@ -354,14 +370,14 @@ class MissionServer:
 
     # -- upload -------------------------------------------------------------------
     def _on_count(self, partner, count: int, mtype: int) -> None:
-        if mtype in (FENCE, RALLY):
+        if mtype == RALLY or (mtype == FENCE and self.on_fence is None):
             if count == 0:
                 self._ack(partner, _M.MAV_MISSION_ACCEPTED, mtype)
             else:
                 self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
                 self._error(f"{'geofence' if mtype == FENCE else 'rally point'} missions are not supported")
             return
-        if mtype != MISSION:
+        if mtype not in (MISSION, FENCE):
             self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
             return
         if self.uploads.refuses(partner):
@@ -369,26 +385,27 @@ class MissionServer:
         self.uploads.cancel()  # a new MISSION_COUNT from the uploading GCS restarts
         self.downloads.end(partner)
         if count > self.max_items:
-            self._ack(partner, _M.MAV_MISSION_NO_SPACE)
-            self._error(f"mission of {count} items refused: at most {self.max_items} fit")
+            self._ack(partner, _M.MAV_MISSION_NO_SPACE, mtype)
+            self._error(f"{'fence' if mtype == FENCE else 'mission'} of {count} items refused: "
+                        f"at most {self.max_items} fit")
             return
         if count == 0:
-            self._finish(partner, [], -1)
+            self._finish(partner, [], -1, mtype)
             return
-        self.uploads.start(partner, count)
+        self.uploads.start(partner, count, mtype)
 
     def _on_item(self, partner, msg, mtype: int) -> None:
-        if mtype != MISSION:
+        if mtype not in (MISSION, FENCE):
             self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
             return
         complete = self.uploads.item(partner, msg)
         if complete is not None:
-            self._finish(partner, complete.items, complete.count - 1)
+            self._finish(partner, complete.items, complete.count - 1, complete.mission_type)
 
-    def _judge(self, items: list) -> tuple[int, str]:
-        """on_upload's verdict as (MAV_MISSION_RESULT, reason)."""
+    def _judge(self, items: list, mtype: int = MISSION) -> tuple[int, str]:
+        """on_upload's (on_fence's) verdict as (MAV_MISSION_RESULT, reason)."""
         try:
-            verdict = self.on_upload(list(items))
+            verdict = (self.on_fence if mtype == FENCE else self.on_upload)(list(items))
         except ValueError as exc:
             return _M.MAV_MISSION_ERROR, str(exc)
         if verdict is None:
@@ -397,21 +414,29 @@ class MissionServer:
             return int(verdict[0]), (str(verdict[1]) if len(verdict) > 1 and verdict[1] else "")
         return int(verdict), ""
 
-    def _finish(self, partner, items: list, seq: int) -> None:
-        """Ask on_upload, then ACK; replace the mission only if accepted."""
-        result, reason = self._judge(items)
+    def _finish(self, partner, items: list, seq: int, mtype: int = MISSION) -> None:
+        """Ask on_upload (on_fence), then ACK; replace the list only if accepted."""
+        result, reason = self._judge(items, mtype)
         if result == _M.MAV_MISSION_ACCEPTED:
-            self._items = tuple(items)
-            self.current = 0
+            if mtype == FENCE:
+                self.fence = tuple(items)
+            else:
+                self._items = tuple(items)
+                self.current = 0
         else:
-            self._error(reason or f"mission refused (MAV_MISSION_RESULT {result})")
-        self._ack(partner, result)
+            what = "fence" if mtype == FENCE else "mission"
+            self._error(reason or f"{what} refused (MAV_MISSION_RESULT {result})")
+        self._ack(partner, result, mtype)
         if seq >= 0:
-            self.uploads.ended(partner, seq, result)
+            self.uploads.ended(partner, seq, result, mtype)
 
     # -- download -----------------------------------------------------------------
     def _on_request_list(self, partner, mtype: int) -> None:
-        if mtype in (FENCE, RALLY):
+        if mtype == FENCE:
+            self.uploads.cancel(partner)
+            self.downloads.start(partner, self.fence, FENCE)
+            return
+        if mtype == RALLY:
             self._send(_M.MAVLink_mission_count_message(partner[0], partner[1], 0, mtype))
             return
         if mtype != MISSION:
@@ -421,14 +446,17 @@ class MissionServer:
         self.downloads.start(partner, self._items)
 
     def _on_request(self, partner, seq: int, mtype: int, legacy: bool) -> None:
+        if mtype == FENCE:
+            self.downloads.serve(partner, seq, self.fence, -1, legacy, FENCE)
+            return
         if mtype != MISSION:
-            result = _M.MAV_MISSION_INVALID_SEQUENCE if mtype in (FENCE, RALLY) else _M.MAV_MISSION_UNSUPPORTED
+            result = _M.MAV_MISSION_INVALID_SEQUENCE if mtype == RALLY else _M.MAV_MISSION_UNSUPPORTED
             self._ack(partner, result, mtype)
             return
         self.downloads.serve(partner, seq, self._items, self.current, legacy)
 
     def _on_ack(self, partner, mtype: int) -> None:
-        if mtype != MISSION:
+        if mtype not in (MISSION, FENCE):
             return
         self.downloads.end(partner)
         up = self.uploads.cancel(partner)
@@ -437,15 +465,24 @@ class MissionServer:
 
     # -- clear ----------------------------------------------------------------------
     def _on_clear(self, partner, mtype: int) -> None:
-        if mtype in (FENCE, RALLY):
+        if mtype == RALLY or (mtype == FENCE and self.on_fence is None):
             self._ack(partner, _M.MAV_MISSION_ACCEPTED, mtype)
             return
-        if mtype not in (MISSION, ALL):
+        if mtype not in (MISSION, FENCE, ALL):
             self._ack(partner, _M.MAV_MISSION_UNSUPPORTED, mtype)
             return
         if self.uploads.refuses(partner):
             return
         self.uploads.cancel()
+        if mtype in (FENCE, ALL) and self.on_fence is not None:
+            result, reason = self._judge([], FENCE)
+            if result == _M.MAV_MISSION_ACCEPTED:
+                self.fence = ()
+            if mtype == FENCE:
+                if result != _M.MAV_MISSION_ACCEPTED:
+                    self._error(reason or f"fence clear refused (MAV_MISSION_RESULT {result})")
+                self._ack(partner, result, mtype)
+                return
         result, reason = self._judge([])
         if result == _M.MAV_MISSION_ACCEPTED:
             self._items = ()

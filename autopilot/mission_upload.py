@@ -33,6 +33,7 @@ class Upload:
     deadline: float = 0.0
     retries: int = 0
     legacy: bool = False  # the GCS answered with MISSION_ITEM
+    mission_type: int = MISSION  # MISSION or FENCE
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,7 @@ class UploadEnd:
     seq: int | None
     result: int
     until: float
+    mission_type: int = MISSION
 
     def repeats_for(self, partner: tuple[int, int], seq: int, now: float) -> bool:
         return self.partner == partner and now <= self.until and (self.seq is None or seq == self.seq)
@@ -55,12 +57,12 @@ class UploadReceiver:
 
     ``send(msg)`` emits a message, ``ack(partner, result)`` a MISSION_ACK,
     ``now()`` is the clock, ``on_error(reason)`` hears every refusal and
-    timeout, ``check(item)`` is None for an item the vehicle flies, else
-    (MAV_MISSION_RESULT, reason)."""
+    timeout, ``check(item, mission_type)`` is None for an item the vehicle
+    takes, else (MAV_MISSION_RESULT, reason)."""
 
-    def __init__(self, send: Callable[[Any], None], ack: Callable[[tuple[int, int], int], None],
+    def __init__(self, send: Callable[[Any], None], ack: Callable[[tuple[int, int], int, int], None],
                  now: Callable[[], float], on_error: Callable[[str], None],
-                 check: Callable[[MissionItem], tuple[int, str] | None],
+                 check: Callable[[MissionItem, int], tuple[int, str] | None],
                  item_timeout: float, retries: int, idle_limit: float):
         self._send = send
         self._ack = ack
@@ -88,10 +90,15 @@ class UploadReceiver:
             return True
         return False
 
-    def start(self, partner: tuple[int, int], count: int) -> None:
+    @property
+    def mission_type(self) -> int | None:
+        """The mission type being uploaded (None: no upload in progress)."""
+        return None if self._upload is None else self._upload.mission_type
+
+    def start(self, partner: tuple[int, int], count: int, mission_type: int = MISSION) -> None:
         """MISSION_COUNT ``count`` (> 0): request item 0."""
         self._end = None
-        self._upload = Upload(partner, count, [None] * count)
+        self._upload = Upload(partner, count, [None] * count, mission_type=mission_type)
         self._request(self._upload)
 
     def cancel(self, partner: tuple[int, int] | None = None) -> Upload | None:
@@ -102,9 +109,9 @@ class UploadReceiver:
         self._upload = None
         return up
 
-    def ended(self, partner: tuple[int, int], seq: int, result: int) -> None:
+    def ended(self, partner: tuple[int, int], seq: int, result: int, mission_type: int = MISSION) -> None:
         """The complete upload whose last item was ``seq`` was answered ``result``."""
-        self._end = UploadEnd(partner, seq, result, self._now() + self.idle_limit)
+        self._end = UploadEnd(partner, seq, result, self._now() + self.idle_limit, mission_type)
 
     def item(self, partner: tuple[int, int], msg) -> Upload | None:
         """A MISSION_ITEM(_INT) of the mission; the upload, if this was its last item."""
@@ -114,12 +121,12 @@ class UploadReceiver:
             if self.refuses(partner):
                 return None
             if self._end is not None and self._end.repeats_for(partner, seq, self._now()):
-                self._ack(partner, self._end.result)  # how the upload ended, again: that ACK was lost
+                self._ack(partner, self._end.result, self._end.mission_type)  # the end again: that ACK was lost
                 return None
             # no upload waits for this item (an earlier item of a finished
             # upload, answering a late request, or none at all): say so, the
             # GCS starts over (silence would leave it resending the item)
-            self._ack(partner, _M.MAV_MISSION_ERROR)
+            self._ack(partner, _M.MAV_MISSION_ERROR, int(getattr(msg, "mission_type", MISSION)))
             return None
         if seq != up.expected:
             if seq > up.expected:
@@ -130,7 +137,7 @@ class UploadReceiver:
         except ValueError as exc:
             self._abort(up, exc.args[1], f"mission item {seq}: {exc.args[0]}")
             return None
-        problem = self._check(item)
+        problem = self._check(item, up.mission_type)
         if problem is not None:
             self._abort(up, *problem)
             return None
@@ -152,7 +159,7 @@ class UploadReceiver:
                 up.retries += 1
                 self._request(up)
             else:
-                self._ack(up.partner, _M.MAV_MISSION_OPERATION_CANCELLED)
+                self._ack(up.partner, _M.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)
                 self._finish(_M.MAV_MISSION_OPERATION_CANCELLED, None)
                 self._error(f"mission upload from {up.partner[0]}/{up.partner[1]} timed out waiting for "
                             f"item {up.expected} of {up.count} ({self.retries} re-requests)")
@@ -160,11 +167,12 @@ class UploadReceiver:
             self._end = None
 
     def _request(self, up: Upload) -> None:
-        self._send(_M.MAVLink_mission_request_int_message(up.partner[0], up.partner[1], up.expected, MISSION))
+        self._send(_M.MAVLink_mission_request_int_message(up.partner[0], up.partner[1], up.expected,
+                                                          up.mission_type))
         up.deadline = self._now() + self.item_timeout
 
     def _abort(self, up: Upload, result: int, reason: str) -> None:
-        self._ack(up.partner, result)
+        self._ack(up.partner, result, up.mission_type)
         self._finish(result, up.expected)
         self._error(reason)
 
@@ -174,4 +182,4 @@ class UploadReceiver:
         up = self._upload
         self._upload = None
         if up is not None:
-            self._end = UploadEnd(up.partner, seq, result, self._now() + self.idle_limit)
+            self._end = UploadEnd(up.partner, seq, result, self._now() + self.idle_limit, up.mission_type)

@@ -24,6 +24,8 @@ from uuv_core.mavlink.modes import Mode
 
 from .configuration import RuntimeSettings
 from .engagement import Engagement, Realignment
+from .fence_monitor import FenceMonitor
+from .geofence import FenceError, read_fence
 from .mission_items import MissionSteps, mission_steps
 from .mission_trajectory import MissionTrajectory, build_goto, build_mission
 from .mission_protocol import MissionServer
@@ -60,7 +62,10 @@ class Navigator:
         self.mission = MissionState()
         #: the mission protocol; ``on_upload(items) -> (MAV_MISSION_RESULT, reason)`` decides on a complete upload
         self.missions = MissionServer(outbox.to_gcs, clock, on_upload, system_id, component_id,
-                                      max_items=settings.max_mission_items, on_error=self._refused)
+                                      max_items=settings.max_mission_items, on_error=self._refused,
+                                      on_fence=self.upload_fence)
+        #: the geofence (PX4's navigator owns it; the commander takes its action)
+        self.fence = FenceMonitor(lambda: self.settings, state, outbox)
         #: what the controller tracks, and the simulation time of its t = 0
         self.trajectory = None
         self.t_ref0 = 0.0
@@ -256,16 +261,40 @@ class Navigator:
 
     def plan(self, items) -> MissionSteps:
         """The steps of a mission, checked by building its reference from a
-        start on its first waypoint; ValueError if it cannot be flown."""
+        start on its first waypoint; ValueError if it cannot be flown or
+        leaves the geofence (PX4's feasibility check)."""
         st = self.settings
         steps = mission_steps(items, self.origin, (st.default_speed, st.default_vertical_speed,
                                                    st.default_vertical_speed), st.acceptance_radius)
+        outside = self.fence.refusal(self.reference_of(steps))
+        if outside:
+            raise ValueError(outside)
+        return steps
+
+    def reference_of(self, steps: MissionSteps) -> MissionTrajectory:
+        """The reference :meth:`plan` checks a mission by: built from a start on its first waypoint."""
         first = next((s.p for s in steps.steps if s.p is not None and np.all(np.isfinite(s.p))), np.zeros(3))
         try:
-            build_mission(steps, [*first, 0.0], from_vehicle=True)
+            return build_mission(steps, [*first, 0.0], from_vehicle=True)
         except ValueError as exc:
             raise ValueError(f"mission cannot be flown: {exc}") from None
-        return steps
+
+    def upload_fence(self, items) -> tuple[int, str]:
+        """A complete fence upload (the mission server's ``on_fence``; empty:
+        clear): read, and the stored mission checked against it."""
+        try:
+            fence = read_fence(items, self.origin)
+        except FenceError as exc:
+            return exc.result, str(exc)
+        if self.mission.steps is not None:
+            outside = self.fence.refusal(self.reference_of(self.mission.steps), fence)
+            if outside:
+                return mavlink.MAV_MISSION_ERROR, f"fence: mission {outside}"
+        self.fence.fence = fence
+        self.fence.clear_status()
+        self.outbox.status(mavlink.MAV_SEVERITY_INFO, f"geofence: {len(fence.zones)} zones" if items
+                           else "geofence cleared")
+        return mavlink.MAV_MISSION_ACCEPTED, ""
 
     def store(self, items, steps: MissionSteps) -> None:
         self.mission = MissionState(list(items), steps)

@@ -7,11 +7,13 @@ functions of :mod:`autopilot.telemetry`.
 """
 from __future__ import annotations
 
+import time
+
 from uuv_core.geodesy import Origin
 from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.protocol import ID_STREAMS
 
-from . import telemetry
+from . import telemetry, version
 from .flight_control import FlightControl
 from .navigator import Navigator
 from .sim_link import SimLink
@@ -67,6 +69,8 @@ class Telemetry:
         #: () -> bool: arming would pass its checks now
         self.armable = armable
         self.uid = uid
+        #: the wall clock SYSTEM_TIME reports (Unix seconds)
+        self.wall = time.time
         #: message id -> builder of the messages other modules serve on MAV_CMD_REQUEST_MESSAGE
         #: (COMPONENT_METADATA, COMPONENT_INFORMATION: autopilot.component_metadata)
         self.requestable: dict = {}
@@ -80,7 +84,8 @@ class Telemetry:
             controller_us=s.controller_us, sensors_healthy=not s.sensors_lost,
             estimator_us=s.estimator_us, autopilot_us=s.autopilot_us, mode_flags=s.mode_flags,
             estimate_converged=bool(ekf.converged), armable=self.armable(),
-            p_mission=s.p_mission, path_lag=s.path_lag, disturbance=ekf.disturbance)
+            p_mission=s.p_mission, path_lag=s.path_lag, disturbance=ekf.disturbance,
+            supply_voltage=self.navigator.settings.supply_voltage)
 
     def heartbeat(self) -> None:
         self.outbox.to_gcs(telemetry.heartbeat(self.snapshot()))
@@ -145,6 +150,9 @@ class Telemetry:
         if name == "HOME_POSITION":
             self.outbox.to_gcs(telemetry.home_position(self.origin, self.state.time_usec))
             return
+        if name == "FENCE_STATUS":
+            self.outbox.to_gcs(self.navigator.fence.status_message())
+            return
         builder = {
             "SYS_STATUS": telemetry.sys_status, "ATTITUDE": telemetry.attitude,
             "LOCAL_POSITION_NED": telemetry.local_position_ned,
@@ -152,7 +160,9 @@ class Telemetry:
             "VFR_HUD": lambda s: telemetry.vfr_hud(s, self.origin), "SERVO_OUTPUT_RAW": telemetry.servo_output_raw,
             "POSITION_TARGET_LOCAL_NED": telemetry.position_target_local_ned, "ODOMETRY": telemetry.odometry,
             "DEBUG_FLOAT_ARRAY": telemetry.ctrl_array, "EXTENDED_SYS_STATE": telemetry.extended_sys_state,
-            "ATTITUDE_QUATERNION": telemetry.attitude_quaternion,
+            "ATTITUDE_QUATERNION": telemetry.attitude_quaternion, "BATTERY_STATUS": telemetry.battery_status,
+            "POWER_STATUS": telemetry.power_status,
+            "SYSTEM_TIME": lambda s: telemetry.system_time(s, int(self.wall() * 1e6)),
         }[name]
         msg = builder(snap)
         if msg is not None:
@@ -177,7 +187,7 @@ class Telemetry:
         """MAV_CMD_REQUEST_MESSAGE for a validated message id."""
         s = self.state
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self.outbox.to_gcs(telemetry.autopilot_version(self.uid))
+            self.outbox.to_gcs(telemetry.autopilot_version(self.uid, version.git_hash(), version.software_version()))
         elif msg_id == mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             self.outbox.to_gcs(telemetry.gps_global_origin(self.origin, s.time_usec))
         elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:

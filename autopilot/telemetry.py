@@ -24,6 +24,8 @@ from uuv_core.mavlink.ctrl import CTRL_ARRAY_ID, CTRL_LAYOUT, CTRL_LENGTH, CTRL_
 from uuv_core.mavlink.modes import Mode
 from uuv_core.mavlink.protocol import AUTOPILOT_TYPE, FLIGHT_SW_VERSION, PROTOCOL_VERSION, VEHICLE_TYPE
 
+from .version import custom_version
+
 _S = mavlink
 #: SYS_STATUS sensors: the acoustic position fix is reported as the global
 #: position (GPS bit: a position on the Earth, from the fix and the origin)
@@ -77,6 +79,8 @@ class Snapshot:
     p_mission: np.ndarray | None = None
     path_lag: float = float("nan")
     disturbance: np.ndarray | None = None
+    #: the tether's supply voltage (V, BAT_V_TETHER; NaN: unknown)
+    supply_voltage: float = float("nan")
 
     @property
     def time_boot_ms(self) -> int:
@@ -107,8 +111,51 @@ def sys_status(s: Snapshot) -> object:
         health &= ~_S.MAV_SYS_STATUS_SENSOR_GPS
     if not s.armable:
         health &= ~_S.MAV_SYS_STATUS_PREARM_CHECK
-    return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, 0, 65535, -1, -1,
+    return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, 0, _millivolts(s.supply_voltage), -1, -1,
                                               int(min(max(s.comm_drop_rate, 0.0), 1.0) * 10000), 0, 0, 0, 0, 0)
+
+
+def _millivolts(volts: float) -> int:
+    """A voltage in mV for a uint16 field: UINT16_MAX (invalid) when unknown,
+    at most UINT16_MAX - 1."""
+    if not math.isfinite(volts) or volts < 0.0:
+        return 65535
+    return min(int(round(volts * 1000.0)), 65534)
+
+
+#: POWER_STATUS.Vcc: the electronics' 5 V rail (nominal: the emulator has no board to measure)
+VCC_MV = 5000
+
+
+def battery_status(s: Snapshot) -> object:
+    """The tether's supply as BATTERY_STATUS: the whole vehicle (FUNCTION_ALL;
+    common.xml has no tether or external type: TYPE_UNKNOWN), the voltage in
+    cell 0 (the spec's way for a battery whose cells are not measured: cell 0
+    the total, the others UINT16_MAX), current, consumption and remaining
+    unknown (-1), temperature unknown (INT16_MAX), charge state OK."""
+    total = _millivolts(s.supply_voltage)
+    cells = [total] + [65535] * 9
+    if total == 65534 and math.isfinite(s.supply_voltage):  # beyond 65.534 V: the rest in cell 1
+        cells[1] = min(int(round(s.supply_voltage * 1000.0)) - 65534, 65534)
+    return mavlink.MAVLink_battery_status_message(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_UNKNOWN,
+                                                  32767, cells, -1, -1, -1, -1, 0,
+                                                  mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0] * 4, 0, 0)
+
+
+def power_status(s: Snapshot) -> object:
+    """POWER_STATUS: Vcc the nominal 5 V rail, Vservo the thrusters' supply
+    (the tether's voltage), both valid while the supply is known."""
+    volts = _millivolts(s.supply_voltage)
+    flags = mavlink.MAV_POWER_STATUS_BRICK_VALID | mavlink.MAV_POWER_STATUS_SERVO_VALID if volts != 65535 else 0
+    return mavlink.MAVLink_power_status_message(VCC_MV, volts if volts != 65535 else 0, flags)
+
+
+def system_time(s: Snapshot, unix_usec: int) -> object:
+    """SYSTEM_TIME: time_unix_usec the wall clock's Unix time, time_boot_ms
+    the autopilot's own clock -- the simulation time every other message is
+    stamped with (faster than the wall clock when lockstep runs faster than
+    real time)."""
+    return mavlink.MAVLink_system_time_message(int(unix_usec), s.time_boot_ms)
 
 
 def attitude(s: Snapshot) -> object:
@@ -207,9 +254,20 @@ def statustext(severity: int, text: str) -> object:
     return mavlink.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
 
 
-def autopilot_version(uid: int) -> object:
-    return mavlink.MAVLink_autopilot_version_message(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
-                                                     [0] * 8, 0, 0, uid, [0] * 18)
+#: AUTOPILOT_VERSION.vendor_id and product_id: the project's own ("FA", 1), registered nowhere
+VENDOR_ID = 0x4641
+PRODUCT_ID = 1
+
+
+def autopilot_version(uid: int, git_hash: str | None = None, software: int = 0) -> object:
+    """AUTOPILOT_VERSION: flight_sw_version PX4's numbering (what
+    QGroundControl's PX4 plugin checks), middleware_sw_version this
+    software's own version, flight_custom_version the git commit's first 8
+    bytes as PX4 sends them (:func:`autopilot.version.custom_version`), the
+    vendor, product and uid."""
+    return mavlink.MAVLink_autopilot_version_message(CAPABILITIES, FLIGHT_SW_VERSION, software, 0, 0,
+                                                     custom_version(git_hash), [0] * 8, [0] * 8, VENDOR_ID,
+                                                     PRODUCT_ID, uid, [0] * 18)
 
 
 def attitude_quaternion(s: Snapshot) -> object:
