@@ -20,9 +20,15 @@ _AXES = ("U", "V", "W", "R")
 _STATES = ("X", "Y", "Z", "PSI", "U", "V", "W", "R")
 
 
-def _vector(key: str, name: str, labels: tuple[str, ...], defaults, unit: str, what: str) -> tuple[Param, ...]:
+def _vector(key: str, name: str, labels: tuple[str, ...], defaults, units: tuple[str, ...], what: str
+            ) -> tuple[Param, ...]:
     return tuple(Param(f"{key}[{i}]", f"{name}_{label}", float(d), 0.0, None, unit, f"{what} ({label.lower()})",
-                       min_open=True) for i, (label, d) in enumerate(zip(labels, defaults)))
+                       min_open=True) for i, (label, d, unit) in enumerate(zip(labels, defaults, units)))
+
+
+#: the units of the body-acceleration spectral densities (u, v, w; r) and of the states
+_PSD_UNITS = ("m^2/s^3", "m^2/s^3", "m^2/s^3", "rad^2/s^3")
+_STATE_UNITS = ("m", "m", "m", "rad", "m/s", "m/s", "m/s", "rad/s")
 
 
 def _std(key: str, name: str, default: float, unit: str, what: str) -> Param:
@@ -33,9 +39,9 @@ def _std(key: str, name: str, default: float, unit: str, what: str) -> Param:
 PARAMS = ParamGroup("estimator", (
     Param("prediction", "EKF_PRED", "kinematic", unit="", choices=PREDICTIONS,
           description="Prediction: constant body velocity (kinematic) or eq. (2) with the applied thrust (dynamic)"),
-    *_vector("acceleration_psd", "EKF_ACC_PSD", _AXES, (1.0, 0.3, 0.1, 5.0), "m^2/s^3",
+    *_vector("acceleration_psd", "EKF_ACC_PSD", _AXES, (1.0, 0.3, 0.1, 5.0), _PSD_UNITS,
              "White body-acceleration spectral density, kinematic prediction"),
-    *_vector("model_error_psd", "EKF_MOD_PSD", _AXES, (0.1, 0.03, 0.01, 0.5), "m^2/s^3",
+    *_vector("model_error_psd", "EKF_MOD_PSD", _AXES, (0.1, 0.03, 0.01, 0.5), _PSD_UNITS,
              "Spectral density of the model's acceleration error, dynamic prediction"),
     _std("std_position", "EKF_POS_NOISE", 0.0577, "m", "Acoustic x, y fix noise (standard deviation)"),
     _std("std_depth", "EKF_DPT_NOISE", 0.0577, "m", "Depth noise"),
@@ -48,7 +54,7 @@ PARAMS = ParamGroup("estimator", (
           "after which its components are reset to it (0: never)", integer=True),
     _std("converged_position_std", "EKF_CONV_POS", 0.2, "m", "Converged: largest x, y, z std below this"),
     _std("converged_heading_std", "EKF_CONV_HDG", 0.05, "rad", "Converged: heading std below this"),
-    *_vector("initial_std", "EKF_P0", _STATES, (10.0, 10.0, 10.0, 3.1416, 1.0, 1.0, 1.0, 0.5), "",
+    *_vector("initial_std", "EKF_P0", _STATES, (10.0, 10.0, 10.0, 3.1416, 1.0, 1.0, 1.0, 0.5), _STATE_UNITS,
              "Initial standard deviation"),
     _std("current_psd", "EKF_CUR_PSD", 1e-5, "m^2/s^3", "Spectral density of the current's random walk"),
     _std("current_initial_std", "EKF_CUR_P0", 0.3, "m/s", "Initial standard deviation of the current"),
