@@ -22,8 +22,9 @@ _STATES = ("X", "Y", "Z", "PSI", "U", "V", "W", "R")
 
 def _vector(key: str, name: str, labels: tuple[str, ...], defaults, units: tuple[str, ...], what: str
             ) -> tuple[Param, ...]:
-    return tuple(Param(f"{key}[{i}]", f"{name}_{label}", float(d), 0.0, None, unit, f"{what} ({label.lower()})",
-                       min_open=True) for i, (label, d, unit) in enumerate(zip(labels, defaults, units)))
+    return tuple(Param(f"{key}[{i}]", f"{name}_{label}", float(d), 0.0, SPAN * float(d), unit,
+                       f"{what} ({label.lower()})", min_open=True)
+                 for i, (label, d, unit) in enumerate(zip(labels, defaults, units)))
 
 
 #: the units of the body-acceleration spectral densities (u, v, w; r) and of the states
@@ -32,7 +33,12 @@ _STATE_UNITS = ("m", "m", "m", "rad", "m/s", "m/s", "m/s", "rad/s")
 
 
 def _std(key: str, name: str, default: float, unit: str, what: str) -> Param:
-    return Param(key, name, default, 0.0, None, unit, what, min_open=True)
+    return Param(key, name, default, 0.0, SPAN * default, unit, what, min_open=True)
+
+
+#: a noise, spread or threshold may be set between 0 (excluded) and this many times its default
+#: (a spec without a maximum would be served with its default as the maximum: only ever lowered)
+SPAN = 1000.0
 
 
 #: [estimator]: the EKF (the disturbance observer's keys are its own group)

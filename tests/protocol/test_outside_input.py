@@ -522,7 +522,7 @@ def test_parameters_are_answered_with_the_value_kept_and_a_reason(bench):
             return
         ptype = sent.param_type
         wanted = decode(sent.param_value, INT32) if ptype == INT32 else f32(sent.param_value)
-        must_refuse = (not math.isfinite(wanted) or not d.min <= wanted <= d.max
+        must_refuse = (not math.isfinite(wanted) or not f32(d.min) <= wanted <= f32(d.max)
                        or not (ptype == d.type or (d.type == INT32 and ptype == REAL32))
                        or (d.type == INT32 and wanted != math.floor(wanted)))
         changed = post["params"] != pre["params"]
