@@ -101,3 +101,16 @@ def test_the_class_rule_sees_a_long_class(tmp_path):
     long.write_text("class Short:\n    pass\n\n\nclass Long:\n" + "    x = 1\n" * 300
                     + "\n    class Inner:\n        pass\n")
     assert class_lengths(long) == {"Short": 2, "Long": 304, "Inner": 2}
+
+
+def test_the_wheel_holds_every_package():
+    """pyproject.toml lists the packages by name: a new subpackage left out of
+    it installs nowhere (the wheel's programs then fail on an import)."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[2]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(init.parent.relative_to(root).parts)
+             for top in ("uuv_core", "autopilot", "sim_vehicle", "gcs_tools", "studies")
+             for init in (root / top).rglob("__init__.py")}
+    assert found - listed == set(), f"not in pyproject.toml's packages: {sorted(found - listed)}"
