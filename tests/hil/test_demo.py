@@ -107,13 +107,21 @@ def test_no_telemetry_sequence_gap_at_full_lockstep_speed(demo):
 def test_demo_stops_everything_on_ctrl_c(tmp_path):
     proc = subprocess.Popen(program("uuv-gcs", "gcs_tools") + ["demo", "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env())
+    # Ctrl-C once the flight is under way: the demo has said how the mission starts (its first line) and
+    # its log has grown past 100 kB (the whole flight's is ~2.4 MB).  Not after a wall-clock wait: at full
+    # lockstep speed the 100 s flight can take less than 3 s of wall time, and a Ctrl-C after its end
+    # tests nothing.
+    first = proc.stdout.readline()
+    assert "mission start" in first, first
+    log_file = tmp_path / "demo.mcap"
     deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (tmp_path / "demo.mcap").exists():
-        time.sleep(0.2)
-    time.sleep(3.0)  # mid-flight
+    while time.monotonic() < deadline and not (log_file.exists() and log_file.stat().st_size > 100_000):
+        time.sleep(0.02)
     proc.send_signal(signal.SIGINT)
     output, _ = proc.communicate(timeout=30)
+    output = first + output
     assert proc.returncode == 130, output
+    assert "wrote" not in output, output  # stopped, not finished
     assert "stopped at" in (tmp_path / "sim.log").read_text()
     log = read_log(tmp_path / "demo.mcap")
     assert log.complete  # closed cleanly, with its summary

@@ -102,8 +102,10 @@ def test_mavsdk_fence_refuses_a_mission_across_it_and_a_goto_across_it_surfaces(
     assert seen["mode"] is FlightMode.RETURN_TO_LAUNCH
     assert any("geofence breach: boundary, surface" in t for t in texts), texts
     assert status and status[0].breach_count == 1 and status[0].breach_type == mavlink.FENCE_BREACH_BOUNDARY
-    # the action within one control step of the estimate crossing: the vehicle is just across
-    assert HALF <= seen["position"].position.north_m < HALF + 1.0
+    # the action within one control step of the estimate crossing: the vehicle is at the edge.  MAVSDK's
+    # position is its last LOCAL_POSITION_NED (10 Hz of simulation time), which may be the one just before
+    # the crossing: up to one period at MIS_SPEED (1 m/s) short of it
+    assert HALF - 0.1 <= seen["position"].position.north_m < HALF + 1.0
     # MAVSDK's Info prints the bytes from the last to the first (so the hash
     # reads in order); the MAVSDK installed here keeps its first 9 digits
     expected = git_hash() or "0" * 16
