@@ -108,6 +108,14 @@ def flight(tmp_path_factory):
         assert link.set_mode(Mode.MISSION) == 0
         assert session.wait_statustext("mission started", 10, since=start) is not None
         time.sleep(MID_FLIGHT)
+        # the signals while the vehicle's stream flows (a loaded machine can stall the flight or this
+        # process's listener for a moment): more than 100 messages in the last MID_FLIGHT seconds
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            now = time.time_ns()
+            if sum(1 for r in tap.snapshot()[-2000:] if r[0] >= now - MID_FLIGHT * 1e9) > 100:
+                break
+            time.sleep(0.05)
         for lg in loggers.values():
             lg.signal_ns = time.time_ns()
             lg.proc.send_signal(lg.signum)
