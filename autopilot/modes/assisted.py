@@ -9,17 +9,31 @@ a moving mode slows the vehicle down rather than stepping it.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from uuv_core import dynamics as kernel
 
 from ..pilot import Sticks
 from ..setpoint_shaper import YAW_ACCELERATION, Limits, SetpointShaper, world_from_body
 from .base import MANUAL_INPUT, STABILIZE, FlightMode
 
 
-def world_velocity(p: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """p_dot = J(psi) v (eq. 1)."""
-    north, east = world_from_body(float(p[3]), float(v[0]), float(v[1]))
-    return np.array([north, east, v[2], v[3]])
+def estimated_rate(ekf) -> np.ndarray:
+    """The estimate's p_dot = J(psi) v (eq. 1, the kernel's)."""
+    psi = float(ekf.p[3])
+    return np.array(kernel.pose_rate(math.cos(psi), math.sin(psi), *ekf.v.tolist()))
+
+
+def start_shaper(ctx) -> SetpointShaper:
+    """A shaped reference from the estimated pose and rate, tracked from now
+    by a fresh controller (a switch from a moving mode slows down, never steps)."""
+    ekf = ctx.flight.ekf
+    shaper = SetpointShaper(ekf.p, estimated_rate(ekf))
+    ctx.navigator.set_trajectory(shaper.reference(0.0))
+    ctx.flight.restart_controller()
+    return shaper
 
 
 class Assisted(FlightMode):
@@ -34,10 +48,7 @@ class Assisted(FlightMode):
                       YAW_ACCELERATION)
 
     def on_activation(self, capture: bool = True, restart: bool = False) -> None:
-        ekf = self.ctx.flight.ekf
-        self.shaper = SetpointShaper(ekf.p, world_velocity(ekf.p, ekf.v))
-        self.ctx.navigator.set_trajectory(self.shaper.reference(0.0))
-        self.ctx.flight.restart_controller()
+        self.shaper = start_shaper(self.ctx)
 
     def command(self, sticks: Sticks) -> np.ndarray:
         """The sticks as the reference's rate, world frame: body velocity

@@ -17,8 +17,8 @@ from uuv_core.mavlink.link import mavlink
 from uuv_core.mavlink.modes import Mode
 
 from ..mission_trajectory import ACCELERATION, TURN_RATE
-from ..setpoint_shaper import SWAY_SPEED, YAW_ACCELERATION, Limits, SetpointShaper
-from .assisted import world_velocity
+from ..setpoint_shaper import SWAY_SPEED, YAW_ACCELERATION, Limits
+from .assisted import start_shaper
 from .base import AUTO, GUIDED, STABILIZE, FlightMode
 
 #: COM_OBL_RC_ACT: the mode entered when the setpoints stop
@@ -41,10 +41,7 @@ class Offboard(FlightMode):
                       min(SWAY_SPEED, st.default_speed))
 
     def on_activation(self, capture: bool = True, restart: bool = False) -> None:
-        ekf = self.ctx.flight.ekf
-        self.shaper = SetpointShaper(ekf.p, world_velocity(ekf.p, ekf.v))
-        self.ctx.navigator.set_trajectory(self.shaper.reference(0.0))
-        self.ctx.flight.restart_controller()
+        self.shaper = start_shaper(self.ctx)
 
     def on_active(self, dt: float) -> np.ndarray | None:
         ctx, st = self.ctx, self.ctx.settings()

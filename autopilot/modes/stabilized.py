@@ -14,7 +14,7 @@ import numpy as np
 from uuv_core.mavlink.modes import Mode
 
 from ..pilot import Sticks
-from .assisted import Assisted, world_velocity
+from .assisted import Assisted, estimated_rate
 from .base import MANUAL_INPUT, STABILIZE
 
 
@@ -25,7 +25,7 @@ class Stabilized(Assisted):
     def shape(self, dt: float, sticks: Sticks) -> None:
         lim = self.limits()
         ekf = self.ctx.flight.ekf
-        rate = world_velocity(ekf.p, ekf.v)
+        rate = estimated_rate(ekf)
         rate[3] = sticks.yaw * lim.yaw_rate
         self.shaper.step(dt, rate, lim)
         self.shaper.p[:3] = ekf.p[:3]
